@@ -1,0 +1,413 @@
+"""The skeleton: nodes with positions and sizes, solid and virtual edges (SPEC section 1).
+
+A :class:`Skeleton` is immutable and array-backed, in the manner of trimesh: ``positions`` is an
+``(n, 3)`` float array, ``sizes`` an ``(n,)`` float array (``nan`` where a prediction gave no
+size), ``edges`` an ``(m, 2)`` int array, ``edge_types`` an ``(m,)`` int8 array of
+:data:`SOLID` / :data:`VIRTUAL` codes, and ``operators`` one string (or ``None`` for a solid
+edge) per edge. Every constructor validates; a broken rule raises :class:`SkeletonError` whose
+message names the node or edge and the rule, e.g. ``edge 3: target 9 is out of range (7 nodes)``.
+
+Derived arrays (adjacency, Laplacian spectrum) are computed once and cached, because the metrics
+ask for them for every pair they score. This module depends on numpy only: importing it never
+imports torch.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from functools import cached_property
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+
+__all__ = [
+    "SOLID",
+    "VIRTUAL",
+    "EDGE_TYPES",
+    "OPERATORS",
+    "SkeletonError",
+    "Skeleton",
+    "atomic_write_text",
+]
+
+#: Adjacency codes of the description format (SPEC section 2): 0 none, 1 solid, 2 virtual.
+SOLID = 1
+VIRTUAL = 2
+EDGE_TYPES: dict[str, int] = {"solid": SOLID, "virtual": VIRTUAL}
+TYPE_NAMES: dict[int, str] = {v: k for k, v in EDGE_TYPES.items()}
+#: Operators of virtual edges; ``link`` is the default.
+OPERATORS: tuple[str, ...] = ("link", "merge", "offlink")
+
+
+class SkeletonError(ValueError):
+    """A skeleton breaks a rule of SPEC section 1; the message names the node or edge."""
+
+
+def _is_number(v: Any) -> bool:
+    # bool is an int subclass in Python; a JSON ``true`` is not a coordinate.
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename, so no half file is left."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+class Skeleton:
+    """An immutable, validated skeleton.
+
+    Parameters
+    ----------
+    positions : (n, 3) float
+        Node coordinates.
+    sizes : (n,) float or None
+        Node sizes (tube radii); ``nan`` or ``None`` entries mean "no size" (allowed in
+        predictions only; the decoder and the ground truth need them).
+    edges : (m, 2) int
+        Node index pairs.
+    edge_types : (m,) int or str
+        ``1``/``"solid"`` or ``2``/``"virtual"`` per edge.
+    operators : sequence of (str or None), optional
+        Operator per edge: ``None`` for solid edges, one of :data:`OPERATORS` for virtual edges
+        (``None`` there means the default ``link``).
+    """
+
+    __slots__ = ("positions", "sizes", "edges", "edge_types", "operators", "__dict__")
+
+    def __init__(
+        self,
+        positions: Any,
+        sizes: Any = None,
+        edges: Any = (),
+        edge_types: Any = (),
+        operators: Sequence[str | None] | None = None,
+    ) -> None:
+        # 1. Positions: (n, 3) finite floats, at least one node.
+        try:
+            pos = np.array(positions, dtype=np.float64)
+        except (TypeError, ValueError) as e:
+            raise SkeletonError(f"positions must be an (n, 3) array of numbers: {e}") from e
+        if pos.ndim != 2 or pos.shape[1] != 3:
+            raise SkeletonError(f"positions must have shape (n, 3), got {pos.shape}")
+        n = pos.shape[0]
+        if n == 0:
+            raise SkeletonError("skeleton has no nodes; give at least one node")
+        bad = ~np.isfinite(pos)
+        if bad.any():
+            i, k = map(int, np.argwhere(bad)[0])
+            raise SkeletonError(f"node {i}: {'xyz'[k]} is not a finite number (got {pos[i, k]})")
+
+        # 2. Sizes: finite and >= 0 where present.
+        if sizes is None:
+            sz = np.full(n, np.nan)
+        else:
+            try:
+                sz = np.array([np.nan if s is None else s for s in sizes], dtype=np.float64)
+            except (TypeError, ValueError) as e:
+                raise SkeletonError(f"sizes must be numbers or null: {e}") from e
+            if sz.shape != (n,):
+                raise SkeletonError(f"sizes has {sz.size} entries for {n} nodes")
+            if np.isinf(sz).any():
+                i = int(np.flatnonzero(np.isinf(sz))[0])
+                raise SkeletonError(f"node {i}: size is not a finite number (got {sz[i]})")
+            neg = sz < 0
+            if neg.any():
+                i = int(np.flatnonzero(neg)[0])
+                raise SkeletonError(f"node {i}: size must be >= 0 (got {sz[i]})")
+
+        # 3. Edges: indices in range, no self-loops, one edge per unordered pair.
+        try:
+            e = np.array(edges, dtype=np.int64).reshape(-1, 2) if len(edges) else np.zeros((0, 2), np.int64)
+        except (TypeError, ValueError) as err:
+            raise SkeletonError(f"edges must be an (m, 2) array of node indices: {err}") from err
+        m = e.shape[0]
+        types = np.array(
+            [EDGE_TYPES.get(t, -1) if isinstance(t, str) else t for t in edge_types], dtype=np.int64
+        ) if len(edge_types) else np.zeros(0, np.int64)
+        if types.shape != (m,):
+            raise SkeletonError(f"edge_types has {types.size} entries for {m} edges")
+        for j in np.flatnonzero((types != SOLID) & (types != VIRTUAL)):
+            raise SkeletonError(
+                f"edge {j}: unknown type {list(edge_types)[j]!r} (allowed: solid, virtual)"
+            )
+        out = (e < 0) | (e >= n)
+        if out.any():
+            j, k = map(int, np.argwhere(out)[0])
+            raise SkeletonError(
+                f"edge {j}: {('source', 'target')[k]} {e[j, k]} is out of range ({n} node{'s' if n != 1 else ''})"
+            )
+        loops = e[:, 0] == e[:, 1]
+        if loops.any():
+            j = int(np.flatnonzero(loops)[0])
+            raise SkeletonError(f"edge {j}: self-loop on node {e[j, 0]}; an edge joins two distinct nodes")
+        if m > 1:
+            key = np.sort(e, axis=1)
+            codes = key[:, 0] * n + key[:, 1]
+            _, first, counts = np.unique(codes, return_index=True, return_counts=True)
+            if (counts > 1).any():
+                dup_code = codes[first[counts > 1][0]]
+                js = np.flatnonzero(codes == dup_code)
+                a, b = key[js[0]]
+                raise SkeletonError(
+                    f"edge {js[1]}: duplicates edge {js[0]} (nodes {a}-{b}); "
+                    "keep at most one edge per pair"
+                )
+
+        # 4. Operators: virtual edges only, from OPERATORS.
+        if operators is None:
+            ops: tuple[str | None, ...] = tuple("link" if t == VIRTUAL else None for t in types)
+        else:
+            ops_list = list(operators)
+            if len(ops_list) != m:
+                raise SkeletonError(f"operators has {len(ops_list)} entries for {m} edges")
+            fixed: list[str | None] = []
+            for j, (t, op) in enumerate(zip(types, ops_list)):
+                if t == SOLID:
+                    if op is not None:
+                        raise SkeletonError(
+                            f"edge {j}: operator {op!r} applies to virtual edges only; "
+                            "drop it or make the edge virtual"
+                        )
+                    fixed.append(None)
+                else:
+                    op = "link" if op is None else op
+                    if op not in OPERATORS:
+                        raise SkeletonError(
+                            f"edge {j}: unknown operator {op!r} (allowed: {', '.join(OPERATORS)})"
+                        )
+                    fixed.append(op)
+            ops = tuple(fixed)
+
+        for a in (pos, sz, e):
+            a.flags.writeable = False
+        types8 = types.astype(np.int8)
+        types8.flags.writeable = False
+        self.positions: np.ndarray = pos
+        self.sizes: np.ndarray = sz
+        self.edges: np.ndarray = e
+        self.edge_types: np.ndarray = types8
+        self.operators: tuple[str | None, ...] = ops
+
+    # ----------------------------------------------------------------- construction / export
+    @classmethod
+    def from_dict(cls, obj: Any) -> "Skeleton":
+        """Build from the canonical JSON object ``{"nodes": [...], "edges": [...]}``."""
+        if not isinstance(obj, Mapping):
+            raise SkeletonError(f"a skeleton is a JSON object with 'nodes' and 'edges', got {type(obj).__name__}")
+        unknown = set(obj) - {"nodes", "edges"}
+        if unknown:
+            raise SkeletonError(f"unknown skeleton key(s) {sorted(unknown)}; allowed: nodes, edges")
+        nodes = obj.get("nodes")
+        if not isinstance(nodes, list):
+            raise SkeletonError("'nodes' must be a list of {x, y, z, size} objects")
+        edges = obj.get("edges", [])
+        if not isinstance(edges, list):
+            raise SkeletonError("'edges' must be a list of {source, target, type} objects")
+        pos: list[tuple[float, float, float]] = []
+        sizes: list[float | None] = []
+        for i, nd in enumerate(nodes):
+            if not isinstance(nd, Mapping):
+                raise SkeletonError(f"node {i}: must be an object with x, y, z and size")
+            extra = set(nd) - {"x", "y", "z", "size"}
+            if extra:
+                raise SkeletonError(f"node {i}: unknown key(s) {sorted(extra)}; allowed: x, y, z, size")
+            xyz = []
+            for k in ("x", "y", "z"):
+                if k not in nd:
+                    raise SkeletonError(f"node {i}: missing {k}")
+                v = nd[k]
+                if not _is_number(v):
+                    raise SkeletonError(f"node {i}: {k} must be a number (got {v!r})")
+                xyz.append(float(v))
+            s = nd.get("size")
+            if s is not None and not _is_number(s):
+                raise SkeletonError(f"node {i}: size must be a number or null (got {s!r})")
+            pos.append((xyz[0], xyz[1], xyz[2]))
+            sizes.append(None if s is None else float(s))
+        pairs: list[tuple[int, int]] = []
+        types: list[str] = []
+        ops: list[str | None] = []
+        for j, ed in enumerate(edges):
+            if not isinstance(ed, Mapping):
+                raise SkeletonError(f"edge {j}: must be an object with source, target and type")
+            extra = set(ed) - {"source", "target", "type", "operator"}
+            if extra:
+                raise SkeletonError(
+                    f"edge {j}: unknown key(s) {sorted(extra)}; allowed: source, target, type, operator"
+                )
+            for k in ("source", "target"):
+                v = ed.get(k)
+                if not isinstance(v, int) or isinstance(v, bool):
+                    raise SkeletonError(f"edge {j}: {k} must be a node index (got {v!r})")
+            t = ed.get("type")
+            if t not in EDGE_TYPES:
+                raise SkeletonError(f"edge {j}: unknown type {t!r} (allowed: solid, virtual)")
+            pairs.append((ed["source"], ed["target"]))
+            types.append(t)
+            ops.append(ed.get("operator"))
+        return cls(pos if pos else np.zeros((0, 3)), sizes, pairs, types, ops)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The canonical JSON object; sizes that are absent come out as ``null``."""
+        nodes = [
+            {"x": float(p[0]), "y": float(p[1]), "z": float(p[2]),
+             "size": None if math.isnan(s) else float(s)}
+            for p, s in zip(self.positions, self.sizes)
+        ]
+        edges: list[dict[str, Any]] = []
+        for (a, b), t, op in zip(self.edges.tolist(), self.edge_types.tolist(), self.operators):
+            ed: dict[str, Any] = {"source": a, "target": b, "type": TYPE_NAMES[t]}
+            if op is not None:
+                ed["operator"] = op
+            edges.append(ed)
+        return {"nodes": nodes, "edges": edges}
+
+    def to_json(self, indent: int | None = 2) -> str:
+        return json.dumps(self.to_dict(), indent=indent)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> "Skeleton":
+        """Read and validate a skeleton JSON file; errors name the file."""
+        path = Path(path)
+        try:
+            obj = json.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError as e:
+            raise SkeletonError(f"{path}: no such file") from e
+        except (OSError, UnicodeDecodeError) as e:
+            raise SkeletonError(f"{path}: cannot read ({e})") from e
+        except json.JSONDecodeError as e:
+            raise SkeletonError(f"{path}: not valid JSON ({e.msg} at line {e.lineno} column {e.colno})") from e
+        try:
+            return cls.from_dict(obj)
+        except SkeletonError as e:
+            raise SkeletonError(f"{path}: {e}") from e
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the canonical JSON atomically (temporary file, then rename)."""
+        atomic_write_text(path, self.to_json() + "\n")
+
+    @classmethod
+    def from_adjacency(
+        cls,
+        adjacency: Any,
+        positions: Any,
+        sizes: Any = None,
+        operators: Mapping[tuple[int, int], str] | None = None,
+    ) -> "Skeleton":
+        """Build from an adjacency matrix of codes 0/1/2 whose upper triangle is authoritative."""
+        adj = np.asarray(adjacency)
+        iu, ju = np.nonzero(np.triu(adj, 1))
+        types = adj[iu, ju]
+        ops = None
+        if operators:
+            ops = [
+                (operators.get((int(i), int(j)), operators.get((int(j), int(i)))) if t == VIRTUAL else None)
+                for i, j, t in zip(iu, ju, types)
+            ]
+        return cls(positions, sizes, np.stack([iu, ju], axis=1), types, ops)
+
+    # ----------------------------------------------------------------------------- queries
+    @property
+    def n_nodes(self) -> int:
+        return int(self.positions.shape[0])
+
+    @property
+    def n_edges(self) -> int:
+        return int(self.edges.shape[0])
+
+    @property
+    def has_sizes(self) -> bool:
+        """True when every node has a size."""
+        return not bool(np.isnan(self.sizes).any())
+
+    @property
+    def has_any_size(self) -> bool:
+        return not bool(np.isnan(self.sizes).all())
+
+    @cached_property
+    def adjacency(self) -> np.ndarray:
+        """(n, n) int8 matrix of edge codes: 0 none, 1 solid, 2 virtual; symmetric."""
+        n = self.n_nodes
+        adj = np.zeros((n, n), dtype=np.int8)
+        if self.n_edges:
+            adj[self.edges[:, 0], self.edges[:, 1]] = self.edge_types
+            adj[self.edges[:, 1], self.edges[:, 0]] = self.edge_types
+        adj.flags.writeable = False
+        return adj
+
+    @cached_property
+    def laplacian_spectrum(self) -> np.ndarray:
+        """Ascending eigenvalues of the combinatorial Laplacian of the union graph (unweighted)."""
+        a = (self.adjacency != 0).astype(np.float64)
+        lap = np.diag(a.sum(axis=1)) - a
+        ev = np.linalg.eigvalsh(lap)
+        ev.flags.writeable = False
+        return ev
+
+    def edges_of_type(self, code: int) -> np.ndarray:
+        """(k, 2) edges of one type code."""
+        return self.edges[self.edge_types == code]
+
+    def degree(self, code: int | None = None) -> np.ndarray:
+        """Per-node degree over all edges, or over edges of one type code."""
+        e = self.edges if code is None else self.edges_of_type(code)
+        return np.bincount(e.ravel(), minlength=self.n_nodes)
+
+    def components(self) -> int:
+        """Number of connected components of the union graph."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        n = self.n_nodes
+        g = coo_matrix((np.ones(self.n_edges), (self.edges[:, 0], self.edges[:, 1])), shape=(n, n))
+        return int(connected_components(g, directed=False)[0])
+
+    def cycle_rank(self) -> int:
+        """E - V + C of the union graph (the surface genus for a connected skeleton)."""
+        return self.n_edges - self.n_nodes + self.components()
+
+    # ----------------------------------------------------------------------- transforms
+    def with_positions(self, positions: Any) -> "Skeleton":
+        """Same graph and sizes, new positions (validated)."""
+        return Skeleton(positions, self.sizes, self.edges, self.edge_types, self.operators)
+
+    def with_sizes(self, sizes: Iterable[float | None] | None) -> "Skeleton":
+        return Skeleton(self.positions, sizes, self.edges, self.edge_types, self.operators)
+
+    def permuted(self, order: Sequence[int]) -> "Skeleton":
+        """Renumber nodes: new node ``k`` is old node ``order[k]``. Same skeleton, other labels."""
+        order = np.asarray(order, dtype=np.int64)
+        if sorted(order.tolist()) != list(range(self.n_nodes)):
+            raise SkeletonError(f"order must be a permutation of 0..{self.n_nodes - 1}")
+        inv = np.empty_like(order)
+        inv[order] = np.arange(order.size)
+        return Skeleton(self.positions[order], self.sizes[order], inv[self.edges], self.edge_types, self.operators)
+
+    # ------------------------------------------------------------------------ dunder
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Skeleton):
+            return NotImplemented
+        return self.to_dict() == other.to_dict()
+
+    def __hash__(self) -> int:
+        return hash(json.dumps(self.to_dict(), sort_keys=True))
+
+    def __repr__(self) -> str:
+        ns = int(np.sum(self.edge_types == SOLID))
+        return f"Skeleton({self.n_nodes} nodes, {ns} solid, {self.n_edges - ns} virtual edges)"

@@ -1,0 +1,71 @@
+"""Every tolerance and default of the surface decoder, in one frozen dataclass.
+
+The decoder has many small numeric choices (grid spacing, blend width, time step, stop rule,
+shell thickness). Keeping them in :class:`DecodeConfig`, in the manner of trimesh's ``tol``
+object, means a test or a benchmark can shrink one of them without reaching into a module, and a
+report can record exactly which values produced a surface. Values are relative to the skeleton's
+smallest node size wherever a length is involved, so a skeleton scaled by ten decodes to the same
+shape scaled by ten.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+__all__ = ["DecodeConfig", "DEFAULT_CONFIG"]
+
+
+@dataclass(frozen=True)
+class DecodeConfig:
+    """Numeric settings of build, relaxation, shell and checks."""
+
+    # --- build (implicit multi-tube field, marching cubes) ---
+    cells_per_radius: float = field(
+        default=4.0, metadata={"help": "grid cells across the smallest tube radius (default grid)"}
+    )
+    min_resolution: int = field(default=24, metadata={"help": "fewest cells along the longest axis"})
+    max_resolution: int = field(default=160, metadata={"help": "most cells along the longest axis"})
+    blend: float = field(
+        default=0.25,
+        metadata={"help": "width of the smooth union, relative to each tube's radius"},
+    )
+    remesh: bool = field(default=True, metadata={"help": "isotropic remeshing after marching cubes"})
+    remesh_iterations: int = field(default=4, metadata={"help": "pymeshlab remeshing passes"})
+    edge_factor: float = field(
+        default=1.0, metadata={"help": "target edge length of the remeshed surface, in grid cells"}
+    )
+    clearance: float = field(
+        default=0.1,
+        metadata={"help": "smallest allowed gap between unrelated pipes, relative to their radii"},
+    )
+    # --- relaxation (semi-implicit cotangent mean-curvature flow) ---
+    max_iterations: int = field(default=200, metadata={"help": "most flow steps"})
+    time_step: float = field(
+        default=0.02, metadata={"help": "flow time step, relative to the smallest size squared"}
+    )
+    converge_tol: float = field(
+        default=2e-3,
+        metadata={"help": "converged when scale-free mean |H| sqrt(A) falls below this"},
+    )
+    stall_tol: float = field(
+        default=1e-6,
+        metadata={"help": "relative area change per step under which the flow is judged to stall"},
+    )
+    pinch_ratio: float = field(
+        default=0.3,
+        metadata={"help": "free flow stops as a pinch when a neck falls below this times the size"},
+    )
+    # --- shell ---
+    thickness_factor: float = field(
+        default=0.1, metadata={"help": "default shell thickness, times the smallest node size"}
+    )
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def replace(self, **changes: Any) -> "DecodeConfig":
+        return replace(self, **changes)
+
+
+DEFAULT_CONFIG = DecodeConfig()

@@ -1,0 +1,278 @@
+"""Descriptions: the one-line JSON a model reads and writes (SPEC sections 2 and 3).
+
+:func:`describe` serialises a camera-frame :class:`~sketch2minsurf.skeleton.Skeleton` into the
+description of a dataset version (``v1`` .. ``v4``): which keys, which frame, numbers rounded to
+two decimals, keys in the fixed order ``node_count``, ``adjacency``, ``x``, ``y``, ``z``,
+``size``. The adjacency matrix codes edge *types* only (0 none, 1 solid, 2 virtual), so virtual
+edges parsed back from a description carry the default operator ``link``.
+
+:func:`parse` is total: whatever text (or bytes) it is given, it returns a :class:`ParseResult`
+whose ``status`` is ``ok`` (with a valid skeleton), ``parse_failed`` (no usable description) or
+``invalid`` (a description whose skeleton breaks a rule of SPEC section 1), each failure with a
+one-line reason. It never raises.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .frames import to_frame
+from .skeleton import Skeleton, SkeletonError
+
+__all__ = [
+    "VersionSpec",
+    "VERSIONS",
+    "get_version",
+    "describe",
+    "description_dict",
+    "ParseResult",
+    "parse",
+    "MAX_NODES",
+    "MAX_TEXT",
+]
+
+
+@dataclass(frozen=True)
+class VersionSpec:
+    """What a dataset version encodes (SPEC section 3)."""
+
+    name: str
+    prompt: str  # name of the prompt in sketch2minsurf.prompts
+    frame: str  # "relative" or "camera"
+    node_count: bool  # description starts with node_count
+    sizes: bool  # description ends with size
+    images: tuple[str, ...]  # render modes shown per sample, in order
+
+
+VERSIONS: dict[str, VersionSpec] = {
+    "v1": VersionSpec("v1", "TextSimple", "relative", False, False, ("line",)),
+    "v2": VersionSpec("v2", "TextExact", "relative", True, False, ("line",)),
+    "v3": VersionSpec("v3", "TextDetailed", "camera", True, True, ("line", "shaded")),
+    "v4": VersionSpec("v4", "TextDetailed", "camera", True, True, ("overlay",)),
+}
+
+#: Descriptions with more nodes than this are refused (the domain has 3 to 16).
+MAX_NODES = 256
+#: Texts longer than this (in characters) are refused before any JSON parsing.
+MAX_TEXT = 2_000_000
+# How many '{' positions parse() tries before giving up; bounds the work on adversarial text.
+_MAX_CANDIDATES = 32
+_KEYS = ("node_count", "adjacency", "x", "y", "z", "size")
+
+
+def get_version(version: str) -> VersionSpec:
+    try:
+        return VERSIONS[version]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown dataset version {version!r} (allowed: {', '.join(VERSIONS)})") from None
+
+
+def _rounded(a: np.ndarray) -> list[float]:
+    # + 0.0 turns the -0.0 that rounding leaves behind into 0.0.
+    return (np.round(a, 2) + 0.0).tolist()
+
+
+def description_dict(skeleton: Skeleton, version: str) -> dict[str, Any]:
+    """The description of ``skeleton`` (camera frame) for ``version`` as an ordered dict."""
+    spec = get_version(version)
+    if spec.sizes and not skeleton.has_sizes:
+        i = int(np.flatnonzero(np.isnan(skeleton.sizes))[0])
+        raise SkeletonError(f"version {version} encodes sizes but node {i} has none; give every node a size")
+    s = to_frame(skeleton, spec.frame)
+    out: dict[str, Any] = {}
+    if spec.node_count:
+        out["node_count"] = s.n_nodes
+    out["adjacency"] = s.adjacency.tolist()
+    out["x"] = _rounded(s.positions[:, 0])
+    out["y"] = _rounded(s.positions[:, 1])
+    out["z"] = _rounded(s.positions[:, 2])
+    if spec.sizes:
+        out["size"] = _rounded(s.sizes)
+    return out
+
+
+def describe(skeleton: Skeleton, version: str) -> str:
+    """One line of JSON: the description of a camera-frame skeleton for ``version``."""
+    return json.dumps(description_dict(skeleton, version), separators=(",", ":"))
+
+
+# ------------------------------------------------------------------------------- parsing
+@dataclass(frozen=True, slots=True)
+class ParseResult:
+    """Outcome of :func:`parse`: ``status`` is ``ok``, ``parse_failed`` or ``invalid``."""
+
+    status: str
+    skeleton: Skeleton | None = None
+    reason: str | None = None
+    frame: str = "camera"
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    @property
+    def label(self) -> str:
+        """``ok``, ``parse_failed: <reason>`` or ``invalid: <reason>``."""
+        return self.status if self.ok else f"{self.status}: {self.reason}"
+
+
+class _Reject(Exception):
+    """Internal: the text cannot be a description; the message is the reason."""
+
+
+def _no_constants(name: str) -> float:
+    raise _Reject(f"non-finite number {name}")
+
+
+def _no_repeats(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    d = dict(pairs)
+    if len(d) != len(pairs):
+        seen: set[str] = set()
+        for k, _ in pairs:
+            if k in seen:
+                raise _Reject(f"repeated key {k!r}")
+            seen.add(k)
+    return d
+
+
+_DECODER = json.JSONDecoder(parse_constant=_no_constants, object_pairs_hook=_no_repeats)
+
+
+def _first_object(text: str) -> dict[str, Any]:
+    """The first JSON object in ``text`` that has an ``adjacency`` key (text around it is fine)."""
+    start = text.find("{")
+    if start < 0:
+        raise _Reject("no JSON object in the text")
+    first_error: str | None = None
+    found_other = False
+    for _ in range(_MAX_CANDIDATES):
+        try:
+            obj, end = _DECODER.raw_decode(text, start)
+        except _Reject as e:
+            first_error = first_error or str(e)
+            end = start + 1
+        except json.JSONDecodeError as e:
+            if first_error is None:
+                what = "truncated JSON" if e.pos >= len(text) else "malformed JSON"
+                first_error = f"{what}: {e.msg} at character {e.pos}"
+            end = start + 1
+        except (ValueError, RecursionError) as e:  # e.g. an integer with too many digits
+            first_error = first_error or f"malformed JSON: {e}"
+            end = start + 1
+        else:
+            if isinstance(obj, dict) and "adjacency" in obj:
+                return obj
+            found_other = True
+        start = text.find("{", end)
+        if start < 0:
+            break
+    if first_error is not None:
+        raise _Reject(first_error)
+    raise _Reject("no JSON object with an 'adjacency' key" if found_other else "no JSON object in the text")
+
+
+def _vector(obj: dict[str, Any], key: str, n: int) -> np.ndarray:
+    v = obj[key]
+    if not isinstance(v, list):
+        raise _Reject(f"{key} must be a list of {n} numbers")
+    if len(v) != n:
+        raise _Reject(f"{key} has {len(v)} entries for {n} nodes")
+    a = np.array(v)
+    if a.dtype.kind not in "if" or a.shape != (n,):
+        raise _Reject(f"{key} must be a list of {n} numbers")
+    return a.astype(np.float64)
+
+
+def _sizes(obj: dict[str, Any], n: int) -> np.ndarray | None:
+    v = obj["size"]
+    if v is None:
+        return None
+    if not isinstance(v, list):
+        raise _Reject(f"size must be a list of {n} numbers")
+    if len(v) != n:
+        raise _Reject(f"size has {len(v)} entries for {n} nodes")
+    a = np.array(v)
+    if a.dtype.kind in "if" and a.shape == (n,):
+        return a.astype(np.float64)
+    # nulls mixed in: a missing size is allowed in a prediction
+    out = np.empty(n)
+    for i, s in enumerate(v):
+        if s is None:
+            out[i] = np.nan
+        elif isinstance(s, (int, float)) and not isinstance(s, bool):
+            out[i] = s
+        else:
+            raise _Reject(f"size[{i}] must be a number or null (got {type(s).__name__})")
+    return None if np.isnan(out).all() else out
+
+
+def _from_object(obj: dict[str, Any], frame: str) -> ParseResult:
+    unknown = [k for k in obj if k not in _KEYS]
+    if unknown:
+        raise _Reject(f"unknown key {unknown[0]!r} (allowed: {', '.join(_KEYS)})")
+    for k in ("x", "y", "z"):
+        if k not in obj:
+            raise _Reject(f"missing key {k!r}")
+    adj_in = obj["adjacency"]
+    if not isinstance(adj_in, list) or not adj_in:
+        raise _Reject("adjacency must be a non-empty N x N matrix")
+    n = len(adj_in)
+    if n > MAX_NODES:
+        raise _Reject(f"too many nodes ({n}; at most {MAX_NODES})")
+    try:
+        adj = np.array(adj_in)
+    except ValueError:
+        raise _Reject("adjacency rows have unequal lengths or are not lists of numbers") from None
+    if adj.shape != (n, n):
+        raise _Reject(f"adjacency must be {n} x {n}, got shape {adj.shape}")
+    if adj.dtype.kind not in "biuf":
+        raise _Reject("adjacency entries must be 0, 1 or 2")
+    off = ~np.eye(n, dtype=bool)
+    vals = adj[off]
+    if not ((vals == 0) | (vals == 1) | (vals == 2)).all():
+        raise _Reject("adjacency entries must be 0, 1 or 2 (found another value off the diagonal)")
+    if "node_count" in obj:
+        nc = obj["node_count"]
+        if isinstance(nc, bool) or not isinstance(nc, (int, float)) or nc != n:
+            raise _Reject(f"node_count {nc!r} disagrees with the {n} x {n} adjacency matrix")
+    pos = np.stack([_vector(obj, "x", n), _vector(obj, "y", n), _vector(obj, "z", n)], axis=1)
+    sizes = _sizes(obj, n) if "size" in obj else None
+    upper = np.triu(adj, 1).astype(np.int64)
+    iu, ju = np.nonzero(upper)
+    try:
+        skel = Skeleton(pos, sizes, np.stack([iu, ju], axis=1), upper[iu, ju])
+    except SkeletonError as e:
+        return ParseResult("invalid", None, str(e), frame)
+    return ParseResult("ok", skel, None, frame)
+
+
+def parse(text: Any, version: str | None = None) -> ParseResult:
+    """Parse model output into a skeleton; never raises.
+
+    ``version`` (``v1`` .. ``v4``) only sets the frame the coordinates are read in (recorded in
+    :attr:`ParseResult.frame`); keys the version does not write (``node_count``, ``size``) are
+    still accepted and checked. Without a version the camera frame is assumed.
+    """
+    frame = "camera"
+    try:
+        if version is not None:
+            spec = VERSIONS.get(version) if isinstance(version, str) else None
+            if spec is None:
+                return ParseResult("parse_failed", None, f"unknown dataset version {version!r} (allowed: {', '.join(VERSIONS)})")
+            frame = spec.frame
+        if isinstance(text, (bytes, bytearray, memoryview)):
+            text = bytes(text).decode("utf-8", errors="replace")
+        if not isinstance(text, str):
+            return ParseResult("parse_failed", None, f"expected text, got {type(text).__name__}", frame)
+        if len(text) > MAX_TEXT:
+            return ParseResult("parse_failed", None, f"text too long ({len(text)} characters; at most {MAX_TEXT})", frame)
+        return _from_object(_first_object(text), frame)
+    except _Reject as e:
+        return ParseResult("parse_failed", None, str(e), frame)
+    except Exception as e:  # the parser is total: anything unforeseen is a parse failure too
+        return ParseResult("parse_failed", None, f"unexpected {type(e).__name__}: {e}", frame)
+

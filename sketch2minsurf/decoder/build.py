@@ -1,0 +1,250 @@
+"""Multi-tube build: the skeleton's tubes as one implicit field, meshed by marching cubes.
+
+Each tube contributes ``exp(-(d / r) / blend)``, where ``d`` is the distance to its axis minus its
+radius ``r`` and both are taken at the nearest axis point; the surface is the level set where the
+sum of contributions is 1. With a single tube nearby this is exactly the tube, and where tubes meet
+the sum rises smoothly, so junctions become saddle-like blends whose width scales with each tube's
+own radius. Contributions are only added inside each tube's bounding box (a narrow band), so the
+cost grows with the tubes' volume, not the grid's.
+
+The closed level set is then cut by the plane at every open end, locally (only faces of that
+tube's prolongation are touched), and the boundary vertices are snapped onto the exact circle of
+radius ``size``. Isotropic remeshing (pymeshlab) evens out the marching-cubes triangles, and a
+final check compares genus, boundary loops and components with the skeleton's, so a wrong surface
+raises instead of being written.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import trimesh
+from skimage.measure import marching_cubes
+
+from ..skeleton import Skeleton
+from .config import DEFAULT_CONFIG, DecodeConfig
+from .pipes import DecodeError, OpenEnd, Tubes, check_skeleton, make_tubes, open_ends
+
+__all__ = ["build_surface", "Grid", "grid_for", "tube_field", "cut_open_ends", "snap_boundaries"]
+
+
+class Grid:
+    """An axis-aligned grid: ``origin`` (3,), cell size ``h`` and ``shape`` (3,) of samples."""
+
+    def __init__(self, origin: np.ndarray, h: float, shape: tuple[int, int, int]) -> None:
+        self.origin = np.asarray(origin, float)
+        self.h = float(h)
+        self.shape = tuple(int(s) for s in shape)
+
+
+def _band(tubes: Tubes, blend: float) -> np.ndarray:
+    # Past (1 + 6 blend) radii a tube's term is below e^-6 of its surface value: negligible.
+    return tubes.max_radius * (1.0 + 6.0 * blend)
+
+
+def grid_for(tubes: Tubes, resolution: int | None, config: DecodeConfig) -> Grid:
+    """The grid that holds every tube's band, with ``resolution`` cells along its longest side.
+
+    By default the cell size is the smallest tube radius over ``config.cells_per_radius``, with
+    the cell count along the longest side clamped to ``[min_resolution, max_resolution]``.
+    """
+    band = _band(tubes, config.blend)
+    lo = np.minimum(tubes.start, tubes.end) - band[:, None]
+    hi = np.maximum(tubes.start, tubes.end) + band[:, None]
+    lo, hi = lo.min(axis=0), hi.max(axis=0)
+    extent = float((hi - lo).max())
+    if resolution is None:
+        r_min = float(tubes.radii.min())
+        resolution = int(math.ceil(extent / (r_min / config.cells_per_radius)))
+        resolution = min(max(resolution, config.min_resolution), config.max_resolution)
+    if resolution < 8:
+        raise DecodeError(f"resolution {resolution} is too coarse; use at least 8 cells")
+    h = extent / resolution
+    # Two empty cells on every side keep the level set closed inside the grid.
+    origin = lo - 2 * h
+    shape = tuple(int(math.ceil((hi[k] - lo[k]) / h)) + 5 for k in range(3))
+    return Grid(origin, h, shape)
+
+
+def tube_field(tubes: Tubes, grid: Grid, blend: float) -> np.ndarray:
+    """Sum of the tubes' exponential contributions on the grid samples, (nx, ny, nz) float64."""
+    total = np.zeros(grid.shape, dtype=np.float64)
+    band = _band(tubes, blend)
+    for k in range(len(tubes.edge)):
+        p0, p1 = tubes.start[k], tubes.end[k]
+        lo = np.floor((np.minimum(p0, p1) - band[k] - grid.origin) / grid.h).astype(int)
+        hi = np.ceil((np.maximum(p0, p1) + band[k] - grid.origin) / grid.h).astype(int) + 1
+        lo = np.clip(lo, 0, grid.shape)
+        hi = np.clip(hi, 0, grid.shape)
+        axes = [grid.origin[i] + grid.h * np.arange(lo[i], hi[i]) for i in range(3)]
+        X, Y, Z = np.meshgrid(*axes, indexing="ij", sparse=True)
+        d = p1 - p0
+        L = float(np.linalg.norm(d))
+        rx, ry, rz = X - p0[0], Y - p0[1], Z - p0[2]
+        if L > 0:
+            u = d / L
+            s = np.clip(rx * u[0] + ry * u[1] + rz * u[2], 0.0, L)
+            dist = np.sqrt((rx - s * u[0]) ** 2 + (ry - s * u[1]) ** 2 + (rz - s * u[2]) ** 2)
+            r = np.interp(s, tubes.knots[k], tubes.radii[k])
+        else:
+            dist = np.sqrt(rx**2 + ry**2 + rz**2)
+            r = tubes.radii[k, 0]
+        total[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]] += np.exp(-((dist - r) / r) / blend)
+    return total
+
+
+def _closed_level_set(tubes: Tubes, grid: Grid, config: DecodeConfig) -> trimesh.Trimesh:
+    total = tube_field(tubes, grid, config.blend)
+    # log turns the sum into a field that is 0 on the surface and grows with distance; the tiny
+    # floor keeps empty cells finite. A level a hair off 0 avoids vertices exactly on samples.
+    field = -np.log(total + 1e-30)
+    verts, faces, _, _ = marching_cubes(
+        field, level=1e-7, spacing=(grid.h,) * 3, gradient_direction="ascent", allow_degenerate=False
+    )
+    mesh = trimesh.Trimesh(verts + grid.origin, faces, process=True)
+    if mesh.volume < 0:
+        mesh.invert()
+    return mesh
+
+
+def cut_open_ends(mesh: trimesh.Trimesh, ends: list[OpenEnd], h: float) -> trimesh.Trimesh:
+    """Remove each open end's prolongation by a local plane cut at the end node.
+
+    Only faces within the prolongation's cylinder are cut, so other parts of the surface that
+    happen to cross the same plane are left alone. Vertices closer than 0.3 h to a cutting plane
+    are first nudged off it so the cut makes no sliver triangles.
+    """
+    v = mesh.vertices.copy()
+    f = mesh.faces
+    for end in ends:
+        rel = v - end.center
+        along = rel @ end.axis
+        radial = np.linalg.norm(rel - np.outer(along, end.axis), axis=1)
+        near = (radial < 1.6 * end.radius + 2 * h) & (along < 2 * h)
+        close = near & (np.abs(along) < 0.3 * h)
+        v[close] += np.outer(np.where(along[close] >= 0, 0.3 * h, -0.3 * h) - along[close], end.axis)
+        region = np.flatnonzero(near[f].any(axis=1))
+        v, f, _ = trimesh.intersections.slice_faces_plane(
+            v, f, end.axis, end.center, face_index=region
+        )
+        m = trimesh.Trimesh(v, f, process=True)  # merges the duplicated cut vertices
+        v, f = m.vertices.copy(), m.faces
+    return trimesh.Trimesh(v, f, process=True)
+
+
+def snap_boundaries(mesh: trimesh.Trimesh, ends: list[OpenEnd]) -> trimesh.Trimesh:
+    """Move boundary vertices onto the exact circle (plane and radius) of their open end."""
+    if not ends:
+        return mesh
+    edges = mesh.edges_sorted
+    uniq, counts = np.unique(edges, axis=0, return_counts=True)
+    bverts = np.unique(uniq[counts == 1])
+    if bverts.size == 0:
+        return mesh
+    v = mesh.vertices.copy()
+    centers = np.array([e.center for e in ends])
+    which = np.argmin(np.linalg.norm(v[bverts, None, :] - centers[None], axis=2), axis=1)
+    for k, end in enumerate(ends):
+        ids = bverts[which == k]
+        rel = v[ids] - end.center
+        rel -= np.outer(rel @ end.axis, end.axis)
+        n = np.linalg.norm(rel, axis=1, keepdims=True)
+        v[ids] = end.center + rel / np.maximum(n, 1e-300) * end.radius
+    return trimesh.Trimesh(v, mesh.faces, process=False)
+
+
+def remesh(mesh: trimesh.Trimesh, target: float, iterations: int) -> trimesh.Trimesh:
+    """Isotropic remeshing (pymeshlab) to edge length ``target``; the boundary stays in place."""
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(mesh.vertices, mesh.faces))
+    ms.meshing_isotropic_explicit_remeshing(
+        iterations=iterations,
+        targetlen=pymeshlab.PureValue(target),
+        featuredeg=180.0,  # a smooth tube surface has no creases to keep
+        checksurfdist=False,
+    )
+    m = ms.current_mesh()
+    return trimesh.Trimesh(m.vertex_matrix(), m.face_matrix(), process=True)
+
+
+def topology(mesh: trimesh.Trimesh) -> dict[str, int]:
+    """Components, boundary loops and genus (summed over components) of a triangle mesh."""
+    edges = mesh.edges_sorted
+    uniq, counts = np.unique(edges, axis=0, return_counts=True)
+    bnd = uniq[counts == 1]
+    # Count boundary loops as connected components of the boundary edge graph.
+    loops = 0
+    if len(bnd):
+        loops = int(
+            trimesh.graph.connected_components(bnd, min_len=1, nodes=np.unique(bnd)).__len__()
+        )
+    comps = int(trimesh.graph.connected_components(mesh.face_adjacency, nodes=np.arange(len(mesh.faces)), min_len=1).__len__())
+    chi = len(mesh.vertices) - len(uniq) + len(mesh.faces)
+    genus2 = 2 * comps - loops - chi
+    return {
+        "components": comps,
+        "boundary_loops": loops,
+        "genus": genus2 // 2 if genus2 % 2 == 0 else genus2 / 2,
+        "nonmanifold_edges": int((counts > 2).sum()),
+    }
+
+
+def expected_topology(skeleton: Skeleton) -> dict[str, int]:
+    return {
+        "components": skeleton.components(),
+        "boundary_loops": len(open_ends(skeleton)),
+        "genus": skeleton.cycle_rank(),
+    }
+
+
+def build_surface(
+    skeleton: Skeleton,
+    resolution: int | None = None,
+    *,
+    config: DecodeConfig = DEFAULT_CONFIG,
+    check: bool = True,
+) -> trimesh.Trimesh:
+    """The multi-tube surface of ``skeleton`` (no relaxation): open at open ends, outward normals.
+
+    Parameters
+    ----------
+    skeleton : Skeleton
+        Needs a size > 0 on every node.
+    resolution : int, optional
+        Grid cells along the longest side of the skeleton's bounding box; the default follows the
+        smallest size (``config.cells_per_radius`` cells per radius, clamped). The remeshed edge
+        length is about one cell.
+    config : DecodeConfig
+        Tolerances and defaults.
+    check : bool
+        Reject bad skeletons first and verify the result's topology (both raise
+        :class:`DecodeError`).
+    """
+    # 1. Validate, 2. tubes and grid, 3. marching cubes, 4. cut and snap, 5. remesh, 6. verify.
+    if check:
+        check_skeleton(skeleton, config)
+    tubes = make_tubes(skeleton)
+    grid = grid_for(tubes, resolution, config)
+    mesh = _closed_level_set(tubes, grid, config)
+    ends = open_ends(skeleton)
+    if ends:
+        mesh = cut_open_ends(mesh, ends, grid.h)
+        mesh = snap_boundaries(mesh, ends)
+    if config.remesh:
+        mesh = remesh(mesh, config.edge_factor * grid.h, config.remesh_iterations)
+        mesh = snap_boundaries(mesh, ends)
+    if check:
+        got, want = topology(mesh), expected_topology(skeleton)
+        wrong = {k: (got[k], v) for k, v in want.items() if got[k] != v}
+        if wrong or got["nonmanifold_edges"]:
+            detail = ", ".join(f"{k} {g} (expected {w})" for k, (g, w) in wrong.items())
+            if got["nonmanifold_edges"]:
+                detail = (detail + ", " if detail else "") + f"{got['nonmanifold_edges']} non-manifold edges"
+            raise DecodeError(
+                f"the built surface has {detail}; pipes probably touch where the skeleton has no "
+                "edge, or the resolution is too coarse for the smallest size"
+            )
+    return mesh

@@ -1,0 +1,297 @@
+"""From a skeleton to the tubes the decoder builds, and the checks that reject bad skeletons.
+
+Each solid edge and each virtual edge becomes one straight tube: a segment with a radius profile
+that interpolates the two node sizes (``link``), keeps the larger size all along so that the two
+junctions fuse into one saddle region (``merge``), or is shifted sideways by the smaller size
+(``offlink``; "sideways" is the direction away from the skeleton's centroid, perpendicular to the
+edge, so the shift is deterministic). An open end, a node whose only edge is solid, gets its tube
+prolonged past the node as a cylinder of radius ``size``, so that the later plane cut at the node
+meets a clean circle. A node without edges is a ball.
+
+Before anything is built, :func:`check_skeleton` rejects input the build cannot turn into a
+surface of the right topology: missing or zero sizes, coincident nodes, pipes that would cut
+through each other, open ends too close to a junction. Each :class:`DecodeError` names the nodes
+or edges and the fix, because the usual cause is a model prediction a person has to edit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..skeleton import SOLID, VIRTUAL, Skeleton
+from .config import DEFAULT_CONFIG, DecodeConfig
+
+__all__ = ["DecodeError", "Tubes", "OpenEnd", "make_tubes", "check_skeleton", "open_ends"]
+
+
+class DecodeError(ValueError):
+    """The skeleton cannot be decoded as given; the message names the nodes or edges and the rule."""
+
+
+@dataclass(frozen=True)
+class OpenEnd:
+    """A boundary circle: centre ``node`` position, unit ``axis`` pointing into the surface."""
+
+    node: int
+    edge: int
+    center: np.ndarray
+    axis: np.ndarray
+    radius: float
+
+
+@dataclass(frozen=True)
+class Tubes:
+    """Tube primitives as arrays, one row per tube.
+
+    Attributes
+    ----------
+    start, end : (k, 3) float
+        Segment ends, extensions at open ends included.
+    knots : (k, 4) float
+        Arc-length positions (from ``start``) of the radius profile's break points.
+    radii : (k, 4) float
+        Radii at those break points (piecewise linear between them).
+    edge : (k,) int
+        Skeleton edge of each tube, ``-1`` for the ball of an isolated node.
+    nodes : (k, 2) int
+        The two skeleton nodes of each tube (equal for a ball).
+    """
+
+    start: np.ndarray
+    end: np.ndarray
+    knots: np.ndarray
+    radii: np.ndarray
+    edge: np.ndarray
+    nodes: np.ndarray
+
+    @property
+    def length(self) -> np.ndarray:
+        return np.linalg.norm(self.end - self.start, axis=1)
+
+    @property
+    def max_radius(self) -> np.ndarray:
+        return self.radii.max(axis=1)
+
+    def radius_at(self, k: np.ndarray, s: np.ndarray) -> np.ndarray:
+        """Radius of tube ``k[i]`` at arc length ``s[i]`` (vectorised piecewise-linear profile)."""
+        kn = self.knots[k]
+        rr = self.radii[k]
+        out = np.empty(len(s))
+        for seg in range(3):
+            a, b = kn[:, seg], kn[:, seg + 1]
+            w = np.clip((s - a) / np.maximum(b - a, 1e-300), 0.0, 1.0)
+            r = rr[:, seg] * (1 - w) + rr[:, seg + 1] * w
+            sel = (s >= a) if seg else np.ones(len(s), bool)
+            out = np.where(sel, r, out)
+        return out
+
+
+def open_ends(skeleton: Skeleton) -> list[OpenEnd]:
+    """Nodes whose only edge is solid, with the boundary circle each one carries."""
+    deg = skeleton.degree()
+    out: list[OpenEnd] = []
+    for j, ((a, b), t) in enumerate(zip(skeleton.edges.tolist(), skeleton.edge_types.tolist())):
+        if t != SOLID:
+            continue
+        for n, m in ((a, b), (b, a)):
+            if deg[n] == 1:
+                p, q = skeleton.positions[n], skeleton.positions[m]
+                axis = (q - p) / np.linalg.norm(q - p)
+                out.append(OpenEnd(n, j, p.copy(), axis, float(skeleton.sizes[n])))
+    out.sort(key=lambda e: e.node)
+    return out
+
+
+def _sideways(d: np.ndarray, mid: np.ndarray, centroid: np.ndarray) -> np.ndarray:
+    """Unit vector perpendicular to ``d``: away from the centroid, else a fixed fallback axis."""
+    d = d / np.linalg.norm(d)
+    for cand in (mid - centroid, np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])):
+        w = cand - d * (cand @ d)
+        n = np.linalg.norm(w)
+        if n > 1e-6 * max(1.0, np.linalg.norm(cand)):
+            return w / n
+    raise AssertionError("unreachable: two fixed axes cannot both be parallel to d")
+
+
+def make_tubes(skeleton: Skeleton, extension: float | None = None) -> Tubes:
+    """Tube primitives of a (checked) skeleton; ``extension`` is the open-end prolongation factor."""
+    pos, sz = skeleton.positions, skeleton.sizes
+    deg = skeleton.degree()
+    centroid = pos.mean(axis=0)
+    ext_f = 1.5 if extension is None else extension
+    starts, ends, knots, radii, edge_ids, nodes = [], [], [], [], [], []
+    for j, ((a, b), t, op) in enumerate(
+        zip(skeleton.edges.tolist(), skeleton.edge_types.tolist(), skeleton.operators)
+    ):
+        p, q = pos[a].copy(), pos[b].copy()
+        ra, rb = float(sz[a]), float(sz[b])
+        d = q - p
+        L = float(np.linalg.norm(d))
+        u = d / L
+        if op == "merge":
+            ra = rb = max(ra, rb)
+        elif op == "offlink":
+            shift = min(ra, rb) * _sideways(d, 0.5 * (p + q), centroid)
+            p, q = p + shift, q + shift
+        # Open ends only on solid edges; the prolongation is a cylinder of the end's own size.
+        e0 = ext_f * ra if (t == SOLID and deg[a] == 1) else 0.0
+        e1 = ext_f * rb if (t == SOLID and deg[b] == 1) else 0.0
+        starts.append(p - u * e0)
+        ends.append(q + u * e1)
+        knots.append([0.0, e0, e0 + L, e0 + L + e1])
+        radii.append([ra, ra, rb, rb])
+        edge_ids.append(j)
+        nodes.append((a, b))
+    for n in np.flatnonzero(deg == 0):
+        starts.append(pos[n].copy())
+        ends.append(pos[n].copy())
+        knots.append([0.0, 0.0, 0.0, 0.0])
+        radii.append([float(sz[n])] * 4)
+        edge_ids.append(-1)
+        nodes.append((int(n), int(n)))
+    return Tubes(
+        np.array(starts, float).reshape(-1, 3),
+        np.array(ends, float).reshape(-1, 3),
+        np.array(knots, float).reshape(-1, 4),
+        np.array(radii, float).reshape(-1, 4),
+        np.array(edge_ids, int),
+        np.array(nodes, int).reshape(-1, 2),
+    )
+
+
+def _segment_closest(p1, q1, p2, q2):
+    """Closest points between segment pairs (Ericson, Real-Time Collision Detection 5.1.9).
+
+    All arguments are (k, 3); returns the parameters ``s, t`` in [0, 1] and the distances.
+    """
+    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
+    a = np.einsum("ij,ij->i", d1, d1)
+    e = np.einsum("ij,ij->i", d2, d2)
+    f = np.einsum("ij,ij->i", d2, r)
+    c = np.einsum("ij,ij->i", d1, r)
+    b = np.einsum("ij,ij->i", d1, d2)
+    tiny = 1e-18
+    denom = a * e - b * b
+    s = np.where(denom > tiny * np.maximum(a * e, tiny), (b * f - c * e) / np.where(denom > 0, denom, 1), 0.0)
+    s = np.where(a > tiny, np.clip(s, 0, 1), 0.0)
+    t = np.where(e > tiny, (b * s + f) / np.where(e > tiny, e, 1), 0.0)
+    # Re-clamp t and recompute s where t left [0, 1].
+    t_c = np.clip(t, 0, 1)
+    s = np.where(
+        (t != t_c) & (a > tiny), np.clip((b * t_c - c) / np.where(a > tiny, a, 1), 0, 1), s
+    )
+    t = t_c
+    c1 = p1 + d1 * s[:, None]
+    c2 = p2 + d2 * t[:, None]
+    return s, t, np.linalg.norm(c1 - c2, axis=1)
+
+
+def check_skeleton(skeleton: Skeleton, config: DecodeConfig = DEFAULT_CONFIG) -> None:
+    """Raise :class:`DecodeError` unless the skeleton decodes to a surface of the right topology.
+
+    The rules, in order: every node has a size, every size is > 0, no two nodes coincide, an open
+    end is not closer to a junction than 1.5 sizes, and no two tubes that share no node come
+    closer than the sum of their radii (plus ``config.clearance``), nor does a tube's far end
+    enter a neighbouring tube at a shared node.
+    """
+    sz = skeleton.sizes
+    missing = np.flatnonzero(np.isnan(sz))
+    if missing.size:
+        raise DecodeError(
+            f"node{'s' if missing.size > 1 else ''} {_list(missing)} ha{'ve' if missing.size > 1 else 's'} "
+            "no size; the decoder needs a size (tube radius) on every node"
+        )
+    zero = np.flatnonzero(sz <= 0)
+    if zero.size:
+        raise DecodeError(
+            f"node{'s' if zero.size > 1 else ''} {_list(zero)}: size is 0; give every node a size > 0"
+        )
+    pos = skeleton.positions
+    n = skeleton.n_nodes
+    scale = max(float(np.ptp(pos, axis=0).max()), float(sz.max()))
+    if n > 1:
+        from scipy.spatial import cKDTree
+
+        pairs = cKDTree(pos).query_pairs(1e-6 * scale, output_type="ndarray")
+        if len(pairs):
+            i, j = sorted(map(int, pairs[0]))
+            raise DecodeError(f"nodes {i} and {j} coincide; move one of them or delete it")
+    deg = skeleton.degree()
+    for end in open_ends(skeleton):
+        a, b = skeleton.edges[end.edge]
+        other = int(b if a == end.node else a)
+        L = float(np.linalg.norm(pos[other] - pos[end.node]))
+        if deg[other] > 1 and L < 1.5 * max(sz[end.node], sz[other]):
+            raise DecodeError(
+                f"edge {end.edge} (nodes {a}-{b}): open end at node {end.node} is too close to the "
+                f"junction at node {other} (length {L:.3g} < 1.5 x size); lengthen the edge or "
+                "make it virtual"
+            )
+    tubes = make_tubes(skeleton)
+    _check_tube_clearance(skeleton, tubes, config)
+
+
+def _label(tubes: Tubes, k: int) -> str:
+    a, b = tubes.nodes[k]
+    if tubes.edge[k] < 0:
+        return f"node {a}"
+    return f"edge {tubes.edge[k]} (nodes {a}-{b})"
+
+
+def _check_tube_clearance(skeleton: Skeleton, tubes: Tubes, config: DecodeConfig) -> None:
+    k = len(tubes.edge)
+    if k < 2:
+        return
+    ii, jj = np.triu_indices(k, 1)
+    na, nb = tubes.nodes[ii], tubes.nodes[jj]
+    shared = (na[:, :1] == nb).any(axis=1) | (na[:, 1:] == nb).any(axis=1)
+    margin = 1.0 + config.clearance
+    # 1. Tubes with no node in common must stay apart.
+    sel = ~shared
+    if sel.any():
+        i, j = ii[sel], jj[sel]
+        s, t, dist = _segment_closest(tubes.start[i], tubes.end[i], tubes.start[j], tubes.end[j])
+        ri = tubes.radius_at(i, s * tubes.length[i])
+        rj = tubes.radius_at(j, t * tubes.length[j])
+        bad = np.flatnonzero(dist < margin * (ri + rj))
+        if bad.size:
+            w = bad[np.argmin(dist[bad] - margin * (ri[bad] + rj[bad]))]
+            raise DecodeError(
+                f"pipes of {_label(tubes, i[w])} and {_label(tubes, j[w])} cut through each other "
+                f"(axes {dist[w]:.3g} apart, radii {ri[w]:.3g} + {rj[w]:.3g}); move the nodes apart "
+                "or reduce their sizes"
+            )
+    # 2. Tubes sharing a node: the far end of one must not enter the other. For two straight
+    # segments from one point the closest approach away from that point is at a far end.
+    sel = shared & (tubes.edge[ii] >= 0) & (tubes.edge[jj] >= 0)
+    for i, j in zip(ii[sel], jj[sel]):
+        for x, y in ((i, j), (j, i)):
+            common = set(tubes.nodes[x].tolist()) & set(tubes.nodes[y].tolist())
+            if len(common) != 1:
+                continue
+            c = common.pop()
+            far_pt = tubes.end[x] if tubes.nodes[x, 1] != c else tubes.start[x]
+            far_s = tubes.length[x] if tubes.nodes[x, 1] != c else 0.0
+            r_far = float(tubes.radius_at(np.array([x]), np.array([far_s]))[0])
+            s, _, dist = _segment_closest(
+                tubes.start[y][None], tubes.end[y][None], far_pt[None], far_pt[None]
+            )
+            ry = float(tubes.radius_at(np.array([y]), s * tubes.length[y : y + 1])[0])
+            # Overlap next to the shared node is the junction itself; only an overlap further
+            # along ``y`` closes a loop that the skeleton does not have.
+            along = s[0] * tubes.length[y] if tubes.nodes[y, 0] == c else (1 - s[0]) * tubes.length[y]
+            r_c = float(skeleton.sizes[c])
+            if dist[0] < margin * (r_far + ry) and along > r_c + r_far:
+                raise DecodeError(
+                    f"pipes of {_label(tubes, x)} and {_label(tubes, y)} overlap beyond their "
+                    f"shared node {c} (the angle between them is too small for their sizes); "
+                    "open the angle or reduce the sizes"
+                )
+
+
+def _list(idx: np.ndarray, most: int = 8) -> str:
+    idx = [int(i) for i in idx]
+    s = ", ".join(map(str, idx[:most]))
+    return s + (f" and {len(idx) - most} more" if len(idx) > most else "")

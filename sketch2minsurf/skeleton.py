@@ -400,13 +400,24 @@ class Skeleton:
         return Skeleton(self.positions[order], self.sizes[order], inv[self.edges], self.edge_types, self.operators)
 
     # ------------------------------------------------------------------------ dunder
+    def edge_set(self) -> frozenset[tuple[int, int, int, str | None]]:
+        """Edges as an order-free set of ``(low, high, type code, operator)``."""
+        lo = np.minimum(self.edges[:, 0], self.edges[:, 1]).tolist()
+        hi = np.maximum(self.edges[:, 0], self.edges[:, 1]).tolist()
+        return frozenset(zip(lo, hi, self.edge_types.tolist(), self.operators))
+
     def __eq__(self, other: object) -> bool:
+        """Same nodes (positions and sizes, in order) and the same edges, listed in any order."""
         if not isinstance(other, Skeleton):
             return NotImplemented
-        return self.to_dict() == other.to_dict()
+        return (
+            np.array_equal(self.positions, other.positions)
+            and np.array_equal(self.sizes, other.sizes, equal_nan=True)
+            and self.edge_set() == other.edge_set()
+        )
 
     def __hash__(self) -> int:
-        return hash(json.dumps(self.to_dict(), sort_keys=True))
+        return hash((self.positions.tobytes(), np.nan_to_num(self.sizes, nan=-1.0).tobytes(), self.edge_set()))
 
     def __repr__(self) -> str:
         ns = int(np.sum(self.edge_types == SOLID))

@@ -1,0 +1,172 @@
+"""Descriptions of every version, the round trip, and the total parser."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from _strategies import skeletons
+from sketch2minsurf.description import VERSIONS, describe, description_dict, parse
+from sketch2minsurf.frames import camera_to_pixel, pixel_to_camera, relative_anchor, to_frame
+from sketch2minsurf.skeleton import Skeleton, SkeletonError
+
+
+def ring() -> Skeleton:
+    return Skeleton(
+        [[-0.5, 0.5, 0.0], [0.5, 0.52, 0.0], [0.5, -0.5, 0.2], [-0.5, -0.5, 0.0]],
+        [0.1, 0.12, 0.15, 0.15],
+        [(0, 1), (1, 2), (2, 3), (3, 0), (0, 2)],
+        ["solid", "solid", "solid", "solid", "virtual"],
+    )
+
+
+@pytest.mark.parametrize(
+    "version, keys",
+    [
+        ("v1", ["adjacency", "x", "y", "z"]),
+        ("v2", ["node_count", "adjacency", "x", "y", "z"]),
+        ("v3", ["node_count", "adjacency", "x", "y", "z", "size"]),
+        ("v4", ["node_count", "adjacency", "x", "y", "z", "size"]),
+    ],
+)
+def test_keys_and_their_order_per_version(version, keys):
+    text = describe(ring(), version)
+    assert "\n" not in text
+    assert list(json.loads(text)) == keys
+
+
+def test_relative_frame_puts_the_top_left_node_at_the_origin():
+    # Node 1 has the largest y (0.52) but node 0 is within 0.05 of it and further left.
+    s = ring()
+    assert relative_anchor(s.positions) == 0
+    d = description_dict(s, "v1")
+    assert (d["x"][0], d["y"][0], d["z"][0]) == (0.0, 0.0, 0.0)
+    assert d["x"][1] == 1.0 and d["y"][1] == 0.02
+    # The camera frame is kept for v3/v4.
+    assert description_dict(s, "v3")["x"] == [-0.5, 0.5, 0.5, -0.5]
+
+
+def test_rounding_is_two_decimals_without_negative_zero():
+    s = Skeleton([[0.123456, -0.001, 0.0], [1.0049, 0.5, -0.004]], [0.1234, 0.2])
+    d = description_dict(s, "v4")
+    assert d["x"] == [0.12, 1.0] and d["y"] == [0.0, 0.5] and d["z"] == [0.0, 0.0]
+    assert d["size"] == [0.12, 0.2]
+    assert "-0.0" not in describe(s, "v4")
+
+
+def test_versions_with_sizes_need_every_size():
+    s = Skeleton([[0, 0, 0], [1, 0, 0]], [0.1, None])
+    with pytest.raises(SkeletonError, match="node 1 has none"):
+        describe(s, "v3")
+    assert "size" not in json.loads(describe(s, "v2"))
+
+
+@pytest.mark.parametrize("version", list(VERSIONS))
+@given(s=skeletons(max_nodes=16))
+def test_round_trip_keeps_graph_and_coordinates_within_rounding(version, s):
+    spec = VERSIONS[version]
+    r = parse(describe(s, version), version)
+    assert r.ok, r.reason
+    assert r.frame == spec.frame
+    assert np.array_equal(r.skeleton.adjacency, s.adjacency)
+    expected = to_frame(s, spec.frame).positions
+    assert np.abs(r.skeleton.positions - expected).max() <= 0.005 + 1e-9
+    if spec.sizes:
+        assert np.abs(r.skeleton.sizes - s.sizes).max() <= 0.005 + 1e-9
+    else:
+        assert not r.skeleton.has_any_size
+
+
+def test_pixel_mapping_matches_the_render_contract():
+    col, row = camera_to_pixel([-1.0, 1.0, 0.0], [1.0, -1.0, 0.0])
+    assert col.tolist() == [0.0, 749.0, 374.5] and row.tolist() == [0.0, 749.0, 374.5]
+    x, y = pixel_to_camera(col, row)
+    assert np.allclose(x, [-1, 1, 0]) and np.allclose(y, [1, -1, 0])
+
+
+GOOD = '{"node_count":2,"adjacency":[[0,1],[1,0]],"x":[0,1],"y":[0,0],"z":[0,0],"size":[0.1,0.2]}'
+
+
+@pytest.mark.parametrize(
+    "text, status, reason",
+    [
+        (GOOD, "ok", None),
+        ("Here is the skeleton:\n" + GOOD + "\nHope this helps!", "ok", None),
+        (GOOD + GOOD, "ok", None),  # a repeated description: the first one counts
+        ('{"adjacency": [[0, 1], [1, 0]], "x": [0, 1', "parse_failed", "truncated JSON"),
+        ("no json at all", "parse_failed", "no JSON object in the text"),
+        ('{"a": 1}', "parse_failed", "no JSON object with an 'adjacency' key"),
+        ('{"adjacency":[[0,1],[1,0]],"x":[0,1],"x":[0,1],"y":[0,0],"z":[0,0]}', "parse_failed", "repeated key 'x'"),
+        ('{"adjacency":[[0,1],[1,0]],"x":[0,NaN],"y":[0,0],"z":[0,0]}', "parse_failed", "non-finite number NaN"),
+        ('{"adjacency":[[0,1],[1,0]],"x":[0,Infinity],"y":[0,0],"z":[0,0]}', "parse_failed", "non-finite number Infinity"),
+        ('{"adjacency":[[0,1],[1,0]],"x":[0,1e400],"y":[0,0],"z":[0,0]}', "invalid", "node 1: x is not a finite number"),
+        ('{"adjacency":[[0,1],[1,0]],"x":[0,' + "9" * 5000 + '],"y":[0,0],"z":[0,0]}', "parse_failed", "malformed JSON"),
+        ('{"adjacency":[[0,1],[1,0]],"x":[0,1],"y":[0,0],"z":[0,0],"size":[0.1,-1]}', "invalid", "node 1: size must be >= 0"),
+        ('{"adjacency":[[0,1],[0,0]],"x":[0,1],"y":[0,0],"z":[0,0]}', "ok", None),  # asymmetric: upper wins
+        ('{"adjacency":[[0,0],[1,0]],"x":[0,1],"y":[0,0],"z":[0,0]}', "ok", None),
+        ('{"adjacency":[[7,1],[1,5]],"x":[0,1],"y":[0,0],"z":[0,0]}', "ok", None),  # diagonal ignored
+        ('{"adjacency":[[0,3],[3,0]],"x":[0,1],"y":[0,0],"z":[0,0]}', "parse_failed", "entries must be 0, 1 or 2"),
+        ('{"adjacency":[[0,0.5],[0.5,0]],"x":[0,1],"y":[0,0],"z":[0,0]}', "parse_failed", "entries must be 0, 1 or 2"),
+        ('{"adjacency":[[0,"1"],["1",0]],"x":[0,1],"y":[0,0],"z":[0,0]}', "parse_failed", "entries must be 0, 1 or 2"),
+        ('{"adjacency":[[0,1],[1]],"x":[0,1],"y":[0,0],"z":[0,0]}', "parse_failed", "unequal lengths"),
+        ('{"adjacency":[[0,1,0],[1,0,0]],"x":[0,1],"y":[0,0],"z":[0,0]}', "parse_failed", "must be 2 x 2"),
+        ('{"adjacency":[[[0]]],"x":[0],"y":[0],"z":[0]}', "parse_failed", "must be 1 x 1"),
+        ('{"adjacency":[],"x":[],"y":[],"z":[]}', "parse_failed", "non-empty"),
+        ('{"adjacency":[[0,1],[1,0]],"x":[0,1,2],"y":[0,0],"z":[0,0]}', "parse_failed", "x has 3 entries for 2 nodes"),
+        ('{"adjacency":[[0,1],[1,0]],"x":[0,"a"],"y":[0,0],"z":[0,0]}', "parse_failed", "x must be a list of 2 numbers"),
+        ('{"adjacency":[[0,1],[1,0]],"x":[0,1],"y":[0,0]}', "parse_failed", "missing key 'z'"),
+        ('{"node_count":3,"adjacency":[[0,1],[1,0]],"x":[0,1],"y":[0,0],"z":[0,0]}', "parse_failed", "node_count 3 disagrees"),
+        ('{"node_count":true,"adjacency":[[0]],"x":[0],"y":[0],"z":[0]}', "parse_failed", "node_count True disagrees"),
+        ('{"adjacency":[[0,1],[1,0]],"x":[0,1],"y":[0,0],"z":[0,0],"colour":1}', "parse_failed", "unknown key 'colour'"),
+        ('{"adjacency":[[0,1],[1,0]],"x":[0,1],"y":[0,0],"z":[0,0],"size":[0.1,null]}', "ok", None),
+        ('{"adjacency":[[0,1],[1,0]],"x":[0,1],"y":[0,0],"z":[0,0],"size":[0.1,"big"]}', "parse_failed", "size[1] must be a number"),
+        ('{"adjacency": ' + "[" * 100000 + "]" * 100000 + "}", "parse_failed", "malformed JSON"),
+        ('{"adjacency": {"a": {"b": [1, {"c": null}]}}, "x": 1, "y": 2, "z": 3}', "parse_failed", "adjacency must be"),
+        ("{" * 5000, "parse_failed", "JSON"),
+    ],
+)
+def test_parser_cases(text, status, reason):
+    r = parse(text)
+    assert r.status == status, r.reason
+    if reason is not None:
+        assert reason in r.reason and "\n" not in r.reason
+    assert (r.skeleton is not None) == (status == "ok")
+
+
+def test_parser_partial_sizes_and_unknown_version():
+    r = parse('{"adjacency":[[0,1],[1,0]],"x":[0,1],"y":[0,0],"z":[0,0],"size":[0.1,null]}')
+    assert r.skeleton.sizes[0] == 0.1 and np.isnan(r.skeleton.sizes[1])
+    assert parse(GOOD, "v9").status == "parse_failed"
+    assert parse(GOOD.encode(), "v1").ok  # bytes are decoded as UTF-8
+    assert parse(None).status == "parse_failed"
+
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True) | st.text(max_size=5),
+    lambda children: st.lists(children, max_size=5) | st.dictionaries(
+        st.sampled_from(["adjacency", "x", "y", "z", "size", "node_count", "q"]), children, max_size=6),
+    max_leaves=30,
+)
+
+
+@settings(max_examples=300)
+@given(st.one_of(st.text(), st.binary()))
+def test_parser_never_raises_on_arbitrary_text_or_bytes(text):
+    r = parse(text)
+    assert r.status in {"ok", "parse_failed", "invalid"}
+    assert r.ok == (r.skeleton is not None)
+
+
+@settings(max_examples=300)
+@given(json_values, st.text(max_size=10), st.integers(0, 200))
+def test_parser_never_raises_on_json_shaped_junk(value, noise, cut):
+    text = noise + json.dumps({"adjacency": value, "x": value, "y": [0], "z": [0]}) if isinstance(value, list) else json.dumps(value)
+    for t in (text, text[:cut], text + text):
+        r = parse(t)
+        assert r.status in {"ok", "parse_failed", "invalid"}
+        if r.ok:
+            assert r.skeleton.n_nodes >= 1

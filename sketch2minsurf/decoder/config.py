@@ -45,7 +45,7 @@ class DecodeConfig:
         default=0.02, metadata={"help": "flow time step, relative to the smallest size squared"}
     )
     converge_tol: float = field(
-        default=2e-3,
+        default=1e-2,
         metadata={"help": "converged when scale-free mean |H| sqrt(A) falls below this"},
     )
     stall_tol: float = field(

@@ -1,0 +1,105 @@
+"""Rendering subjects: cameras, the camera frame, and the six image styles (SPEC sections 2, 3).
+
+The recipe for one subject:
+
+1. :func:`~sketch2minsurf.render.camera.sample_camera` draws a view and fits the world skeleton
+   into the camera frame (x, y in [-1, 1] across the image; z towards the viewer).
+2. The decoder builds the surface of that camera-frame skeleton
+   (:func:`sketch2minsurf.decoder.build.build_surface`), so the image shows exactly the surface
+   the description decodes to.
+3. :class:`~sketch2minsurf.render.raster.Rasterizer` draws it once with VTK, off screen, giving
+   shading and depth; :mod:`~sketch2minsurf.render.lines` finds the visible silhouettes,
+   boundaries and creases; :mod:`~sketch2minsurf.render.styles` composes every mode from those.
+
+A node at camera-frame (x, y) lands on pixel column (x + 1) / 2 x 749, row (1 - y) / 2 x 749 of
+a 750 x 750 image, in every mode except ``scan`` (whose sheet is rotated a little on purpose).
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..skeleton import Skeleton
+from .camera import Camera, CameraRanges, fit_to_view, sample_camera, view_rotation
+from .styles import MODES, RenderStyle
+
+__all__ = [
+    "MODES",
+    "Camera",
+    "CameraRanges",
+    "RenderStyle",
+    "fit_to_view",
+    "sample_camera",
+    "view_rotation",
+    "render_mesh",
+    "render_skeleton",
+    "decode_for_render",
+    "save_png",
+    "png_bytes",
+]
+
+
+def render_mesh(
+    mesh: Any, modes: Sequence[str] = MODES, seed: int = 0, style: RenderStyle = RenderStyle()
+) -> dict[str, np.ndarray]:
+    """Images of a camera-frame ``trimesh.Trimesh`` in ``modes``: ``{mode: (size, size) uint8}``."""
+    from .lines import visible_strokes
+    from .raster import get_rasterizer
+    from .styles import compose
+
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    f = np.asarray(mesh.faces, dtype=np.int64)
+    n = np.asarray(mesh.vertex_normals, dtype=np.float64)
+    buf = get_rasterizer(style.size).draw(v, f, n)
+    strokes = visible_strokes(v, f, n, buf.depth, style.depth_eps, style.crease_deg)
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5EED]))
+    return compose(tuple(modes), buf.gray, buf.mask, strokes, rng, style)
+
+
+def decode_for_render(skeleton: Skeleton, resolution: int | None = None):
+    """The decoded surface of a camera-frame skeleton (the decoder's build step)."""
+    from ..decoder.build import build_surface
+
+    return build_surface(skeleton, resolution)
+
+
+def render_skeleton(
+    skeleton: Skeleton, modes: Sequence[str] = MODES, seed: int = 0,
+    style: RenderStyle = RenderStyle(), resolution: int | None = None,
+) -> dict[str, np.ndarray]:
+    """Decode a camera-frame skeleton and render it with the camera-frame camera."""
+    return render_mesh(decode_for_render(skeleton, resolution), modes, seed, style)
+
+
+def png_bytes(image: np.ndarray) -> bytes:
+    """An 8-bit grayscale PNG, written with fixed settings so the same pixels give the same bytes."""
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.asarray(image, dtype=np.uint8), mode="L").save(buf, format="PNG", optimize=False, compress_level=6)
+    return buf.getvalue()
+
+
+def save_png(path: str | os.PathLike[str], image: np.ndarray) -> None:
+    """Write ``image`` as PNG atomically (temporary file in the same folder, then rename)."""
+    import tempfile
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = png_bytes(image)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise

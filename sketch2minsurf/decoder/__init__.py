@@ -6,8 +6,19 @@ curvature relaxation, the thickened shell and the checks of the report; ``write_
 raises :class:`DecodeError` (a ``ValueError``) with a message naming the nodes or edges.
 """
 
+from .api import DecodeResult, decode, write_outputs
 from .build import build_surface
 from .config import DEFAULT_CONFIG, DecodeConfig
+from .export import FORMATS
 from .pipes import DecodeError
 
-__all__ = ["build_surface", "DecodeError", "DecodeConfig", "DEFAULT_CONFIG"]
+__all__ = [
+    "build_surface",
+    "decode",
+    "write_outputs",
+    "DecodeResult",
+    "DecodeError",
+    "DecodeConfig",
+    "DEFAULT_CONFIG",
+    "FORMATS",
+]

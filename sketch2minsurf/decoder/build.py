@@ -23,10 +23,19 @@ import trimesh
 from skimage.measure import marching_cubes
 
 from ..skeleton import Skeleton
+from .checks import topology
 from .config import DEFAULT_CONFIG, DecodeConfig
 from .pipes import DecodeError, OpenEnd, Tubes, check_skeleton, make_tubes, open_ends
 
-__all__ = ["build_surface", "Grid", "grid_for", "tube_field", "cut_open_ends", "snap_boundaries"]
+__all__ = [
+    "build_surface",
+    "Grid",
+    "grid_for",
+    "tube_field",
+    "cut_open_ends",
+    "snap_boundaries",
+    "expected_topology",
+]
 
 
 class Grid:
@@ -168,28 +177,6 @@ def remesh(mesh: trimesh.Trimesh, target: float, iterations: int) -> trimesh.Tri
     )
     m = ms.current_mesh()
     return trimesh.Trimesh(m.vertex_matrix(), m.face_matrix(), process=True)
-
-
-def topology(mesh: trimesh.Trimesh) -> dict[str, int]:
-    """Components, boundary loops and genus (summed over components) of a triangle mesh."""
-    edges = mesh.edges_sorted
-    uniq, counts = np.unique(edges, axis=0, return_counts=True)
-    bnd = uniq[counts == 1]
-    # Count boundary loops as connected components of the boundary edge graph.
-    loops = 0
-    if len(bnd):
-        loops = int(
-            trimesh.graph.connected_components(bnd, min_len=1, nodes=np.unique(bnd)).__len__()
-        )
-    comps = int(trimesh.graph.connected_components(mesh.face_adjacency, nodes=np.arange(len(mesh.faces)), min_len=1).__len__())
-    chi = len(mesh.vertices) - len(uniq) + len(mesh.faces)
-    genus2 = 2 * comps - loops - chi
-    return {
-        "components": comps,
-        "boundary_loops": loops,
-        "genus": genus2 // 2 if genus2 % 2 == 0 else genus2 / 2,
-        "nonmanifold_edges": int((counts > 2).sum()),
-    }
 
 
 def expected_topology(skeleton: Skeleton) -> dict[str, int]:

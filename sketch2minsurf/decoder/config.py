@@ -52,6 +52,9 @@ class DecodeConfig:
         default=1e-6,
         metadata={"help": "relative area change per step under which the flow is judged to stall"},
     )
+    tangential: float = field(
+        default=0.3, metadata={"help": "tangential smoothing per flow step (0 turns it off)"}
+    )
     pinch_ratio: float = field(
         default=0.3,
         metadata={"help": "free flow stops as a pinch when a neck falls below this times the size"},

@@ -162,6 +162,9 @@ def relax(
     boundary = np.zeros(n, bool)
     boundary[np.unique(uniq[counts == 1])] = True
     free = ~boundary
+    ee = mesh.edges_unique
+    adj = sp.coo_matrix((np.ones(2 * len(ee)), (ee.ravel(), ee[:, ::-1].ravel())), shape=(n, n)).tocsr()
+    deg = np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
 
     h0, _ = mean_curvature(v, f, free)
     area_prev = float(trimesh.triangles.area(v[f]).sum())
@@ -200,11 +203,16 @@ def relax(
         step = np.clip(np.einsum("ij,ij->i", new - v[fi], nrm[fi]), -max_step, max_step)
         cand = v.copy()
         cand[fi] += nrm[fi] * step[:, None]
+        # Tangential smoothing towards the neighbours' centroid keeps triangles even where the
+        # constraint squeezes the surface (a flare next to a fixed ring would fold otherwise).
+        if config.tangential > 0:
+            cen = (adj @ cand) / deg[:, None]
+            dlt = cen[~boundary] - cand[~boundary]
+            nb = nrm[~boundary]
+            cand[~boundary] += config.tangential * (dlt - nb * np.einsum("ij,ij->i", dlt, nb)[:, None])
         # 4. Skeletal constraint: vertices pushed below it go onto it and join the active set.
         if alpha > 0:
-            moved = np.zeros(n, bool)
-            moved[fi] = True
-            active |= _project(cand, moved, tubes, alpha)
+            active |= _project(cand, free, tubes, alpha)
         # 5. Pinch watch: thinnest neck, and faces turned over by the step.
         d, r, _ = axis_distance(cand[free], tubes)
         cand_neck = float((d / r).min()) if free.any() else float("inf")

@@ -1,0 +1,254 @@
+"""The decoder's entry points: ``decode`` a skeleton, then ``write_outputs`` to a folder.
+
+``decode`` reads as the recipe of SPEC section 6: check the skeleton, build the multi-tube surface,
+relax it towards a minimal surface under the skeletal constraint, check the result, thicken it
+into a shell, check that, and collect everything into the report. Nothing is written until
+``write_outputs``, so bad input never leaves files behind.
+
+One repair is documented and recorded in ``report["repairs"]``: if relaxation leaves faces that
+cut through each other (which the flow does not guard against in every case), the unrelaxed
+multi-tube surface, which passed its own checks, is used instead. No other input is repaired; it
+is rejected with a :class:`DecodeError` that names the nodes or edges.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+import trimesh
+
+from ..skeleton import Skeleton, SkeletonError, atomic_write_text
+from .build import build_surface, expected_topology
+from .checks import solid_checks, surface_checks
+from .config import DEFAULT_CONFIG, DecodeConfig
+from .export import FORMATS, write_3dm, write_mesh
+from .pipes import DecodeError, open_ends
+from .relax import relax
+from .shell import thicken
+
+__all__ = ["DecodeResult", "decode", "write_outputs", "as_skeleton"]
+
+
+@dataclass
+class DecodeResult:
+    """The relaxed open ``surface``, the closed ``solid`` shell and the ``report`` (SPEC section 6)."""
+
+    surface: trimesh.Trimesh
+    solid: trimesh.Trimesh
+    report: dict[str, Any]
+    skeleton: Skeleton
+    built: trimesh.Trimesh | None = field(default=None, repr=False)
+
+
+def as_skeleton(obj: Skeleton | Mapping[str, Any] | str | os.PathLike[str]) -> Skeleton:
+    """A :class:`Skeleton` from a skeleton, its JSON object or a JSON file path."""
+    try:
+        if isinstance(obj, Skeleton):
+            return obj
+        if isinstance(obj, Mapping):
+            return Skeleton.from_dict(obj)
+        return Skeleton.load(obj)
+    except SkeletonError as e:
+        raise DecodeError(str(e)) from e
+
+
+def _progress(enabled: bool, total: int):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc="decode", unit="step", leave=False)
+
+
+def decode(
+    skeleton: Skeleton | Mapping[str, Any] | str | os.PathLike[str],
+    alpha: float = 0.6,
+    thickness: float | None = None,
+    *,
+    resolution: int | None = None,
+    config: DecodeConfig = DEFAULT_CONFIG,
+    progress: bool = False,
+) -> DecodeResult:
+    """Decode a skeleton into a relaxed surface and a watertight shell.
+
+    Parameters
+    ----------
+    skeleton : Skeleton, dict or path
+        Every node needs a size > 0.
+    alpha : float
+        Skeletal constraint in [0, 1): cross-sections stay at least ``alpha x size`` from the
+        skeleton. ``0`` leaves the flow free (a surface that would pinch stops as ``pinch``).
+    thickness : float, optional
+        Shell thickness; default ``config.thickness_factor`` times the smallest node size.
+    resolution : int, optional
+        Grid cells along the longest side (see :func:`build_surface`).
+
+    Raises
+    ------
+    DecodeError
+        Invalid skeleton, missing or zero sizes, coincident nodes, pipes cutting through each
+        other, or parameters out of range; the message names what is wrong.
+    """
+    t_start = time.perf_counter()
+    sk = as_skeleton(skeleton)
+    if not (isinstance(alpha, (int, float)) and math.isfinite(alpha) and 0 <= alpha < 1):
+        raise DecodeError(f"alpha must be in [0, 1), got {alpha}")
+    if thickness is not None and not (math.isfinite(thickness) and thickness > 0):
+        raise DecodeError(f"thickness must be a number > 0, got {thickness}")
+    bar = _progress(progress, 4)
+    timings: dict[str, float] = {}
+    repairs: list[dict[str, Any]] = []
+
+    # 1. Multi-tube build (checks the skeleton and the built topology).
+    t = time.perf_counter()
+    built = build_surface(sk, resolution, config=config)
+    timings["build"] = time.perf_counter() - t
+    if bar is not None:
+        bar.update(1)
+
+    # 2. Curvature relaxation.
+    t = time.perf_counter()
+    rel = relax(built, sk, alpha=alpha, config=config, progress=progress)
+    timings["relax"] = time.perf_counter() - t
+    if bar is not None:
+        bar.update(1)
+
+    # 3. Surface checks; the one documented repair.
+    t = time.perf_counter()
+    surface = rel.mesh
+    checks = surface_checks(surface)
+    if checks["self_intersecting_faces"]:
+        repairs.append(
+            {
+                "repair": "relaxation reverted",
+                "reason": f"relaxed surface had {checks['self_intersecting_faces']} self-intersecting faces",
+            }
+        )
+        surface = built
+        checks = surface_checks(surface)
+    timings["checks"] = time.perf_counter() - t
+    if bar is not None:
+        bar.update(1)
+
+    # 4. Shell.
+    t = time.perf_counter()
+    sizes = sk.sizes
+    thick = float(thickness) if thickness is not None else config.thickness_factor * float(sizes.min())
+    solid, shell_info = thicken(surface, thick)
+    solid_report = {**solid_checks(solid), **shell_info}
+    timings["shell"] = time.perf_counter() - t
+    if bar is not None:
+        bar.update(1)
+        bar.close()
+
+    reverted = bool(repairs)
+    report: dict[str, Any] = {
+        "genus": checks["genus"],
+        "boundary_loops": checks["boundary_loops"],
+        "components": checks["components"],
+        "edge_manifold": checks["edge_manifold"],
+        "oriented": checks["oriented"],
+        "area": checks["area"],
+        "self_intersecting_faces": checks["self_intersecting_faces"],
+        "vertices": checks["vertices"],
+        "faces": checks["faces"],
+        "mean_curvature": {
+            "initial": rel.curvature_initial,
+            "final": rel.curvature_initial if reverted else rel.curvature_final,
+        },
+        "relaxation": {
+            "iterations": rel.iterations,
+            "stopped": rel.stopped,
+            "constrained_fraction": rel.constrained_fraction,
+            "alpha": float(alpha),
+            "neck_ratio": rel.neck_ratio if math.isfinite(rel.neck_ratio) else None,
+            "reverted": reverted,
+        },
+        "solid": solid_report,
+        "expected": expected_topology(sk),
+        "skeleton": {
+            "nodes": sk.n_nodes,
+            "edges": sk.n_edges,
+            "cycle_rank": sk.cycle_rank(),
+            "open_ends": [e.node for e in open_ends(sk)],
+        },
+        "repairs": repairs,
+        "timings": timings,
+        "config": config.to_dict(),
+        "seconds": time.perf_counter() - t_start,
+    }
+    return DecodeResult(surface, solid, report, sk, built)
+
+
+def _formats(formats: Iterable[str]) -> list[str]:
+    out: list[str] = []
+    for item in formats:
+        for f in str(item).split(","):
+            f = f.strip().lower().lstrip(".")
+            if not f:
+                continue
+            if f == "ply":
+                continue  # always written
+            if f not in FORMATS:
+                raise DecodeError(f"unknown format {f!r} (allowed: ply, {', '.join(FORMATS)})")
+            if f not in out:
+                out.append(f)
+    return out
+
+
+def write_outputs(
+    result: DecodeResult,
+    out_dir: str | os.PathLike[str],
+    formats: Iterable[str] = (),
+    preview: str | os.PathLike[str] | None = None,
+) -> list[Path]:
+    """Write ``surface.ply``, ``solid.ply``, ``report.json`` and the requested extra formats.
+
+    ``formats`` takes any of ``obj``, ``glb``, ``stl`` (surface and solid each) and ``3dm``
+    (one ``surface.3dm`` with both meshes and the skeleton); ``preview`` is a PNG path. Every
+    file is written through a temporary file and a rename; the report is written last, so its
+    presence means the meshes beside it are complete.
+    """
+    fmts = _formats(formats)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    for name, mesh in (("surface", result.surface), ("solid", result.solid)):
+        for ext in ["ply"] + [f for f in fmts if f in ("obj", "glb", "stl")]:
+            p = out / f"{name}.{ext}"
+            write_mesh(mesh, p)
+            written.append(p)
+    if "3dm" in fmts:
+        p = out / "surface.3dm"
+        write_3dm(p, result.skeleton, result.surface, result.solid)
+        written.append(p)
+    if preview is not None:
+        from .preview import write_preview
+
+        write_preview(result.surface, preview)
+        written.append(Path(preview))
+    p = out / "report.json"
+    atomic_write_text(p, json.dumps(_jsonable(result.report), indent=2) + "\n")
+    written.append(p)
+    return written
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.floating,)):
+        return float(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj

@@ -1,0 +1,54 @@
+"""``s2ms decode``: the decoder's command, registered on the main app by ``sketch2minsurf.cli``.
+
+The function is a thin shell over :func:`~sketch2minsurf.decoder.api.decode` and
+:func:`~sketch2minsurf.decoder.api.write_outputs`: it turns bad input into one ``error: ...``
+line on stderr and exit status 2 (SPEC section 7), and prints a one-line summary on success.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+__all__ = ["decode_command"]
+
+
+def decode_command(
+    skeleton: Path = typer.Argument(..., help="skeleton JSON file (SPEC section 1)"),
+    out: Path = typer.Option(..., "-o", "--out", help="output folder"),
+    alpha: float = typer.Option(0.6, "--alpha", help="skeletal constraint, cross-sections >= alpha x size"),
+    thickness: Optional[float] = typer.Option(
+        None, "--thickness", help="shell thickness (default: 0.1 x the smallest size)"
+    ),
+    format: List[str] = typer.Option(
+        [], "--format", "-f", help="extra formats: obj, glb, stl, 3dm (repeat or comma-separate)"
+    ),
+    preview: Optional[Path] = typer.Option(None, "--preview", help="also render a PNG preview here"),
+    resolution: Optional[int] = typer.Option(
+        None, "--resolution", help="grid cells along the longest side (default from the sizes)"
+    ),
+) -> None:
+    """Decode SKELETON into surface.ply, solid.ply and report.json in OUT (SPEC section 6)."""
+    from .api import decode, write_outputs
+    from .pipes import DecodeError
+
+    try:
+        result = decode(
+            skeleton, alpha=alpha, thickness=thickness, resolution=resolution, progress=sys.stderr.isatty()
+        )
+        write_outputs(result, out, format, preview=preview)
+    except DecodeError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2) from e
+    except OSError as e:
+        typer.echo(f"error: cannot write to {out}: {e}", err=True)
+        raise typer.Exit(2) from e
+    r = result.report
+    typer.echo(
+        f"{out}: genus {r['genus']}, {r['boundary_loops']} boundary loop(s), area {r['area']:.4g}, "
+        f"relaxation {r['relaxation']['stopped']} after {r['relaxation']['iterations']} steps, "
+        f"solid {'watertight' if r['solid']['watertight'] else 'NOT watertight'}, {r['seconds']:.2f} s"
+    )

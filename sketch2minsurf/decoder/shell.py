@@ -1,0 +1,107 @@
+"""Thickening: the open relaxed surface as a closed, watertight shell for fabrication.
+
+The fast path offsets every vertex by half the thickness along its normal, both ways, and stitches
+the two layers along each boundary loop with a strip of quads (two triangles each), so an open end
+becomes a flat annulus. A closed surface gives two nested closed layers, the inner one reversed.
+The result must pass trimesh's ``is_watertight`` and ``is_volume`` and have no self-intersection by
+pymeshlab's count; where it does not (an offset larger than a local curvature radius folds), the
+volumetric path takes over: the unsigned distance to the surface is sampled on a narrow band of a
+grid and the shell is the marching-cubes level set at half the thickness. That shell is watertight
+by construction but rounds its open ends, and on a coarse grid it can come out somewhat thicker;
+the report records which path was taken and the thickness actually used.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import trimesh
+
+from .checks import self_intersecting_faces
+
+__all__ = ["thicken", "offset_shell", "volumetric_shell"]
+
+
+def _boundary_edges_oriented(faces: np.ndarray) -> np.ndarray:
+    """Directed boundary edges (in their face's winding order)."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    key = np.sort(e, axis=1)
+    _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    return e[counts[inv.ravel()] == 1]
+
+
+def offset_shell(surface: trimesh.Trimesh, thickness: float) -> trimesh.Trimesh:
+    """Two offset layers at +-thickness/2 along the vertex normals, stitched at the boundary."""
+    v = np.asarray(surface.vertices, float)
+    f = np.asarray(surface.faces)
+    n = len(v)
+    nrm = np.asarray(surface.vertex_normals, float)
+    outer = v + 0.5 * thickness * nrm
+    inner = v - 0.5 * thickness * nrm
+    faces = [f, f[:, ::-1] + n]
+    be = _boundary_edges_oriented(f)
+    if len(be):
+        a, b = be[:, 0], be[:, 1]
+        # The outer layer runs a->b along this edge, so the wall runs b->a on the outside.
+        faces.append(np.column_stack([b, a, a + n]))
+        faces.append(np.column_stack([b, a + n, b + n]))
+    return trimesh.Trimesh(np.vstack([outer, inner]), np.vstack(faces), process=True)
+
+
+def volumetric_shell(
+    surface: trimesh.Trimesh, thickness: float, max_cells: int = 200
+) -> tuple[trimesh.Trimesh, float]:
+    """Level set ``dist(x, surface) = t / 2`` on a narrow-band grid; returns (shell, thickness).
+
+    The grid has at least 2.5 cells across the thickness unless that would exceed ``max_cells``
+    along the longest side, in which case the thickness grows to fit the grid.
+    """
+    from scipy.ndimage import binary_dilation
+    from scipy.spatial import cKDTree
+    from skimage.measure import marching_cubes
+
+    lo, hi = surface.bounds
+    extent = float((hi - lo).max())
+    h = thickness / 2.5
+    if extent / h > max_cells:
+        h = extent / max_cells
+        thickness = 2.5 * h
+    half = 0.5 * thickness
+    origin = lo - half - 3 * h
+    shape = tuple(int(math.ceil((hi[k] - lo[k] + 2 * half) / h)) + 7 for k in range(3))
+    # Dense surface samples (spacing well under a cell) stand in for the exact distance.
+    sv, _ = trimesh.remesh.subdivide_to_size(surface.vertices, surface.faces, max_edge=0.5 * h)
+    pts = np.asarray(sv)
+    occ = np.zeros(shape, bool)
+    idx = np.clip(np.floor((pts - origin) / h).astype(int), 0, np.array(shape) - 1)
+    occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+    band = binary_dilation(occ, iterations=int(math.ceil(half / h)) + 2)
+    field = np.full(shape, 4.0 * half, dtype=np.float32)
+    cells = np.argwhere(band)
+    d, _ = cKDTree(pts).query(origin + cells * h, k=1)
+    field[cells[:, 0], cells[:, 1], cells[:, 2]] = d
+    verts, faces, _, _ = marching_cubes(field, level=half, spacing=(h,) * 3, gradient_direction="ascent")
+    shell = trimesh.Trimesh(verts + origin, faces, process=True)
+    if shell.volume < 0:
+        shell.invert()
+    return shell, float(thickness)
+
+
+def thicken(surface: trimesh.Trimesh, thickness: float) -> tuple[trimesh.Trimesh, dict[str, Any]]:
+    """The watertight shell of ``surface``: the offset if it passes its checks, else volumetric."""
+    if not thickness > 0:
+        raise ValueError(f"thickness must be > 0, got {thickness}")
+    shell = offset_shell(surface, thickness)
+    why = None
+    if not (shell.is_watertight and shell.is_volume):
+        why = "offset shell not a closed volume"
+    else:
+        bad = self_intersecting_faces(shell)
+        if bad:
+            why = f"offset shell had {bad} self-intersecting faces"
+    if why is None:
+        return shell, {"method": "offset", "thickness": float(thickness)}
+    shell, used = volumetric_shell(surface, thickness)
+    return shell, {"method": "volumetric", "thickness": used, "fallback_reason": why}

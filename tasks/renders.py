@@ -1,0 +1,216 @@
+"""DVC stage ``renders``: one camera and six images per subject, shared by every version.
+
+``make_renders(params, subjects_dir, out_dir)`` reads the subject splits, and for every subject
+(spread over ``params.workers`` processes, with a progress bar):
+
+1. draws a camera from ``params.camera`` and fits the subject into the camera frame; that
+   camera-frame skeleton is the ground truth the descriptions are written from;
+2. decodes its surface (the decoder's build step, at ``decode_resolution``);
+3. renders the split's modes and writes ``images/<split>/<id>_<mode>.png``.
+
+It writes ``index.jsonl`` (one line per rendered subject: id, split, family, hash, camera,
+camera-frame skeleton, image paths relative to ``out_dir``), ``failures.jsonl`` (seed, index
+and reason of each subject that did not decode or render) and ``summary.json``. More failures
+than ``max_failed_fraction`` of a split fails the stage, so a broken decoder cannot silently
+shrink the datasets.
+
+Run by ``dvc.yaml``::
+
+    python -m tasks.renders --params params.yaml --subjects data/subjects --out data/renders
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from sketch2minsurf.render.camera import CameraRanges
+from sketch2minsurf.render.styles import MODES, RenderStyle
+from sketch2minsurf.skeleton import atomic_write_text
+
+SPLITS = ("train", "val", "test")
+
+
+@dataclass(frozen=True)
+class RendersParams:
+    """``params.yaml`` section ``renders``."""
+
+    seed: int = field(default=0, metadata={"help": "seed of cameras and hand-drawn styles"})
+    workers: int = field(default=2, metadata={"help": "processes (the machine has 2 cores)"})
+    decode_resolution: int | None = field(
+        default=64, metadata={"help": "decoder grid cells along the longest side; null for its default"}
+    )
+    max_failed_fraction: float = field(
+        default=0.02, metadata={"help": "the stage fails when more of a split than this fails"}
+    )
+    modes: Mapping[str, tuple[str, ...]] = field(
+        default_factory=lambda: {"train": ("line", "shaded", "overlay"), "val": ("line", "shaded", "overlay"), "test": MODES},
+        metadata={"help": "render modes per split"},
+    )
+    camera: CameraRanges = field(default_factory=CameraRanges)
+    style: RenderStyle = field(default_factory=RenderStyle)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "RendersParams":
+        allowed = set(cls.__dataclass_fields__)
+        extra = set(d) - allowed
+        if extra:
+            raise ValueError(f"params renders: unknown key(s) {sorted(extra)}; allowed: {', '.join(sorted(allowed))}")
+        kw = dict(d)
+        kw["camera"] = CameraRanges.from_dict(kw.get("camera") or {})
+        kw["style"] = RenderStyle.from_dict(kw.get("style") or {})
+        if "modes" in kw:
+            modes = {}
+            for split, ms in (kw["modes"] or {}).items():
+                if split not in SPLITS:
+                    raise ValueError(f"params renders.modes: unknown split {split!r} (allowed: {', '.join(SPLITS)})")
+                bad = [m for m in ms if m not in MODES]
+                if bad:
+                    raise ValueError(f"params renders.modes.{split}: unknown mode(s) {bad} (allowed: {', '.join(MODES)})")
+                modes[split] = tuple(ms)
+            kw["modes"] = modes
+        p = cls(**kw)
+        if p.workers < 1:
+            raise ValueError(f"params renders.workers = {p.workers}: must be >= 1")
+        if not 0 <= p.max_failed_fraction < 1:
+            raise ValueError(f"params renders.max_failed_fraction = {p.max_failed_fraction}: must be in [0, 1)")
+        return p
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["modes"] = {k: list(v) for k, v in self.modes.items()}
+        return d
+
+
+def render_subject(job: dict[str, Any]) -> dict[str, Any]:
+    """Camera, decode and images for one subject; never raises: a failure comes back as a record
+    with ``error`` (the type and message) so the parent can report it with the subject's seed."""
+    from sketch2minsurf.render import decode_for_render, render_mesh, sample_camera, save_png
+    from sketch2minsurf.skeleton import Skeleton
+
+    subj, p = job["subject"], job["params"]
+    base = {k: subj[k] for k in ("id", "split", "index", "seed", "family", "hash", "n_nodes")}
+    t0 = time.perf_counter()
+    try:
+        world = Skeleton.from_dict(subj["skeleton"])
+        # One stream per subject, so a subject's images never depend on which worker drew it.
+        rng = np.random.default_rng(np.random.SeedSequence([p["seed"], subj["seed"], subj["index"]]))
+        cam, sk = sample_camera(world, rng, CameraRanges.from_dict(p["camera"]))
+        mesh = decode_for_render(sk, p["decode_resolution"])
+        style = RenderStyle.from_dict(p["style"])
+        images = render_mesh(mesh, job["modes"], seed=int(rng.integers(2**31)), style=style)
+        paths = {}
+        for mode, img in images.items():
+            rel = f"images/{subj['split']}/{subj['id']}_{mode}.png"
+            save_png(Path(job["out"]) / rel, img)
+            paths[mode] = rel
+    except Exception as e:  # noqa: BLE001 - reported per subject, counted against the threshold
+        return {**base, "error": f"{type(e).__name__}: {' '.join(str(e).split())}"}
+    return {
+        **base,
+        "camera": cam.to_dict(),
+        "skeleton": sk.to_dict(),
+        "images": paths,
+        "faces": int(len(mesh.faces)),
+        "seconds": round(time.perf_counter() - t0, 3),
+    }
+
+
+def _read_split(subjects_dir: Path, split: str) -> list[dict[str, Any]]:
+    path = subjects_dir / f"{split}.jsonl"
+    if not path.exists():
+        raise ValueError(f"{path}: missing; run the subjects stage first (dvc repro subjects)")
+    return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
+
+
+def make_renders(
+    params: RendersParams, subjects_dir: str | Path, out_dir: str | Path, progress: bool = True
+) -> dict[str, Any]:
+    """Render every subject of every split into ``out_dir``; returns the summary."""
+    from tqdm import tqdm
+
+    subjects_dir, out = Path(subjects_dir), Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    pdict = params.to_dict()
+    jobs = []
+    for split in SPLITS:
+        modes = params.modes.get(split, ())
+        for subj in _read_split(subjects_dir, split):
+            jobs.append({"subject": subj, "params": pdict, "modes": list(modes), "out": str(out)})
+    t0 = time.perf_counter()
+    results: list[dict[str, Any]] = []
+    bar = tqdm(total=len(jobs), desc="renders", unit="subject", disable=not progress, file=sys.stderr)
+    if params.workers == 1 or len(jobs) <= 1:
+        for job in jobs:
+            results.append(render_subject(job))
+            bar.update()
+    else:
+        import multiprocessing as mp
+
+        # spawn, not fork: each worker opens its own off-screen GL context from a clean state.
+        with mp.get_context("spawn").Pool(params.workers) as pool:
+            for r in pool.imap(render_subject, jobs, chunksize=2):
+                results.append(r)
+                bar.update()
+    bar.close()
+    wall = time.perf_counter() - t0
+    ok = [r for r in results if "error" not in r]
+    failed = [r for r in results if "error" in r]
+    for r in failed:
+        print(f"render failed: {r['id']} (seed {r['seed']}, index {r['index']}): {r['error']}", file=sys.stderr)
+    atomic_write_text(out / "index.jsonl", "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in ok))
+    atomic_write_text(out / "failures.jsonl", "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in failed))
+    per_split = {}
+    for split in SPLITS:
+        n = sum(1 for j in jobs if j["subject"]["split"] == split)
+        nf = sum(1 for r in failed if r["split"] == split)
+        per_split[split] = {"subjects": n, "rendered": n - nf, "failed": nf}
+    secs = [r["seconds"] for r in ok]
+    summary = {
+        "splits": per_split,
+        "failures": dict(Counter(r["error"].split(":")[0] for r in failed)),
+        "wall_seconds": round(wall, 2),
+        "workers": params.workers,
+        "median_seconds_per_subject": round(float(np.median(secs)), 3) if secs else None,
+        "params": pdict,
+    }
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    for split, c in per_split.items():
+        if c["failed"] > math.floor(params.max_failed_fraction * c["subjects"]):
+            raise RuntimeError(
+                f"{c['failed']} of {c['subjects']} {split} subjects failed to decode or render "
+                f"(more than max_failed_fraction = {params.max_failed_fraction}); see {out / 'failures.jsonl'} "
+                "for seeds and reasons, fix the cause or raise the threshold"
+            )
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    from tasks.subjects import load_section
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--params", required=True, help="params.yaml to read the 'renders' section from")
+    ap.add_argument("--subjects", required=True, help="folder written by the subjects stage")
+    ap.add_argument("--out", required=True, help="output folder")
+    ap.add_argument("--no-progress", action="store_true")
+    a = ap.parse_args(argv)
+    try:
+        params = RendersParams.from_dict(load_section(a.params, "renders"))
+        make_renders(params, a.subjects, a.out, progress=not a.no_progress)
+    except (ValueError, RuntimeError) as e:
+        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

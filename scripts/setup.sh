@@ -15,6 +15,6 @@ stamp=.venv/.s2ms-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
     .venv/bin/python -m pip install -q --upgrade pip
     .venv/bin/python -m pip install -q "torch==2.13.0"
-    .venv/bin/python -m pip install -q -e ".[geometry,ml,dev]"
+    .venv/bin/python -m pip install -q -e ".[geometry,ml,dev,data]"
     touch "$stamp"
 fi

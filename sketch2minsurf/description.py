@@ -15,10 +15,19 @@ one-line reason. It never raises.
 from __future__ import annotations
 
 import json
+from functools import lru_cache
+from itertools import chain
 from dataclasses import dataclass
 from typing import Any
 
+import re
+
 import numpy as np
+
+try:  # orjson is a dependency; the stdlib path stays exact without it
+    import orjson as _orjson
+except ImportError:  # pragma: no cover
+    _orjson = None
 
 from .frames import to_frame
 from .skeleton import Skeleton, SkeletonError
@@ -61,6 +70,7 @@ MAX_NODES = 256
 MAX_TEXT = 2_000_000
 # How many '{' positions parse() tries before giving up; bounds the work on adversarial text.
 _MAX_CANDIDATES = 32
+_chain = chain.from_iterable
 _KEYS = ("node_count", "adjacency", "x", "y", "z", "size")
 
 
@@ -139,11 +149,41 @@ def _no_repeats(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     return d
 
 
+# A key token: a quoted name followed by a colon. Values of a description are numbers and
+# lists, so in a well-formed description every such token is a top-level key.
+_KEY_TOKEN = re.compile(r'"[^"]*"\s*:')
 _DECODER = json.JSONDecoder(parse_constant=_no_constants, object_pairs_hook=_no_repeats)
+
+
+def _fast_object(text: str) -> dict[str, Any] | None:
+    """orjson fast path for the common case: the text is one JSON object and nothing else.
+
+    orjson keeps the last of repeated keys and says nothing, so the path is taken only when
+    the number of key tokens at the top level matches the keys it returned, and never when the
+    text holds a backslash (an escaped key could hide a repeat). ``None`` sends the caller to
+    the exact path, which also words the reasons.
+    """
+    if _orjson is None or "\\" in text:
+        return None
+    t = text.strip()
+    if not (t.startswith("{") and t.endswith("}")):
+        return None
+    try:
+        obj = _orjson.loads(t)
+    except _orjson.JSONDecodeError:
+        return None
+    if not isinstance(obj, dict) or "adjacency" not in obj:
+        return None
+    if len(_KEY_TOKEN.findall(t)) != len(obj):
+        return None
+    return obj
 
 
 def _first_object(text: str) -> dict[str, Any]:
     """The first JSON object in ``text`` that has an ``adjacency`` key (text around it is fine)."""
+    fast = _fast_object(text)
+    if fast is not None:
+        return fast
     start = text.find("{")
     if start < 0:
         raise _Reject("no JSON object in the text")
@@ -173,6 +213,16 @@ def _first_object(text: str) -> dict[str, Any]:
     if first_error is not None:
         raise _Reject(first_error)
     raise _Reject("no JSON object with an 'adjacency' key" if found_other else "no JSON object in the text")
+
+
+@lru_cache(maxsize=MAX_NODES + 1)
+def _upper_indices(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Row and column indices of the strict upper triangle, and the same as (k, 2) pairs."""
+    iu, ju = np.triu_indices(n, 1)
+    pairs = np.stack([iu, ju], axis=1)
+    for a in (iu, ju, pairs):
+        a.flags.writeable = False
+    return iu, ju, pairs
 
 
 def _vector(obj: dict[str, Any], key: str, n: int) -> np.ndarray:
@@ -223,28 +273,50 @@ def _from_object(obj: dict[str, Any], frame: str) -> ParseResult:
     n = len(adj_in)
     if n > MAX_NODES:
         raise _Reject(f"too many nodes ({n}; at most {MAX_NODES})")
+    adj = None
+    # Fast path: ``bytes`` accepts only ints in 0..255 and is several times quicker than
+    # np.array on nested lists; anything else takes the general path below for its reason.
     try:
-        adj = np.array(adj_in)
-    except ValueError:
-        raise _Reject("adjacency rows have unequal lengths or are not lists of numbers") from None
-    if adj.shape != (n, n):
-        raise _Reject(f"adjacency must be {n} x {n}, got shape {adj.shape}")
-    if adj.dtype.kind not in "biuf":
-        raise _Reject("adjacency entries must be 0, 1 or 2")
-    off = ~np.eye(n, dtype=bool)
-    vals = adj[off]
-    if not ((vals == 0) | (vals == 1) | (vals == 2)).all():
+        if all(type(r) is list and len(r) == n for r in adj_in):
+            adj = np.frombuffer(bytes(_chain(adj_in)), dtype=np.uint8).reshape(n, n)
+    except (TypeError, ValueError):
+        adj = None
+    if adj is None:
+        try:
+            adj = np.array(adj_in)
+        except ValueError:
+            raise _Reject("adjacency rows have unequal lengths or are not lists of numbers") from None
+        if adj.shape != (n, n):
+            raise _Reject(f"adjacency must be {n} x {n}, got shape {adj.shape}")
+        if adj.dtype.kind not in "biuf":
+            raise _Reject("adjacency entries must be 0, 1 or 2")
+    # Every off-diagonal entry must be 0, 1 or 2; the diagonal is ignored.
+    iu, ju, pairs = _upper_indices(n)
+    upper, lower = adj[iu, ju], adj[ju, iu]
+    if upper.dtype.kind == "f":
+        good = bool(((upper == 0) | (upper == 1) | (upper == 2)).all()
+                    and ((lower == 0) | (lower == 1) | (lower == 2)).all())
+    else:
+        good = n == 1 or (upper.min() >= 0 and upper.max() <= 2 and lower.min() >= 0 and lower.max() <= 2)
+    if not good:
         raise _Reject("adjacency entries must be 0, 1 or 2 (found another value off the diagonal)")
     if "node_count" in obj:
         nc = obj["node_count"]
         if isinstance(nc, bool) or not isinstance(nc, (int, float)) or nc != n:
             raise _Reject(f"node_count {nc!r} disagrees with the {n} x {n} adjacency matrix")
-    pos = np.stack([_vector(obj, "x", n), _vector(obj, "y", n), _vector(obj, "z", n)], axis=1)
-    sizes = _sizes(obj, n) if "size" in obj else None
-    upper = np.triu(adj, 1).astype(np.int64)
-    iu, ju = np.nonzero(upper)
     try:
-        skel = Skeleton(pos, sizes, np.stack([iu, ju], axis=1), upper[iu, ju])
+        xyz = np.array([obj["x"], obj["y"], obj["z"]])
+    except ValueError:  # ragged: let the per-key checks say which one
+        xyz = None
+    if xyz is not None and xyz.shape == (3, n) and xyz.dtype.kind in "if":
+        pos = np.ascontiguousarray(xyz.T, dtype=np.float64)
+    else:
+        pos = np.stack([_vector(obj, "x", n), _vector(obj, "y", n), _vector(obj, "z", n)], axis=1)
+    sizes = _sizes(obj, n) if "size" in obj else None
+    nz = upper != 0  # the upper triangle is authoritative
+    edges = pairs[nz]
+    try:
+        skel = Skeleton._from_matrix_parts(pos, sizes, edges, upper[nz])
     except SkeletonError as e:
         return ParseResult("invalid", None, str(e), frame)
     return ParseResult("ok", skel, None, frame)

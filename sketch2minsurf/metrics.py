@@ -27,6 +27,8 @@ and scipy only.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
@@ -57,67 +59,65 @@ def check_ground_truth(gt: Skeleton) -> None:
         raise SkeletonError(f"ground truth node {i} has no size; the ground truth needs every size")
 
 
-def _edge_f1(pred: Skeleton, gt: Skeleton, partner: np.ndarray, code: int) -> float:
-    pe = pred.edges[pred.edge_types == code]
-    n_gt = int(np.count_nonzero(gt.edge_types == code))
-    if len(pe) == 0 and n_gt == 0:
+def _f1(tp: int, n_pred: int, n_gt: int) -> float:
+    if n_pred == 0 and n_gt == 0:
         return 1.0
-    a = partner[pe[:, 0]]
-    b = partner[pe[:, 1]]
-    both = (a >= 0) & (b >= 0)
-    tp = int(np.count_nonzero(gt.adjacency[a[both], b[both]] == code))
-    fp = len(pe) - tp
-    fn = n_gt - tp
-    return 2.0 * tp / (2.0 * tp + fp + fn)
+    return 2.0 * tp / (n_pred + n_gt)  # 2TP / (2TP + FP + FN) with FP = n_pred - TP, FN = n_gt - TP
+
+
+def _padded(spectrum: np.ndarray, k: int) -> np.ndarray:
+    # Spectra are ascending and >= 0, so zeros in front keep them sorted (pad, then sort).
+    return spectrum if spectrum.size == k else np.concatenate([np.zeros(k - spectrum.size), spectrum])
 
 
 def _topology_similarity(pred: Skeleton, gt: Skeleton) -> float:
-    lp, lg = pred.laplacian_spectrum, gt.laplacian_spectrum
-    k = max(lp.size, lg.size)
-    # Padding with zeros and then sorting ascending puts the padding first.
-    lp = np.sort(np.concatenate([lp, np.zeros(k - lp.size)]))
-    lg = np.sort(np.concatenate([lg, np.zeros(k - lg.size)]))
-    denom = max(float(np.linalg.norm(lp)), float(np.linalg.norm(lg)))
+    k = max(pred.n_nodes, gt.n_nodes)
+    lp = _padded(pred.laplacian_spectrum, k)
+    lg = _padded(gt.laplacian_spectrum, k)
+    denom = math.sqrt(max(float(lp @ lp), float(lg @ lg)))
     if denom < _EPS:
         return 1.0
-    return float(min(1.0, max(0.0, 1.0 - np.linalg.norm(lp - lg) / denom)))
+    diff = lp - lg
+    return min(1.0, max(0.0, 1.0 - math.sqrt(float(diff @ diff)) / denom))
 
 
 def _nodesize_acc(pred: Skeleton, gt: Skeleton, rows: np.ndarray, cols: np.ndarray) -> float:
-    ps = pred.sizes
-    if np.isnan(ps).all():
+    if not pred.has_any_size:
         return 0.0
-    s_max = max(float(np.nanmax(ps)), float(gt.sizes.max()))
+    s_max = max(pred.max_size, gt.max_size)
     if s_max <= 0.0:
         return 1.0  # every size is 0 on both sides: they agree exactly
-    err = np.abs(ps[rows] - gt.sizes[cols])
-    err[np.isnan(err)] = s_max  # a missing size is as wrong as a size can be
+    err = np.abs(pred.sizes[rows] - gt.sizes[cols])
+    if not pred.has_sizes:
+        err[np.isnan(err)] = s_max  # a missing size is as wrong as a size can be
     return max(0.0, 1.0 - float(err.mean()) / s_max)
 
 
 def structural_metrics(pred: Skeleton, gt: Skeleton) -> dict[str, float]:
     """The seven metrics and the score of ``pred`` against ``gt`` (see the module docstring)."""
     check_ground_truth(gt)
-    # 1. normalise both by the ground truth's bounding box
-    g = gt.positions
-    lo = g.min(axis=0)
-    extent = float((g.max(axis=0) - lo).max())
-    if extent == 0.0:
-        extent = 1.0
-    pn = (pred.positions - lo) / extent
-    gn = (g - lo) / extent
+    # 1. Normalising by G's box is a translation and a uniform scale, so distances between
+    #    normalised points are plain distances divided by G's largest extent.
+    extent = gt.bbox[1] or 1.0
     # 2. Hungarian matching on Euclidean distance
-    dist = cdist(pn, gn)
+    dist = cdist(pred.positions, gt.positions)
+    dist /= extent
     rows, cols = linear_sum_assignment(dist)
-    partner = np.full(pred.n_nodes, -1, dtype=np.int64)
-    partner[rows] = cols
-    # 3.-7. the metrics
+    # 3.-4. node count and typed-edge F1: an edge between matched nodes is a true positive when
+    #       the partners carry an edge of the same type (each pair counted twice, so halve).
     node_num = 1.0 if pred.n_nodes == gt.n_nodes else 0.0
-    se = _edge_f1(pred, gt, partner, SOLID)
-    ve = _edge_f1(pred, gt, partner, VIRTUAL)
+    pm = pred.adjacency[np.ix_(rows, rows)]
+    same = pm == gt.adjacency[np.ix_(cols, cols)]
+    tp_solid = int(np.count_nonzero(same & (pm == SOLID))) // 2
+    tp_virtual = int(np.count_nonzero(same & (pm == VIRTUAL))) // 2
+    (ps, pv), (gs, gv) = pred.type_counts, gt.type_counts
+    se = _f1(tp_solid, ps, gs)
+    ve = _f1(tp_virtual, pv, gv)
     connect = 0.5 * (se + ve)
+    # 5.-7. spectra, positions, sizes
     topo = _topology_similarity(pred, gt)
-    position = 1.0 / (1.0 + float(np.mean(dist[rows, cols] ** 2)))
+    d = dist[rows, cols]
+    position = 1.0 / (1.0 + float(d @ d) / d.size)
     nodesize = _nodesize_acc(pred, gt, rows, cols)
     total = node_num * (0.3 * connect + 0.3 * topo + 0.2 * position + 0.2 * nodesize)
     return {

@@ -39,17 +39,14 @@ SOLID = 1
 VIRTUAL = 2
 EDGE_TYPES: dict[str, int] = {"solid": SOLID, "virtual": VIRTUAL}
 TYPE_NAMES: dict[int, str] = {v: k for k, v in EDGE_TYPES.items()}
+_NODE_KEYS = frozenset({"x", "y", "z", "size"})
+_EDGE_KEYS = frozenset({"source", "target", "type", "operator"})
 #: Operators of virtual edges; ``link`` is the default.
 OPERATORS: tuple[str, ...] = ("link", "merge", "offlink")
 
 
 class SkeletonError(ValueError):
     """A skeleton breaks a rule of SPEC section 1; the message names the node or edge."""
-
-
-def _is_number(v: Any) -> bool:
-    # bool is an int subclass in Python; a JSON ``true`` is not a coordinate.
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
@@ -67,6 +64,21 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
         except FileNotFoundError:
             pass
         raise
+
+
+def _check_nodes(pos: np.ndarray, sz: np.ndarray) -> None:
+    """Finite positions; sizes finite and >= 0 where present (nan marks a missing size)."""
+    n = pos.shape[0]
+    if not np.isfinite(pos).all():
+        i, k = map(int, np.argwhere(~np.isfinite(pos))[0])
+        raise SkeletonError(f"node {i}: {'xyz'[k]} is not a finite number (got {pos[i, k]})")
+    if sz.shape != (n,):
+        raise SkeletonError(f"sizes has {sz.size} entries for {n} nodes")
+    if (sz < 0).any() or np.isinf(sz).any():
+        i = int(np.flatnonzero((sz < 0) | np.isinf(sz))[0])
+        if np.isinf(sz[i]):
+            raise SkeletonError(f"node {i}: size is not a finite number (got {sz[i]})")
+        raise SkeletonError(f"node {i}: size must be >= 0 (got {sz[i]})")
 
 
 class Skeleton:
@@ -98,86 +110,82 @@ class Skeleton:
         edge_types: Any = (),
         operators: Sequence[str | None] | None = None,
     ) -> None:
+        # Each check is one cheap vectorised test; only a failing one looks for the culprit,
+        # because the metrics build thousands of skeletons a second.
         # 1. Positions: (n, 3) finite floats, at least one node.
         try:
             pos = np.array(positions, dtype=np.float64)
         except (TypeError, ValueError) as e:
             raise SkeletonError(f"positions must be an (n, 3) array of numbers: {e}") from e
         if pos.ndim != 2 or pos.shape[1] != 3:
+            if pos.size == 0:
+                raise SkeletonError("skeleton has no nodes; give at least one node")
             raise SkeletonError(f"positions must have shape (n, 3), got {pos.shape}")
         n = pos.shape[0]
         if n == 0:
             raise SkeletonError("skeleton has no nodes; give at least one node")
-        bad = ~np.isfinite(pos)
-        if bad.any():
-            i, k = map(int, np.argwhere(bad)[0])
-            raise SkeletonError(f"node {i}: {'xyz'[k]} is not a finite number (got {pos[i, k]})")
 
         # 2. Sizes: finite and >= 0 where present.
         if sizes is None:
             sz = np.full(n, np.nan)
         else:
             try:
-                sz = np.array([np.nan if s is None else s for s in sizes], dtype=np.float64)
+                if isinstance(sizes, np.ndarray):
+                    sz = np.array(sizes, dtype=np.float64)
+                else:
+                    sz = np.array([np.nan if v is None else v for v in sizes], dtype=np.float64)
             except (TypeError, ValueError) as e:
                 raise SkeletonError(f"sizes must be numbers or null: {e}") from e
-            if sz.shape != (n,):
-                raise SkeletonError(f"sizes has {sz.size} entries for {n} nodes")
-            if np.isinf(sz).any():
-                i = int(np.flatnonzero(np.isinf(sz))[0])
-                raise SkeletonError(f"node {i}: size is not a finite number (got {sz[i]})")
-            neg = sz < 0
-            if neg.any():
-                i = int(np.flatnonzero(neg)[0])
-                raise SkeletonError(f"node {i}: size must be >= 0 (got {sz[i]})")
+        _check_nodes(pos, sz)
 
-        # 3. Edges: indices in range, no self-loops, one edge per unordered pair.
+        # 3. Edges: known types, indices in range, no self-loops, one edge per unordered pair.
+        m = len(edges)
         try:
-            e = np.array(edges, dtype=np.int64).reshape(-1, 2) if len(edges) else np.zeros((0, 2), np.int64)
+            e = np.array(edges, dtype=np.int64).reshape(-1, 2) if m else np.zeros((0, 2), np.int64)
         except (TypeError, ValueError) as err:
             raise SkeletonError(f"edges must be an (m, 2) array of node indices: {err}") from err
         m = e.shape[0]
-        types = np.array(
-            [EDGE_TYPES.get(t, -1) if isinstance(t, str) else t for t in edge_types], dtype=np.int64
-        ) if len(edge_types) else np.zeros(0, np.int64)
+        if isinstance(edge_types, np.ndarray) and edge_types.dtype.kind in "iu":
+            types = edge_types.astype(np.int64)
+        else:
+            types = np.array([EDGE_TYPES.get(t, -1) if isinstance(t, str) else t for t in edge_types], dtype=np.int64)
         if types.shape != (m,):
             raise SkeletonError(f"edge_types has {types.size} entries for {m} edges")
-        for j in np.flatnonzero((types != SOLID) & (types != VIRTUAL)):
-            raise SkeletonError(
-                f"edge {j}: unknown type {list(edge_types)[j]!r} (allowed: solid, virtual)"
-            )
-        out = (e < 0) | (e >= n)
-        if out.any():
-            j, k = map(int, np.argwhere(out)[0])
-            raise SkeletonError(
-                f"edge {j}: {('source', 'target')[k]} {e[j, k]} is out of range ({n} node{'s' if n != 1 else ''})"
-            )
-        loops = e[:, 0] == e[:, 1]
-        if loops.any():
-            j = int(np.flatnonzero(loops)[0])
-            raise SkeletonError(f"edge {j}: self-loop on node {e[j, 0]}; an edge joins two distinct nodes")
-        if m > 1:
-            key = np.sort(e, axis=1)
-            codes = key[:, 0] * n + key[:, 1]
-            _, first, counts = np.unique(codes, return_index=True, return_counts=True)
-            if (counts > 1).any():
-                dup_code = codes[first[counts > 1][0]]
-                js = np.flatnonzero(codes == dup_code)
-                a, b = key[js[0]]
+        if m:
+            if ((types != SOLID) & (types != VIRTUAL)).any():
+                j = int(np.flatnonzero((types != SOLID) & (types != VIRTUAL))[0])
+                raise SkeletonError(f"edge {j}: unknown type {list(edge_types)[j]!r} (allowed: solid, virtual)")
+            if e.min() < 0 or e.max() >= n:
+                j, k = map(int, np.argwhere((e < 0) | (e >= n))[0])
                 raise SkeletonError(
-                    f"edge {js[1]}: duplicates edge {js[0]} (nodes {a}-{b}); "
-                    "keep at most one edge per pair"
+                    f"edge {j}: {('source', 'target')[k]} {e[j, k]} is out of range "
+                    f"({n} node{'s' if n != 1 else ''})"
                 )
+            lo = np.minimum(e[:, 0], e[:, 1])
+            hi = np.maximum(e[:, 0], e[:, 1])
+            if (lo == hi).any():
+                j = int(np.flatnonzero(lo == hi)[0])
+                raise SkeletonError(f"edge {j}: self-loop on node {e[j, 0]}; an edge joins two distinct nodes")
+            codes = (lo * n + hi).tolist()
+            if len(set(codes)) != m:
+                seen: dict[int, int] = {}
+                for j, c in enumerate(codes):
+                    if c in seen:
+                        raise SkeletonError(
+                            f"edge {j}: duplicates edge {seen[c]} (nodes {lo[j]}-{hi[j]}); "
+                            "keep at most one edge per pair"
+                        )
+                    seen[c] = j
 
         # 4. Operators: virtual edges only, from OPERATORS.
         if operators is None:
-            ops: tuple[str | None, ...] = tuple("link" if t == VIRTUAL else None for t in types)
+            ops: tuple[str | None, ...] = tuple("link" if t == VIRTUAL else None for t in types.tolist())
         else:
             ops_list = list(operators)
             if len(ops_list) != m:
                 raise SkeletonError(f"operators has {len(ops_list)} entries for {m} edges")
             fixed: list[str | None] = []
-            for j, (t, op) in enumerate(zip(types, ops_list)):
+            for j, (t, op) in enumerate(zip(types.tolist(), ops_list)):
                 if t == SOLID:
                     if op is not None:
                         raise SkeletonError(
@@ -194,21 +202,42 @@ class Skeleton:
                     fixed.append(op)
             ops = tuple(fixed)
 
-        for a in (pos, sz, e):
+        self._set(pos, sz, e, types.astype(np.int8), ops)
+
+    def _set(self, pos: np.ndarray, sz: np.ndarray, e: np.ndarray, types8: np.ndarray,
+             ops: tuple[str | None, ...]) -> None:
+        for a in (pos, sz, e, types8):
             a.flags.writeable = False
-        types8 = types.astype(np.int8)
-        types8.flags.writeable = False
         self.positions: np.ndarray = pos
         self.sizes: np.ndarray = sz
         self.edges: np.ndarray = e
         self.edge_types: np.ndarray = types8
         self.operators: tuple[str | None, ...] = ops
 
+    @classmethod
+    def _from_matrix_parts(cls, pos: np.ndarray, sz: np.ndarray | None, edges: np.ndarray,
+                           types: np.ndarray) -> "Skeleton":
+        """Internal fast path for the description parser.
+
+        The edges come from the strict upper triangle of a checked adjacency matrix, so they
+        are in range, loop-free, unique and typed 1 or 2 by construction; the nodes are still
+        checked. Virtual edges get the default operator.
+        """
+        n = pos.shape[0]
+        if n == 0:
+            raise SkeletonError("skeleton has no nodes; give at least one node")
+        sz = np.full(n, np.nan) if sz is None else sz
+        _check_nodes(pos, sz)
+        types8 = types.astype(np.int8)
+        self = object.__new__(cls)
+        self._set(pos, sz, edges, types8, tuple("link" if t == VIRTUAL else None for t in types8.tolist()))
+        return self
+
     # ----------------------------------------------------------------- construction / export
     @classmethod
     def from_dict(cls, obj: Any) -> "Skeleton":
         """Build from the canonical JSON object ``{"nodes": [...], "edges": [...]}``."""
-        if not isinstance(obj, Mapping):
+        if not isinstance(obj, dict):
             raise SkeletonError(f"a skeleton is a JSON object with 'nodes' and 'edges', got {type(obj).__name__}")
         unknown = set(obj) - {"nodes", "edges"}
         if unknown:
@@ -220,48 +249,51 @@ class Skeleton:
         if not isinstance(edges, list):
             raise SkeletonError("'edges' must be a list of {source, target, type} objects")
         pos: list[tuple[float, float, float]] = []
-        sizes: list[float | None] = []
+        sizes: list[float] = []
         for i, nd in enumerate(nodes):
-            if not isinstance(nd, Mapping):
+            if not isinstance(nd, dict):
                 raise SkeletonError(f"node {i}: must be an object with x, y, z and size")
-            extra = set(nd) - {"x", "y", "z", "size"}
-            if extra:
-                raise SkeletonError(f"node {i}: unknown key(s) {sorted(extra)}; allowed: x, y, z, size")
-            xyz = []
-            for k in ("x", "y", "z"):
-                if k not in nd:
-                    raise SkeletonError(f"node {i}: missing {k}")
-                v = nd[k]
-                if not _is_number(v):
+            if len(nd) > 3 and not nd.keys() <= _NODE_KEYS:
+                extra = sorted(set(nd) - _NODE_KEYS)
+                raise SkeletonError(f"node {i}: unknown key(s) {extra}; allowed: x, y, z, size")
+            try:
+                x, y, z = nd["x"], nd["y"], nd["z"]
+            except KeyError as e:
+                raise SkeletonError(f"node {i}: missing {e.args[0]}") from None
+            for k, v in (("x", x), ("y", y), ("z", z)):
+                if not isinstance(v, (int, float)) or isinstance(v, bool):
                     raise SkeletonError(f"node {i}: {k} must be a number (got {v!r})")
-                xyz.append(float(v))
             s = nd.get("size")
-            if s is not None and not _is_number(s):
+            if s is None:
+                s = math.nan
+            elif not isinstance(s, (int, float)) or isinstance(s, bool):
                 raise SkeletonError(f"node {i}: size must be a number or null (got {s!r})")
-            pos.append((xyz[0], xyz[1], xyz[2]))
-            sizes.append(None if s is None else float(s))
+            pos.append((x, y, z))
+            sizes.append(s)
         pairs: list[tuple[int, int]] = []
-        types: list[str] = []
+        types: list[int] = []
         ops: list[str | None] = []
         for j, ed in enumerate(edges):
-            if not isinstance(ed, Mapping):
+            if not isinstance(ed, dict):
                 raise SkeletonError(f"edge {j}: must be an object with source, target and type")
-            extra = set(ed) - {"source", "target", "type", "operator"}
-            if extra:
+            if len(ed) > 3 and not ed.keys() <= _EDGE_KEYS:
+                extra = sorted(set(ed) - _EDGE_KEYS)
                 raise SkeletonError(
-                    f"edge {j}: unknown key(s) {sorted(extra)}; allowed: source, target, type, operator"
+                    f"edge {j}: unknown key(s) {extra}; allowed: source, target, type, operator"
                 )
-            for k in ("source", "target"):
-                v = ed.get(k)
+            a, b = ed.get("source"), ed.get("target")
+            for k, v in (("source", a), ("target", b)):
                 if not isinstance(v, int) or isinstance(v, bool):
                     raise SkeletonError(f"edge {j}: {k} must be a node index (got {v!r})")
             t = ed.get("type")
-            if t not in EDGE_TYPES:
+            code = EDGE_TYPES.get(t) if isinstance(t, str) else None
+            if code is None:
                 raise SkeletonError(f"edge {j}: unknown type {t!r} (allowed: solid, virtual)")
-            pairs.append((ed["source"], ed["target"]))
-            types.append(t)
+            pairs.append((a, b))
+            types.append(code)
             ops.append(ed.get("operator"))
-        return cls(pos if pos else np.zeros((0, 3)), sizes, pairs, types, ops)
+        return cls(pos if pos else np.zeros((0, 3)), np.array(sizes, dtype=np.float64), pairs,
+                   np.array(types, dtype=np.int64), ops)
 
     def to_dict(self) -> dict[str, Any]:
         """The canonical JSON object; sizes that are absent come out as ``null``."""
@@ -331,14 +363,31 @@ class Skeleton:
     def n_edges(self) -> int:
         return int(self.edges.shape[0])
 
-    @property
+    @cached_property
     def has_sizes(self) -> bool:
         """True when every node has a size."""
         return not bool(np.isnan(self.sizes).any())
 
-    @property
+    @cached_property
     def has_any_size(self) -> bool:
         return not bool(np.isnan(self.sizes).all())
+
+    @cached_property
+    def max_size(self) -> float:
+        """Largest given size (nan when no node has one)."""
+        return float(np.nanmax(self.sizes)) if self.has_any_size else math.nan
+
+    @cached_property
+    def type_counts(self) -> tuple[int, int]:
+        """Number of solid and of virtual edges."""
+        n_solid = int(np.count_nonzero(self.edge_types == SOLID))
+        return n_solid, self.n_edges - n_solid
+
+    @cached_property
+    def bbox(self) -> tuple[np.ndarray, float]:
+        """Minimum corner and largest extent of the node positions."""
+        lo = self.positions.min(axis=0)
+        return lo, float((self.positions.max(axis=0) - lo).max())
 
     @cached_property
     def adjacency(self) -> np.ndarray:
@@ -354,9 +403,16 @@ class Skeleton:
     @cached_property
     def laplacian_spectrum(self) -> np.ndarray:
         """Ascending eigenvalues of the combinatorial Laplacian of the union graph (unweighted)."""
-        a = (self.adjacency != 0).astype(np.float64)
-        lap = np.diag(a.sum(axis=1)) - a
-        ev = np.linalg.eigvalsh(lap)
+        n = self.n_nodes
+        lap = np.zeros((n, n))
+        if self.n_edges:
+            a, b = self.edges[:, 0], self.edges[:, 1]
+            lap[a, b] = -1.0
+            lap[b, a] = -1.0
+            lap.flat[:: n + 1] = np.bincount(self.edges.ravel(), minlength=n)
+        # The spectrum of a Laplacian is >= 0; clipping the round-off keeps it sorted when the
+        # metrics pad it with zeros in front.
+        ev = np.maximum(np.linalg.eigvalsh(lap), 0.0) if n > 1 else np.zeros(n)
         ev.flags.writeable = False
         return ev
 

@@ -25,7 +25,7 @@ from skimage.measure import marching_cubes
 from ..skeleton import Skeleton
 from .checks import topology
 from .config import DEFAULT_CONFIG, DecodeConfig
-from .pipes import DecodeError, OpenEnd, Tubes, check_skeleton, make_tubes, open_ends
+from .pipes import EXTENSION, DecodeError, OpenEnd, Tubes, check_skeleton, make_tubes, open_ends
 
 __all__ = [
     "build_surface",
@@ -130,7 +130,9 @@ def cut_open_ends(mesh: trimesh.Trimesh, ends: list[OpenEnd], h: float) -> trime
         rel = v - end.center
         along = rel @ end.axis
         radial = np.linalg.norm(rel - np.outer(along, end.axis), axis=1)
-        near = (radial < 1.6 * end.radius + 2 * h) & (along < 2 * h)
+        # The prolongation is a cylinder of length EXTENSION x radius plus a round cap.
+        reach = (EXTENSION + 1.0) * end.radius + 3 * h
+        near = (radial < 1.6 * end.radius + 2 * h) & (along < 2 * h) & (along > -reach)
         close = near & (np.abs(along) < 0.3 * h)
         v[close] += np.outer(np.where(along[close] >= 0, 0.3 * h, -0.3 * h) - along[close], end.axis)
         region = np.flatnonzero(near[f].any(axis=1))

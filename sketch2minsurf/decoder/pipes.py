@@ -23,7 +23,10 @@ import numpy as np
 from ..skeleton import SOLID, VIRTUAL, Skeleton
 from .config import DEFAULT_CONFIG, DecodeConfig
 
-__all__ = ["DecodeError", "Tubes", "OpenEnd", "make_tubes", "check_skeleton", "open_ends"]
+__all__ = ["DecodeError", "Tubes", "OpenEnd", "make_tubes", "check_skeleton", "open_ends", "EXTENSION"]
+
+#: Length of an open end's prolongation past its node, in units of the node's size.
+EXTENSION = 1.5
 
 
 class DecodeError(ValueError):
@@ -120,7 +123,7 @@ def make_tubes(skeleton: Skeleton, extension: float | None = None) -> Tubes:
     pos, sz = skeleton.positions, skeleton.sizes
     deg = skeleton.degree()
     centroid = pos.mean(axis=0)
-    ext_f = 1.5 if extension is None else extension
+    ext_f = EXTENSION if extension is None else extension
     starts, ends, knots, radii, edge_ids, nodes = [], [], [], [], [], []
     for j, ((a, b), t, op) in enumerate(
         zip(skeleton.edges.tolist(), skeleton.edge_types.tolist(), skeleton.operators)

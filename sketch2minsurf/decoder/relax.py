@@ -69,12 +69,11 @@ def cotan_laplacian(v: np.ndarray, f: np.ndarray) -> tuple[sp.csr_matrix, np.nda
 def mean_curvature(v: np.ndarray, f: np.ndarray, free: np.ndarray | None = None) -> tuple[float, np.ndarray]:
     """Scale-free curvature: area-weighted mean |H| over ``free`` vertices times sqrt(total area).
 
-    Also returns the per-vertex |H| (the normal part of the cotangent formula ``L x / (2 A)``).
+    Also returns the per-vertex |H|: the normal part of the cotangent formula ``L x / (2 A)``;
+    its tangential part measures how uneven the triangles are, not how curved the surface is.
     """
-    L, area = cotan_laplacian(v, f)
-    # Normal part of the curvature vector only: its tangential part measures how uneven the
-    # triangles are, not how curved the surface is.
-    hn = np.abs(np.einsum("ij,ij->i", L @ v, _vertex_normals(v, f))) / (2.0 * np.maximum(area, 1e-300))
+    L, area, nrm = _MeshOps(f, len(v)).laplacian(v)
+    hn = np.abs(np.einsum("ij,ij->i", L @ v, nrm)) / (2.0 * np.maximum(area, 1e-300))
     sel = np.ones(len(v), bool) if free is None else free
     total = float(area.sum())
     if not sel.any() or total <= 0:
@@ -116,28 +115,123 @@ def axis_distance(points: np.ndarray, tubes: Tubes) -> tuple[np.ndarray, np.ndar
     return best_d, best_r, best_foot
 
 
-def _project(v: np.ndarray, free: np.ndarray, tubes: Tubes, alpha: float) -> np.ndarray:
-    """Move free vertices closer than ``alpha r`` to an axis out onto that distance; mask of moved."""
-    d, r, foot = axis_distance(v, tubes)
-    low = free & (d < alpha * r * (1 - 1e-9))
-    if low.any():
-        dirn = v[low] - foot[low]
-        nrm = np.linalg.norm(dirn, axis=1, keepdims=True)
-        v[low] = foot[low] + dirn / np.maximum(nrm, 1e-300) * (alpha * r[low])[:, None]
-    return low
+class _MeshOps:
+    """Per-mesh operators whose sparsity never changes during the flow, assembled once.
+
+    The cotangent Laplacian's pattern is fixed by the faces, so each step only recomputes the
+    weights and scatters them with ``bincount`` into a prepared CSR layout; this is several times
+    faster than building a COO matrix and letting scipy sort and merge duplicates every step.
+    """
+
+    def __init__(self, f: np.ndarray, n: int) -> None:
+        self.f, self.n = f, n
+        ii = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+        jj = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
+        rows = np.concatenate([ii, jj, ii, jj])
+        cols = np.concatenate([jj, ii, ii, jj])
+        keys, self.inv = np.unique(rows.astype(np.int64) * n + cols, return_inverse=True)
+        self.inv = self.inv.ravel()
+        self.indices = (keys % n).astype(np.int32)
+        self.indptr = np.concatenate([[0], np.cumsum(np.bincount(keys // n, minlength=n))]).astype(np.int32)
+        self.nnz = len(keys)
+        fcount = len(f)
+        self.incidence = sp.csr_matrix(
+            (np.ones(3 * fcount), (f.T.ravel(), np.tile(np.arange(fcount), 3))), shape=(n, fcount)
+        )
+        off = self.indices != np.repeat(np.arange(n), np.diff(self.indptr))
+        self.adjacency = sp.csr_matrix((off.astype(float), self.indices, self.indptr), shape=(n, n))
+        self.degree = np.maximum(np.asarray(self.adjacency.sum(axis=1)).ravel(), 1.0)
+
+    def laplacian(self, v: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray]:
+        """Cotangent Laplacian, lumped vertex areas and area-weighted vertex normals at ``v``."""
+        f = self.f
+        p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+        e0, e1, e2 = p2 - p1, p0 - p2, p1 - p0
+        cr = np.cross(e1, e2)
+        dbl = np.sqrt(np.einsum("ij,ij->i", cr, cr))
+        inv = 1.0 / np.maximum(dbl, 1e-300)
+        w = 0.5 * np.concatenate(
+            [
+                -np.einsum("ij,ij->i", e1, e2) * inv,
+                -np.einsum("ij,ij->i", e2, e0) * inv,
+                -np.einsum("ij,ij->i", e0, e1) * inv,
+            ]
+        )
+        data = np.bincount(self.inv, weights=np.concatenate([w, w, -w, -w]), minlength=self.nnz)
+        L = sp.csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
+        area = (self.incidence @ dbl) / 6.0
+        # Face normal times twice the area, summed at the vertices: area-weighted normals.
+        vn = self.incidence @ cr
+        vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
+        return L, area, vn
 
 
-def _vertex_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # area-weighted
-    vn = np.zeros_like(v)
-    for c in range(3):
-        np.add.at(vn, f[:, c], fn)
-    return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
+class _Constraint:
+    """Distance to the skeleton's tube axes, judged against the few nearest tubes only.
+
+    Checking every tube for every vertex at every step dominates the flow's cost on larger
+    skeletons; a vertex moves a fraction of a radius per step, so the three tubes nearest to it
+    (relative to their radii) are recomputed only every few steps.
+    """
+
+    def __init__(self, tubes: Tubes, keep: int = 3, every: int = 8) -> None:
+        self.tubes = tubes
+        self.keep = min(keep, len(tubes.edge))
+        self.every = every
+        self.calls = 0
+        self.cand: np.ndarray | None = None
+
+    def _refresh(self, v: np.ndarray) -> None:
+        t = self.tubes
+        ratios = np.empty((len(v), len(t.edge)))
+        for k in range(len(t.edge)):
+            d, r, _ = _tube_distance(v, t, np.full(len(v), k))
+            ratios[:, k] = d / r
+        self.cand = np.argsort(ratios, axis=1)[:, : self.keep]
+
+    def __call__(self, v: np.ndarray, idx: np.ndarray | None = None):
+        """Distance to the axis, radius there and foot point, for ``v[idx]`` (all by default)."""
+        if self.cand is None or self.calls % self.every == 0:
+            self._refresh(v if idx is None else _full(v, idx))
+        self.calls += 1
+        pts = v if idx is None else v[idx]
+        cand = self.cand if idx is None else self.cand[idx]
+        best = None
+        for c in range(cand.shape[1]):
+            d, r, foot = _tube_distance(pts, self.tubes, cand[:, c])
+            if best is None:
+                best = [d, r, foot, d / r]
+            else:
+                better = d / r < best[3]
+                best[0] = np.where(better, d, best[0])
+                best[1] = np.where(better, r, best[1])
+                best[2] = np.where(better[:, None], foot, best[2])
+                best[3] = np.where(better, d / r, best[3])
+        return best[0], best[1], best[2]
 
 
 def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     return fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+
+
+def _full(v: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    return v  # candidates are always computed for every vertex
+
+
+def _tube_distance(points: np.ndarray, tubes: Tubes, k: np.ndarray):
+    """Distance of ``points[i]`` to the axis of tube ``k[i]``, the radius there and the foot."""
+    p0, p1 = tubes.start[k], tubes.end[k]
+    d = p1 - p0
+    L = np.linalg.norm(d, axis=1)
+    u = d / np.maximum(L, 1e-300)[:, None]
+    s = np.clip(np.einsum("ij,ij->i", points - p0, u), 0.0, L)
+    foot = p0 + u * s[:, None]
+    # The profile is flat over the open-end prolongations and linear in between.
+    kn, rr = tubes.knots[k], tubes.radii[k]
+    w = np.clip((s - kn[:, 1]) / np.maximum(kn[:, 2] - kn[:, 1], 1e-300), 0.0, 1.0)
+    r = rr[:, 1] + (rr[:, 2] - rr[:, 1]) * w
+    return np.linalg.norm(points - foot, axis=1), r, foot
 
 
 def relax(
@@ -147,13 +241,24 @@ def relax(
     config: DecodeConfig = DEFAULT_CONFIG,
     progress: bool = False,
 ) -> RelaxResult:
-    """Relax ``mesh`` (built from ``skeleton``) towards a minimal surface; boundary fixed."""
+    """Relax ``mesh`` (built from ``skeleton``) towards a minimal surface; boundary fixed.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The multi-tube surface, outward normals; its boundary vertices stay where they are.
+    skeleton : Skeleton
+        The skeleton it was built from (the constraint's axes and radii).
+    alpha : float
+        Constraint factor in [0, 1); 0 makes the flow free and turns on pinch detection.
+    """
     if alpha < 0 or alpha >= 1:
         raise ValueError(f"alpha must be in [0, 1), got {alpha}")
     v = np.array(mesh.vertices, dtype=np.float64)
     f = np.asarray(mesh.faces)
     n = len(v)
-    tubes = make_tubes(skeleton, extension=0.0)
+    ops = _MeshOps(f, n)
+    near = _Constraint(make_tubes(skeleton, extension=0.0))
     s_min = float(np.nanmin(skeleton.sizes))
     dt = config.time_step * s_min**2 * 50.0
     max_step = 0.2 * s_min
@@ -162,88 +267,104 @@ def relax(
     boundary = np.zeros(n, bool)
     boundary[np.unique(uniq[counts == 1])] = True
     free = ~boundary
-    ee = mesh.edges_unique
-    adj = sp.coo_matrix((np.ones(2 * len(ee)), (ee.ravel(), ee[:, ::-1].ravel())), shape=(n, n)).tocsr()
-    deg = np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
 
     h0, _ = mean_curvature(v, f, free)
-    area_prev = float(trimesh.triangles.area(v[f]).sum())
+    area_prev = None
+    last_step = np.inf
     stopped = "max_iterations"
     # Active set of the constraint: vertices resting on it are held like the boundary during a
     # solve, and let go once the flow would pull them outwards, away from the axis.
     active = np.zeros(n, bool)
-    it = 0
+    steps = 0
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=config.max_iterations, desc="relax", leave=False)
     neck = float("inf")
-    for it in range(1, config.max_iterations + 1):
-        L, area = cotan_laplacian(v, f)
-        nrm = _vertex_normals(v, f)
-        # 1. Release active vertices whose curvature pull points away from the axis.
+    for _ in range(config.max_iterations + 1):
+        L, area, nrm = ops.laplacian(v)
+        Lv = L @ v
+        # 1. Stop rule, read at the current surface: low curvature on the loose part and a
+        # stalled area; or, with vertices on the constraint, a surface that no longer moves.
+        area_now = float(area.sum())
+        if area_prev is not None:
+            change = abs(area_prev - area_now) / max(area_now, 1e-300)
+            loose = free & ~active
+            hval = 0.0
+            if loose.any():
+                hn = np.abs(np.einsum("ij,ij->i", Lv, nrm)) / (2.0 * np.maximum(area, 1e-300))
+                hval = float((hn[loose] * area[loose]).sum() / area[loose].sum() * np.sqrt(area_now))
+            if hval < config.converge_tol and change < config.stall_tol * 100:
+                stopped = "converged"
+                break
+            if active.any() and change < config.stall_tol and last_step < 1e-3 * s_min:
+                stopped = "converged"
+                break
+        if steps == config.max_iterations:
+            break
+        area_prev = area_now
+        # 2. Release active vertices whose curvature pull points away from the axis.
         if active.any():
-            _, _, foot = axis_distance(v[active], tubes)
-            pull = (L @ v)[active]
             ids = np.flatnonzero(active)
-            active[ids[np.einsum("ij,ij->i", pull, v[active] - foot) > 0]] = False
+            _, _, foot = near(v, ids)
+            active[ids[np.einsum("ij,ij->i", Lv[ids], v[ids] - foot) > 0]] = False
         held = boundary | active
         fi = np.flatnonzero(~held)
         if fi.size == 0:
             stopped = "converged"
             break
-        # 2. Semi-implicit step on the moving vertices, held vertices as Dirichlet values.
+        # 3. Semi-implicit step on the moving vertices, held vertices as Dirichlet values.
         A = (sp.diags(area) - dt * L).tocsr()
-        Aff = A[fi][:, fi]
-        rhs = area[fi, None] * v[fi] + dt * (L[fi][:, held] @ v[held])
+        rows = A[fi]
+        Aff = rows[:, fi]
+        rhs = area[fi, None] * v[fi] - rows[:, np.flatnonzero(held)] @ v[held]
         solve = spla.factorized(Aff.tocsc())
         new = np.column_stack([solve(rhs[:, c]) for c in range(3)])
-        # 3. Keep the normal part of the move, each vertex's step capped in length.
+        # 4. Keep the normal part of the move, each vertex's step capped in length.
         step = np.clip(np.einsum("ij,ij->i", new - v[fi], nrm[fi]), -max_step, max_step)
         cand = v.copy()
         cand[fi] += nrm[fi] * step[:, None]
         # Tangential smoothing towards the neighbours' centroid keeps triangles even where the
         # constraint squeezes the surface (a flare next to a fixed ring would fold otherwise).
         if config.tangential > 0:
-            cen = (adj @ cand) / deg[:, None]
-            dlt = cen[~boundary] - cand[~boundary]
-            nb = nrm[~boundary]
-            cand[~boundary] += config.tangential * (dlt - nb * np.einsum("ij,ij->i", dlt, nb)[:, None])
-        # 4. Skeletal constraint: vertices pushed below it go onto it and join the active set.
+            dlt = (ops.adjacency @ cand) / ops.degree[:, None] - cand
+            dlt -= nrm * np.einsum("ij,ij->i", dlt, nrm)[:, None]
+            cand[free] += config.tangential * dlt[free]
+        # 5. Skeletal constraint: vertices pushed below it go onto it and join the active set.
         if alpha > 0:
-            active |= _project(cand, free, tubes, alpha)
-        # 5. Pinch watch: thinnest neck, and faces turned over by the step.
-        d, r, _ = axis_distance(cand[free], tubes)
-        cand_neck = float((d / r).min()) if free.any() else float("inf")
-        flipped = (np.einsum("ij,ij->i", _face_normals(cand, f), _face_normals(v, f)) < 0).any()
-        if alpha == 0 and (cand_neck < config.pinch_ratio or flipped):
-            stopped = "pinch"  # keep the last surface before the neck gets too thin
-            break
-        v, neck = cand, cand_neck
-        # 6. Stop rule: low curvature on the loose part and a stalled area.
-        area_now = float(area.sum())
-        loose = free & ~active
-        hval, _ = mean_curvature(v, f, loose) if loose.any() else (0.0, None)
-        change = abs(area_prev - area_now) / max(area_now, 1e-300)
-        area_prev = area_now
+            d, r, foot = near(cand)
+            low = free & (d < alpha * r * (1 - 1e-9))
+            if low.any():
+                dirn = cand[low] - foot[low]
+                nr = np.linalg.norm(dirn, axis=1, keepdims=True)
+                cand[low] = foot[low] + dirn / np.maximum(nr, 1e-300) * (alpha * r[low])[:, None]
+            active |= low
+            v = cand
+        else:
+            # 6. Free flow: pinch watch on the thinnest neck and on faces turned over.
+            d, r, _ = near(cand)
+            cand_neck = float((d[free] / r[free]).min()) if free.any() else float("inf")
+            flipped = (np.einsum("ij,ij->i", _face_normals(cand, f), _face_normals(v, f)) < 0).any()
+            if cand_neck < config.pinch_ratio or flipped:
+                stopped = "pinch"  # keep the last surface before the neck gets too thin
+                break
+            v, neck = cand, cand_neck
+        last_step = float(np.abs(step).max()) if step.size else 0.0
+        steps += 1
         if bar is not None:
             bar.update(1)
-        if hval < config.converge_tol and change < config.stall_tol * 100:
-            stopped = "converged"
-            break
-        if active.any() and change < config.stall_tol and np.abs(step).max() < 1e-4 * s_min:
-            stopped = "converged"
-            break
     if bar is not None:
         bar.close()
     out = trimesh.Trimesh(v, f, process=False)
     h1, _ = mean_curvature(v, f, free)
-    # Constrained fraction: share of the area (by lumped vertex area) resting on the constraint.
+    d, r, _ = near(v)
+    if alpha > 0:
+        neck = float((d[free] / r[free]).min()) if free.any() else float("inf")
+    # Constrained fraction: share of the area (lumped vertex areas) resting on the constraint.
     cf = 0.0
     if alpha > 0:
-        d, r, _ = axis_distance(v, tubes)
         on = free & (d <= alpha * r * (1 + 1e-6))
-        _, area = cotan_laplacian(v, f)
+        _, area, _ = ops.laplacian(v)
         cf = float(area[on].sum() / area.sum())
-    return RelaxResult(out, it, stopped, cf, h0, h1, neck)
+    return RelaxResult(out, steps, stopped, cf, h0, h1, neck)

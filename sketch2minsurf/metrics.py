@@ -106,8 +106,11 @@ def structural_metrics(pred: Skeleton, gt: Skeleton) -> dict[str, float]:
     # 3.-4. node count and typed-edge F1: an edge between matched nodes is a true positive when
     #       the partners carry an edge of the same type (each pair counted twice, so halve).
     node_num = 1.0 if pred.n_nodes == gt.n_nodes else 0.0
-    pm = pred.adjacency[np.ix_(rows, rows)]
-    same = pm == gt.adjacency[np.ix_(cols, cols)]
+    # Pair k is (rows[k], cols[k]). linear_sum_assignment returns rows in order, so when the
+    # prediction is the smaller side, rows is 0..n-1 and its matrix needs no reindexing.
+    gm = gt.adjacency[cols][:, cols]
+    pm = pred.adjacency if pred.n_nodes <= gt.n_nodes else pred.adjacency[rows][:, rows]
+    same = pm == gm
     tp_solid = int(np.count_nonzero(same & (pm == SOLID))) // 2
     tp_virtual = int(np.count_nonzero(same & (pm == VIRTUAL))) // 2
     (ps, pv), (gs, gv) = pred.type_counts, gt.type_counts

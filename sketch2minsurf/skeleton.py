@@ -364,18 +364,28 @@ class Skeleton:
         return int(self.edges.shape[0])
 
     @cached_property
+    def _size_summary(self) -> tuple[bool, bool, float]:
+        # one pass over the sizes answers all three questions the metrics ask
+        missing = np.isnan(self.sizes)
+        n_missing = int(np.count_nonzero(missing))
+        if n_missing == self.n_nodes:
+            return False, False, math.nan
+        return n_missing == 0, True, float(self.sizes.max() if n_missing == 0 else np.nanmax(self.sizes))
+
+    @property
     def has_sizes(self) -> bool:
         """True when every node has a size."""
-        return not bool(np.isnan(self.sizes).any())
+        return self._size_summary[0]
 
-    @cached_property
+    @property
     def has_any_size(self) -> bool:
-        return not bool(np.isnan(self.sizes).all())
+        """True when at least one node has a size."""
+        return self._size_summary[1]
 
-    @cached_property
+    @property
     def max_size(self) -> float:
         """Largest given size (nan when no node has one)."""
-        return float(np.nanmax(self.sizes)) if self.has_any_size else math.nan
+        return self._size_summary[2]
 
     @cached_property
     def type_counts(self) -> tuple[int, int]:

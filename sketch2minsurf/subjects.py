@@ -74,6 +74,11 @@ class SubjectConfig:
     min_node_gap: float = field(
         default=0.35, metadata={"help": "smallest distance between two nodes (world units)"}
     )
+    max_extent_ratio: float = field(
+        default=40.0,
+        metadata={"help": "largest extent of the surface over the smallest size; thinner tubes would "
+                  "need a finer decoder grid and vanish at 750 pixels"},
+    )
     max_attempts: int = field(default=200, metadata={"help": "draws per subject before giving up"})
 
     def __post_init__(self) -> None:
@@ -520,7 +525,8 @@ def check_subject(skeleton: Skeleton, cfg: SubjectConfig = SubjectConfig()) -> N
     """Raise :class:`SubjectError` unless ``skeleton`` is a valid subject.
 
     The rules: node count within the configured range; one connected component; every node has a
-    size; no two nodes closer than ``min_node_gap``; every virtual edge within
+    size; no two nodes closer than ``min_node_gap``; the surface's extent at most
+    ``max_extent_ratio`` times the smallest size; every virtual edge within
     ``perpendicular_tol_deg`` of perpendicular to each solid edge at its ends; and the decoder's
     own check (:func:`sketch2minsurf.decoder.pipes.check_skeleton`): no pipes cutting through
     each other, open ends clear of junctions.
@@ -537,6 +543,14 @@ def check_subject(skeleton: Skeleton, cfg: SubjectConfig = SubjectConfig()) -> N
     if dist.min() < cfg.min_node_gap:
         i, j = np.unravel_index(np.argmin(dist), dist.shape)
         raise SubjectError(f"nodes {i} and {j} are {dist[i, j]:.3g} apart (< {cfg.min_node_gap})")
+    from .render.camera import surface_extent_points
+
+    pts, rad = surface_extent_points(skeleton)
+    extent = float(((pts + rad[:, None]).max(axis=0) - (pts - rad[:, None]).min(axis=0)).max())
+    if extent > cfg.max_extent_ratio * skeleton.sizes.min():
+        raise SubjectError(
+            f"extent {extent:.3g} is more than {cfg.max_extent_ratio} x the smallest size {skeleton.sizes.min():.3g}"
+        )
     cos_tol = np.sin(np.radians(cfg.perpendicular_tol_deg))
     solid = skeleton.edges_of_type(SOLID)
     for j, ((a, b), t) in enumerate(zip(skeleton.edges.tolist(), skeleton.edge_types.tolist())):

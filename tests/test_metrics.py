@@ -30,6 +30,18 @@ def test_unequal_node_counts():
            topology_similarity=topo, position_acc=1.0, nodesize_acc=0.75, score=0.0)
 
 
+def test_more_predicted_nodes_than_true_ones():
+    # G: a path 0-1 solid, 1-2 virtual. P: a stray node first, then G's nodes in reverse order
+    # with the same typed edges, so the matching pairs P1-G2, P2-G1, P3-G0.
+    g = Skeleton([[0, 0, 0], [1, 0, 0], [2, 0, 0]], [0.1] * 3, [(0, 1), (1, 2)], ["solid", "virtual"])
+    p = Skeleton([[9, 9, 0], [2, 0, 0], [1, 0, 0], [0, 0, 0]], [0.1] * 4, [(3, 2), (2, 1)], ["solid", "virtual"])
+    m = structural_metrics(p, g)
+    approx(m, node_num_acc=0, se_connect_acc=1.0, ve_connect_acc=1.0, position_acc=1.0, score=0.0)
+    # one more solid edge to the stray node: a false positive
+    p2 = Skeleton(p.positions, p.sizes, [(3, 2), (2, 1), (0, 1)], ["solid", "virtual", "solid"])
+    approx(structural_metrics(p2, g), se_connect_acc=2 / 3, ve_connect_acc=1.0)
+
+
 def test_no_edges_on_either_side():
     g = Skeleton([[0, 0, 0], [1, 0, 0]], [0.1, 0.1])
     p = Skeleton([[0, 0, 0], [1, 1, 0]], [0.1, 0.1])

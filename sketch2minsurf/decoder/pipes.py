@@ -168,6 +168,7 @@ def _segment_closest(p1, q1, p2, q2):
     """Closest points between segment pairs (Ericson, Real-Time Collision Detection 5.1.9).
 
     All arguments are (k, 3); returns the parameters ``s, t`` in [0, 1] and the distances.
+    Degenerate segments (points) are handled as in the book's special cases.
     """
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
     a = np.einsum("ij,ij->i", d1, d1)
@@ -175,17 +176,24 @@ def _segment_closest(p1, q1, p2, q2):
     f = np.einsum("ij,ij->i", d2, r)
     c = np.einsum("ij,ij->i", d1, r)
     b = np.einsum("ij,ij->i", d1, d2)
-    tiny = 1e-18
+    eps = 1e-18
+    pa, pe = a <= eps, e <= eps
+    a_ = np.where(pa, 1.0, a)
+    e_ = np.where(pe, 1.0, e)
     denom = a * e - b * b
-    s = np.where(denom > tiny * np.maximum(a * e, tiny), (b * f - c * e) / np.where(denom > 0, denom, 1), 0.0)
-    s = np.where(a > tiny, np.clip(s, 0, 1), 0.0)
-    t = np.where(e > tiny, (b * s + f) / np.where(e > tiny, e, 1), 0.0)
-    # Re-clamp t and recompute s where t left [0, 1].
-    t_c = np.clip(t, 0, 1)
-    s = np.where(
-        (t != t_c) & (a > tiny), np.clip((b * t_c - c) / np.where(a > tiny, a, 1), 0, 1), s
-    )
-    t = t_c
+    # General case: s from the infinite lines, clamped; t follows; re-clamp t and redo s.
+    s = np.where(denom > eps * np.maximum(a * e, eps), (b * f - c * e) / np.where(denom > 0, denom, 1.0), 0.0)
+    s = np.clip(s, 0.0, 1.0)
+    t = (b * s + f) / e_
+    s = np.where(t < 0, np.clip(-c / a_, 0.0, 1.0), np.where(t > 1, np.clip((b - c) / a_, 0.0, 1.0), s))
+    t = np.clip(t, 0.0, 1.0)
+    # Second segment a point: project it on the first.
+    s = np.where(pe, np.clip(-c / a_, 0.0, 1.0), s)
+    t = np.where(pe, 0.0, t)
+    # First segment a point: project it on the second.
+    t = np.where(pa, np.clip(f / e_, 0.0, 1.0), t)
+    s = np.where(pa, 0.0, s)
+    t = np.where(pa & pe, 0.0, t)
     c1 = p1 + d1 * s[:, None]
     c2 = p2 + d2 * t[:, None]
     return s, t, np.linalg.norm(c1 - c2, axis=1)

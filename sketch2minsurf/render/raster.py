@@ -47,7 +47,7 @@ def _import_vtk():
         from vtkmodules.util import numpy_support
     except ImportError as e:  # optional heavy dependency: fail only when rendering is asked for
         raise ImportError(
-            "rendering needs VTK; install it with `.venv/bin/pip install -e '.[data]'` (pyvista, vtk)"
+            "rendering needs VTK; install it with `.venv/bin/pip install -e '.[data]'` (the vtk wheel)"
         ) from e
     return vtk, numpy_support
 

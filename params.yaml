@@ -17,12 +17,14 @@ subjects:
     operator_weights: {link: 0.5, merge: 0.25, offlink: 0.25}
     perpendicular_tol_deg: 25.0
     min_node_gap: 0.35
+    max_extent_ratio: 40.0
     max_attempts: 200
 
 renders:
   seed: 7
   workers: 2
-  decode_resolution: 64           # decoder grid cells along the longest side (null: decoder default)
+  decode_cells_per_radius: 2.0    # decoder grid cells across the thinnest tube's radius
+  decode_resolution: [24, 96]     # fewest and most grid cells along the longest side
   max_failed_fraction: 0.02
   modes:
     train: [line, shaded, overlay]

@@ -5,7 +5,8 @@
 
 1. draws a camera from ``params.camera`` and fits the subject into the camera frame; that
    camera-frame skeleton is the ground truth the descriptions are written from;
-2. decodes its surface (the decoder's build step, at ``decode_resolution``);
+2. decodes its surface (the decoder's build step, on a grid with ``decode_cells_per_radius``
+   cells across the thinnest tube);
 3. renders the split's modes and writes ``images/<split>/<id>_<mode>.png``.
 
 It writes ``index.jsonl`` (one line per rendered subject: id, split, family, hash, camera,
@@ -46,8 +47,11 @@ class RendersParams:
 
     seed: int = field(default=0, metadata={"help": "seed of cameras and hand-drawn styles"})
     workers: int = field(default=2, metadata={"help": "processes (the machine has 2 cores)"})
-    decode_resolution: int | None = field(
-        default=64, metadata={"help": "decoder grid cells along the longest side; null for its default"}
+    decode_cells_per_radius: float = field(
+        default=2.0, metadata={"help": "decoder grid cells across the thinnest tube's radius"}
+    )
+    decode_resolution: tuple[int, int] = field(
+        default=(24, 96), metadata={"help": "fewest and most decoder grid cells along the longest side"}
     )
     max_failed_fraction: float = field(
         default=0.02, metadata={"help": "the stage fails when more of a split than this fails"}
@@ -68,6 +72,11 @@ class RendersParams:
         kw = dict(d)
         kw["camera"] = CameraRanges.from_dict(kw.get("camera") or {})
         kw["style"] = RenderStyle.from_dict(kw.get("style") or {})
+        if "decode_resolution" in kw:
+            lo_hi = kw["decode_resolution"]
+            if not (isinstance(lo_hi, (list, tuple)) and len(lo_hi) == 2 and 8 <= lo_hi[0] <= lo_hi[1]):
+                raise ValueError(f"params renders.decode_resolution = {lo_hi!r}: give [fewest, most] cells, 8 <= fewest <= most")
+            kw["decode_resolution"] = tuple(int(v) for v in lo_hi)
         if "modes" in kw:
             modes = {}
             for split, ms in (kw["modes"] or {}).items():
@@ -94,7 +103,7 @@ class RendersParams:
 def render_subject(job: dict[str, Any]) -> dict[str, Any]:
     """Camera, decode and images for one subject; never raises: a failure comes back as a record
     with ``error`` (the type and message) so the parent can report it with the subject's seed."""
-    from sketch2minsurf.render import decode_for_render, render_mesh, sample_camera, save_png
+    from sketch2minsurf.render import decode_for_render, grid_resolution, render_mesh, sample_camera, save_png
     from sketch2minsurf.skeleton import Skeleton
 
     subj, p = job["subject"], job["params"]
@@ -105,7 +114,8 @@ def render_subject(job: dict[str, Any]) -> dict[str, Any]:
         # One stream per subject, so a subject's images never depend on which worker drew it.
         rng = np.random.default_rng(np.random.SeedSequence([p["seed"], subj["seed"], subj["index"]]))
         cam, sk = sample_camera(world, rng, CameraRanges.from_dict(p["camera"]))
-        mesh = decode_for_render(sk, p["decode_resolution"])
+        res = grid_resolution(sk, p["decode_cells_per_radius"], tuple(p["decode_resolution"]))
+        mesh = decode_for_render(sk, res)
         style = RenderStyle.from_dict(p["style"])
         images = render_mesh(mesh, job["modes"], seed=int(rng.integers(2**31)), style=style)
         paths = {}
@@ -121,6 +131,7 @@ def render_subject(job: dict[str, Any]) -> dict[str, Any]:
         "skeleton": sk.to_dict(),
         "images": paths,
         "faces": int(len(mesh.faces)),
+        "resolution": res,
         "seconds": round(time.perf_counter() - t0, 3),
     }
 

@@ -39,6 +39,7 @@ __all__ = [
     "render_mesh",
     "render_skeleton",
     "decode_for_render",
+    "grid_resolution",
     "save_png",
     "png_bytes",
 ]
@@ -59,6 +60,24 @@ def render_mesh(
     strokes = visible_strokes(v, f, n, buf.depth, style.depth_eps, style.crease_deg)
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5EED]))
     return compose(tuple(modes), buf.gray, buf.mask, strokes, rng, style)
+
+
+def grid_resolution(skeleton: Skeleton, cells_per_radius: float = 2.0, bounds: tuple[int, int] = (24, 96)) -> int:
+    """Decoder grid cells along the longest side so that the thinnest tube gets about
+    ``cells_per_radius`` cells across its radius, within ``bounds``.
+
+    An image needs less than the decoder's default (4 cells per radius): at 750 pixels a coarser
+    grid looks the same, and the build's cost grows with the cube of the resolution.
+    """
+    from .camera import surface_extent_points
+
+    pts, rad = surface_extent_points(skeleton)
+    extent = float(((pts + rad[:, None]).max(axis=0) - (pts - rad[:, None]).min(axis=0)).max())
+    smallest = float(np.nanmin(skeleton.sizes)) if skeleton.has_any_size else 0.0
+    if not smallest > 0:
+        return int(bounds[1])  # the decoder rejects the skeleton with a message that names the node
+    want = int(np.ceil(cells_per_radius * extent / smallest))
+    return int(np.clip(want, *bounds))
 
 
 def decode_for_render(skeleton: Skeleton, resolution: int | None = None):

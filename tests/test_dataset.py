@@ -1,0 +1,191 @@
+"""Dataset stages end to end on tiny sizes: records, test sets, parsing back, and DVC."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from sketch2minsurf.description import VERSIONS, parse
+from sketch2minsurf.frames import to_frame
+from sketch2minsurf.skeleton import Skeleton
+
+ROOT = Path(__file__).resolve().parents[1]
+# The stage modules live in tasks/ at the repository root, outside the installed package.
+sys.path.insert(0, str(ROOT))
+
+from tasks.dataset import TREATMENTS, SheetParams, VersionParams, make_dataset  # noqa: E402
+from tasks.renders import RendersParams, make_renders  # noqa: E402
+from tasks.subjects import SubjectsParams, make_subjects  # noqa: E402
+
+TINY = {"n_train": 4, "n_val": 2, "n_test": 3}
+
+
+def tiny_params() -> dict:
+    """The project's params.yaml with the counts shrunk; everything else as shipped."""
+    p = yaml.safe_load((ROOT / "params.yaml").read_text())
+    p["subjects"].update(TINY)
+    p["renders"].update(workers=1)
+    p["dataset"]["common"].update(sheet_count=4, sheet_columns=2, sheet_thumb=150)
+    return p
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    root = tmp_path_factory.mktemp("data")
+    p = tiny_params()
+    make_subjects(SubjectsParams.from_dict(p["subjects"]), root / "subjects", progress=False)
+    make_renders(RendersParams.from_dict(p["renders"]), root / "subjects", root / "renders", progress=False)
+    sheet = SheetParams.from_dict(p["dataset"]["common"])
+    for v, vp in p["dataset"]["versions"].items():
+        make_dataset(v, VersionParams.from_dict(v, vp), sheet, root / "renders", root / "datasets" / v)
+    return root
+
+
+def _records(path: Path) -> list[dict]:
+    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+
+
+def _files(ds: Path) -> list[Path]:
+    return [ds / "train.jsonl", ds / "val.jsonl"] + [ds / f"test_{t}.jsonl" for t in TREATMENTS]
+
+
+def test_counts_and_dataset_info(built):
+    for v in VERSIONS:
+        ds = built / "datasets" / v
+        assert len(_records(ds / "train.jsonl")) == TINY["n_train"]
+        assert len(_records(ds / "val.jsonl")) == TINY["n_val"]
+        info = json.loads((ds / "dataset_info.json").read_text())
+        assert set(info) == {f"s2ms_{v}_{n}" for n in ["train", "val"] + [f"test_{t}" for t in TREATMENTS]}
+        for entry in info.values():
+            assert entry["formatting"] == "sharegpt" and (ds / entry["file_name"]).is_file()
+            assert entry["columns"] == {"messages": "messages", "images": "images"}
+        card = json.loads((ds / "card.json").read_text())
+        assert card["counts"]["train"] == TINY["n_train"] and card["render_failures"] == 0
+        assert sum(card["train_node_counts"].values()) == TINY["n_train"]
+        assert (ds / "contact_sheet.png").stat().st_size > 0
+
+
+def test_image_tags_match_images_and_resolve(built):
+    for v in VERSIONS:
+        ds = built / "datasets" / v
+        for f in _files(ds):
+            for r in _records(f):
+                user, assistant = r["messages"]
+                assert user["role"] == "user" and assistant["role"] == "assistant"
+                assert user["content"].count("<image>") == len(r["images"]) >= 1
+                for im in r["images"]:
+                    assert (ds / im).is_file()  # relative to the dataset folder, as LLaMA-Factory reads it
+    v3 = _records(built / "datasets" / "v3" / "train.jsonl")
+    assert all(len(r["images"]) == 2 for r in v3)
+
+
+def test_descriptions_parse_back_to_their_subjects(built):
+    index = {e["id"]: e for e in _records(built / "renders" / "index.jsonl")}
+    for v, spec in VERSIONS.items():
+        for f in _files(built / "datasets" / v):
+            for r in _records(f):
+                res = parse(r["messages"][1]["content"], v)
+                assert res.status == "ok", res.reason
+                truth = to_frame(Skeleton.from_dict(index[r["id"]]["skeleton"]), spec.frame)
+                got = res.skeleton
+                assert np.array_equal(got.adjacency, truth.adjacency)
+                assert np.abs(got.positions - truth.positions).max() <= 0.005 + 1e-9
+                if spec.sizes:
+                    assert np.abs(got.sizes - truth.sizes).max() <= 0.005 + 1e-9
+
+
+def test_test_sets_share_subjects_disjoint_from_training(built):
+    index = {e["id"]: e for e in _records(built / "renders" / "index.jsonl")}
+    ids = None
+    for v in VERSIONS:
+        ds = built / "datasets" / v
+        for t in TREATMENTS:
+            got = [r["id"] for r in _records(ds / f"test_{t}.jsonl")]
+            assert ids is None or got == ids
+            ids = got
+        assert len(ids) == TINY["n_test"]
+        train_hashes = {index[r["id"]]["hash"] for r in _records(ds / "train.jsonl") + _records(ds / "val.jsonl")}
+        assert not train_hashes & {index[i]["hash"] for i in ids}
+    # Each test set shows its own treatment of the subject.
+    r0 = {t: _records(built / "datasets" / "v4" / f"test_{t}.jsonl")[0]["images"] for t in TREATMENTS}
+    assert all(r0[t][0].endswith(f"_{t}.png") for t in TREATMENTS)
+
+
+def test_rendered_nodes_lie_on_the_surface(built):
+    from PIL import Image
+
+    from test_render import nodes_on_surface
+
+    for e in _records(built / "renders" / "index.jsonl"):
+        shaded = np.asarray(Image.open(built / "renders" / e["images"]["shaded"]))
+        assert nodes_on_surface(Skeleton.from_dict(e["skeleton"]), shaded).all(), e["id"]
+
+
+def test_renders_are_deterministic(built, tmp_path):
+    p = tiny_params()
+    p["renders"]["modes"] = {"train": [], "val": [], "test": ["line", "sketch", "scan"]}
+    make_renders(RendersParams.from_dict(p["renders"]), built / "subjects", tmp_path / "r", progress=False)
+    for e in _records(tmp_path / "r" / "index.jsonl"):
+        for mode, rel in e["images"].items():
+            assert (tmp_path / "r" / rel).read_bytes() == (built / "renders" / rel).read_bytes(), (e["id"], mode)
+
+
+def test_failures_past_threshold_fail_the_stage(built, tmp_path):
+    # A subject too large for the camera's depth range cannot render: it must be reported.
+    src = tmp_path / "subjects"
+    shutil.copytree(built / "subjects", src)
+    lines = (src / "test.jsonl").read_text().splitlines()
+    bad = json.loads(lines[0])
+    bad["skeleton"]["nodes"][0]["size"] = 0.0
+    (src / "test.jsonl").write_text("\n".join([json.dumps(bad)] + lines[1:]) + "\n")
+    p = tiny_params()["renders"]
+    p["modes"] = {"train": [], "val": [], "test": ["line"]}
+    with pytest.raises(RuntimeError, match="1 of 3 test subjects failed"):
+        make_renders(RendersParams.from_dict(p), src, tmp_path / "r", progress=False)
+    fails = _records(tmp_path / "r" / "failures.jsonl")
+    assert [f["seed"] for f in fails] == [bad["seed"]] and "size" in fails[0]["error"]
+
+
+@pytest.mark.slow
+def test_dvc_repro_tiny_then_noop(tmp_path):
+    """`dvc repro` of the data stages in a temp copy, a no-op rerun, and per-version prompts."""
+    work = tmp_path / "repo"
+    work.mkdir()
+    for name in ("dvc.yaml", ".dvcignore"):
+        shutil.copy(ROOT / name, work / name)
+    for d in ("tasks", "sketch2minsurf"):
+        shutil.copytree(ROOT / d, work / d, ignore=shutil.ignore_patterns("__pycache__"))
+    p = tiny_params()
+    p["renders"]["workers"] = 2
+    (work / "params.yaml").write_text(yaml.safe_dump(p, sort_keys=False))
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    dvc = [sys.executable, "-m", "dvc"]
+
+    def run(*args: str) -> str:
+        res = subprocess.run([*dvc, *args], cwd=work, env=env, capture_output=True, text=True)
+        assert res.returncode == 0, res.stdout + res.stderr
+        return res.stdout + res.stderr
+
+    run("init", "--no-scm", "-q")
+    run("config", "core.analytics", "false")
+    out = run("repro")
+    for stage in ("subjects", "renders", "dataset@v1", "dataset@v4"):
+        assert f"Running stage '{stage}'" in out
+    assert len(_records(work / "data" / "datasets" / "v2" / "test_scan.jsonl")) == TINY["n_test"]
+    again = run("repro")
+    assert "Running stage" not in again
+    # Rewording TextSimple (v1's prompt) leaves v2, v3 and v4 up to date.
+    prompts = work / "sketch2minsurf" / "prompts.py"
+    prompts.write_text(prompts.read_text().replace("Look at this picture", "Look at this image"))
+    status = run("status")
+    assert "dataset@v1" in status
+    assert not any(f"dataset@{v}" in status for v in ("v2", "v3", "v4"))
+    assert "renders" not in status and "subjects:" not in status

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..skeleton import SOLID, VIRTUAL, Skeleton
+from ..skeleton import SOLID, Skeleton
 from .config import DEFAULT_CONFIG, DecodeConfig
 
 __all__ = ["DecodeError", "Tubes", "OpenEnd", "make_tubes", "check_skeleton", "open_ends", "EXTENSION"]

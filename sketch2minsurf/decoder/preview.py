@@ -12,15 +12,20 @@ import io
 import os
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import trimesh
+
+if TYPE_CHECKING:
+    from PIL import Image
 
 __all__ = ["render_preview", "write_preview"]
 
 
 def render_preview(
     mesh: trimesh.Trimesh, size: int = 512, skeleton_lines: np.ndarray | None = None
-) -> "PIL.Image.Image":  # noqa: F821
+) -> "Image.Image":
     """Render ``mesh`` to a ``size`` x ``size`` RGB image; optional (k, 2, 3) segments on top."""
     from PIL import Image, ImageDraw
 

@@ -46,24 +46,8 @@ class RelaxResult:
 
 def cotan_laplacian(v: np.ndarray, f: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
     """Cotangent Laplacian ``L`` (negative semi-definite, (n, n)) and lumped vertex areas (n,)."""
-    n = len(v)
-    p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    e0, e1, e2 = p2 - p1, p0 - p2, p1 - p0  # edge opposite each corner
-    cr = np.cross(e1, e2)
-    dbl = np.linalg.norm(cr, axis=1)  # twice the triangle area
-    dbl_safe = np.maximum(dbl, 1e-300)
-    # cot of the angle at corner i = dot(adjacent edges) / |cross|
-    cot0 = -np.einsum("ij,ij->i", e1, e2) / dbl_safe
-    cot1 = -np.einsum("ij,ij->i", e2, e0) / dbl_safe
-    cot2 = -np.einsum("ij,ij->i", e0, e1) / dbl_safe
-    ii = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
-    jj = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
-    w = 0.5 * np.concatenate([cot0, cot1, cot2])
-    W = sp.coo_matrix((w, (ii, jj)), shape=(n, n))
-    W = (W + W.T).tocsr()
-    L = W - sp.diags(np.asarray(W.sum(axis=1)).ravel())
-    area = np.bincount(f.ravel(), weights=np.repeat(dbl / 6.0, 3), minlength=n)
-    return L.tocsr(), area
+    L, area, _ = _MeshOps(f, len(v)).laplacian(v)
+    return L, area
 
 
 def mean_curvature(v: np.ndarray, f: np.ndarray, free: np.ndarray | None = None) -> tuple[float, np.ndarray]:
@@ -88,31 +72,7 @@ def axis_distance(points: np.ndarray, tubes: Tubes) -> tuple[np.ndarray, np.ndar
     "Nearest" is measured relative to the radius (distance / r), so that where a thin tube meets
     a fat one each point is judged against the tube it belongs to.
     """
-    best_ratio = np.full(len(points), np.inf)
-    best_d = np.zeros(len(points))
-    best_r = np.ones(len(points))
-    best_foot = np.zeros_like(points)
-    for k in range(len(tubes.edge)):
-        p0, p1 = tubes.start[k], tubes.end[k]
-        d = p1 - p0
-        L = float(np.linalg.norm(d))
-        rel = points - p0
-        if L > 0:
-            u = d / L
-            s = np.clip(rel @ u, 0.0, L)
-            foot = p0 + np.outer(s, u)
-            r = np.interp(s, tubes.knots[k], tubes.radii[k])
-        else:
-            foot = np.broadcast_to(p0, points.shape)
-            r = np.full(len(points), tubes.radii[k, 0])
-        dist = np.linalg.norm(points - foot, axis=1)
-        ratio = dist / r
-        better = ratio < best_ratio
-        best_ratio[better] = ratio[better]
-        best_d[better] = dist[better]
-        best_r[better] = r[better]
-        best_foot[better] = foot[better]
-    return best_d, best_r, best_foot
+    return _Constraint(tubes, keep=len(tubes.edge))(np.asarray(points, float))
 
 
 class _MeshOps:
@@ -192,7 +152,7 @@ class _Constraint:
     def __call__(self, v: np.ndarray, idx: np.ndarray | None = None):
         """Distance to the axis, radius there and foot point, for ``v[idx]`` (all by default)."""
         if self.cand is None or self.calls % self.every == 0:
-            self._refresh(v if idx is None else _full(v, idx))
+            self._refresh(v)  # candidates are kept for every vertex, whatever ``idx`` asks
         self.calls += 1
         pts = v if idx is None else v[idx]
         cand = self.cand if idx is None else self.cand[idx]
@@ -213,10 +173,6 @@ class _Constraint:
 def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     return fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
-
-
-def _full(v: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    return v  # candidates are always computed for every vertex
 
 
 def _tube_distance(points: np.ndarray, tubes: Tubes, k: np.ndarray):

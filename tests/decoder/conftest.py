@@ -1,0 +1,30 @@
+"""Shared fixtures: a test-sized decoder config and one cached decode per hand-made skeleton.
+
+Decoding is the expensive part of these tests, so each skeleton is decoded once per session and
+the tests read the same result; the config uses a coarser grid than the default (3 cells per
+smallest radius) to keep the whole suite within a couple of minutes on two cores.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from sketch2minsurf.decoder import DEFAULT_CONFIG, decode
+
+from .skeletons import SKELETONS
+
+TEST_CONFIG = DEFAULT_CONFIG.replace(cells_per_radius=3.0)
+
+_CACHE: dict[str, object] = {}
+
+
+@pytest.fixture(scope="session")
+def decoded():
+    """``decoded(name)`` -> DecodeResult for a skeleton of :data:`SKELETONS`, decoded once."""
+
+    def get(name: str):
+        if name not in _CACHE:
+            _CACHE[name] = decode(SKELETONS[name](), config=TEST_CONFIG)
+        return _CACHE[name]
+
+    return get

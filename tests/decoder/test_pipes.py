@@ -1,0 +1,97 @@
+"""Skeleton checks before the build: each bad input raises DecodeError naming nodes or edges."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from sketch2minsurf.decoder import DecodeError, decode
+from sketch2minsurf.decoder.pipes import _segment_closest, check_skeleton, make_tubes, open_ends
+from sketch2minsurf.skeleton import Skeleton
+
+from .skeletons import mixed, tree5
+
+
+def test_missing_sizes_named():
+    sk = Skeleton([(0, 0, 0), (1, 0, 0), (2, 0, 0)], [0.1, None, None], [(0, 1), (1, 2)], ["solid"] * 2)
+    with pytest.raises(DecodeError, match=r"nodes 1, 2 have no size"):
+        decode(sk)
+
+
+def test_zero_size_named():
+    sk = Skeleton([(0, 0, 0), (1, 0, 0)], [0.1, 0.0], [(0, 1)], ["solid"])
+    with pytest.raises(DecodeError, match=r"node 1: size is 0"):
+        check_skeleton(sk)
+
+
+def test_coincident_nodes_named():
+    sk = Skeleton([(0, 0, 0), (1, 0, 0), (1, 0, 0)], [0.1] * 3, [(0, 1), (0, 2)], ["solid"] * 2)
+    with pytest.raises(DecodeError, match=r"nodes 1 and 2 coincide"):
+        check_skeleton(sk)
+
+
+def test_crossing_pipes_named():
+    # An X of two edges with no node at the crossing: the tubes would fuse into a loop.
+    sk = Skeleton(
+        [(-1, 0, 0), (1, 0, 0), (0, -1, 0.05), (0, 1, 0.05)], [0.1] * 4, [(0, 1), (2, 3)], ["solid"] * 2
+    )
+    with pytest.raises(DecodeError, match=r"edge 0 \(nodes 0-1\) and edge 1 \(nodes 2-3\) cut through"):
+        check_skeleton(sk)
+
+
+def test_acute_neighbours_named():
+    # Two edges from node 0 whose far ends nearly touch.
+    sk = Skeleton(
+        [(0, 0, 0), (1, 0, 0), (1, 0.15, 0)], [0.1] * 3, [(0, 1), (0, 2)], ["virtual"] * 2
+    )
+    with pytest.raises(DecodeError, match=r"overlap beyond their shared node 0"):
+        check_skeleton(sk)
+
+
+def test_open_end_too_close_to_junction():
+    sk = Skeleton(
+        [(0, 0, 0), (0.1, 0, 0), (-1, 0, 0), (0, 1, 0)], [0.2] * 4, [(0, 1), (0, 2), (0, 3)], ["solid"] * 3
+    )
+    with pytest.raises(DecodeError, match=r"edge 0 \(nodes 0-1\): open end at node 1"):
+        check_skeleton(sk)
+
+
+def test_good_skeletons_pass():
+    check_skeleton(tree5())
+    check_skeleton(mixed())
+
+
+def test_open_ends_only_on_solid_leaves():
+    sk = mixed()
+    assert [e.node for e in open_ends(sk)] == [5, 6]
+    # A leaf on a virtual edge is capped, not open.
+    v = Skeleton([(0, 0, 0), (1, 0, 0)], [0.1, 0.1], [(0, 1)], ["virtual"])
+    assert open_ends(v) == []
+
+
+def test_offlink_shifted_by_smaller_size():
+    sk = mixed()
+    tubes = make_tubes(sk)
+    k = int(np.flatnonzero(tubes.edge == 3)[0])  # 3-0 offlink
+    a, b = sk.edges[3]
+    shift = tubes.start[k] - sk.positions[a]
+    assert np.linalg.norm(shift) == pytest.approx(min(sk.sizes[a], sk.sizes[b]))
+    assert abs(shift @ (sk.positions[b] - sk.positions[a])) < 1e-12
+
+
+pts = st.lists(st.floats(-2, 2, allow_nan=False), min_size=12, max_size=12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(pts)
+def test_segment_distance_matches_brute_force(c):
+    p1, q1, p2, q2 = (np.array(c[i : i + 3])[None] for i in range(0, 12, 3))
+    _, _, d = _segment_closest(p1, q1, p2, q2)
+    t = np.linspace(0, 1, 201)
+    a = p1 + (q1 - p1) * t[:, None]
+    b = p2 + (q2 - p2) * t[:, None]
+    brute = np.linalg.norm(a[:, None] - b[None], axis=2).min()
+    assert d[0] <= brute + 1e-9
+    assert d[0] >= brute - 0.02 * (np.linalg.norm(q1 - p1) + np.linalg.norm(q2 - p2)) - 1e-9

@@ -20,8 +20,6 @@ from itertools import chain
 from dataclasses import dataclass
 from typing import Any
 
-import re
-
 import numpy as np
 
 try:  # orjson is a dependency; the stdlib path stays exact without it
@@ -149,19 +147,16 @@ def _no_repeats(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     return d
 
 
-# A key token: a quoted name followed by a colon. Values of a description are numbers and
-# lists, so in a well-formed description every such token is a top-level key.
-_KEY_TOKEN = re.compile(r'"[^"]*"\s*:')
 _DECODER = json.JSONDecoder(parse_constant=_no_constants, object_pairs_hook=_no_repeats)
 
 
 def _fast_object(text: str) -> dict[str, Any] | None:
     """orjson fast path for the common case: the text is one JSON object and nothing else.
 
-    orjson keeps the last of repeated keys and says nothing, so the path is taken only when
-    the number of key tokens at the top level matches the keys it returned, and never when the
-    text holds a backslash (an escaped key could hide a repeat). ``None`` sends the caller to
-    the exact path, which also words the reasons.
+    orjson keeps the last of repeated keys and says nothing, so the path is taken only when the
+    text has exactly two quotes per key returned, and never when it holds a backslash (an
+    escaped key could hide a repeat). ``None`` sends the caller to the exact path, which also
+    words the reasons.
     """
     if _orjson is None or "\\" in text:
         return None
@@ -174,7 +169,9 @@ def _fast_object(text: str) -> dict[str, Any] | None:
         return None
     if not isinstance(obj, dict) or "adjacency" not in obj:
         return None
-    if len(_KEY_TOKEN.findall(t)) != len(obj):
+    # A description holds no strings but its keys: with no backslash, 2 quotes per distinct key
+    # returned means there were no other strings, so no key was repeated.
+    if t.count('"') != 2 * len(obj):
         return None
     return obj
 
@@ -273,15 +270,19 @@ def _from_object(obj: dict[str, Any], frame: str) -> ParseResult:
     n = len(adj_in)
     if n > MAX_NODES:
         raise _Reject(f"too many nodes ({n}; at most {MAX_NODES})")
-    adj = None
+    iu, ju, pairs = _upper_indices(n)
     # Fast path: ``bytes`` accepts only ints in 0..255 and is several times quicker than
-    # np.array on nested lists; anything else takes the general path below for its reason.
+    # np.array on nested lists; when its largest byte is <= 2 (diagonal included) every entry
+    # is valid. Anything else takes the general path below, which also words the reason.
+    upper = None
     try:
-        if all(type(r) is list and len(r) == n for r in adj_in):
-            adj = np.frombuffer(bytes(_chain(adj_in)), dtype=np.uint8).reshape(n, n)
+        if set(map(len, adj_in)) == {n}:  # a row that is no list fails in bytes() below
+            flat = bytes(_chain(adj_in))
+            if max(flat) <= 2:
+                upper = np.frombuffer(flat, dtype=np.uint8)[iu * n + ju]
     except (TypeError, ValueError):
-        adj = None
-    if adj is None:
+        upper = None
+    if upper is None:
         try:
             adj = np.array(adj_in)
         except ValueError:
@@ -290,33 +291,39 @@ def _from_object(obj: dict[str, Any], frame: str) -> ParseResult:
             raise _Reject(f"adjacency must be {n} x {n}, got shape {adj.shape}")
         if adj.dtype.kind not in "biuf":
             raise _Reject("adjacency entries must be 0, 1 or 2")
-    # Every off-diagonal entry must be 0, 1 or 2; the diagonal is ignored.
-    iu, ju, pairs = _upper_indices(n)
-    upper, lower = adj[iu, ju], adj[ju, iu]
-    if upper.dtype.kind == "f":
+        # Every off-diagonal entry must be 0, 1 or 2; the diagonal is ignored.
+        upper, lower = adj[iu, ju], adj[ju, iu]
         good = bool(((upper == 0) | (upper == 1) | (upper == 2)).all()
                     and ((lower == 0) | (lower == 1) | (lower == 2)).all())
-    else:
-        good = n == 1 or (upper.min() >= 0 and upper.max() <= 2 and lower.min() >= 0 and lower.max() <= 2)
-    if not good:
-        raise _Reject("adjacency entries must be 0, 1 or 2 (found another value off the diagonal)")
+        if not good:
+            raise _Reject("adjacency entries must be 0, 1 or 2 (found another value off the diagonal)")
     if "node_count" in obj:
         nc = obj["node_count"]
         if isinstance(nc, bool) or not isinstance(nc, (int, float)) or nc != n:
             raise _Reject(f"node_count {nc!r} disagrees with the {n} x {n} adjacency matrix")
+    # One conversion for all coordinates (and the sizes, when they are plain numbers).
+    cols = [obj["x"], obj["y"], obj["z"]]
+    has_size = "size" in obj and obj["size"] is not None
+    if has_size:
+        cols.append(obj["size"])
     try:
-        xyz = np.array([obj["x"], obj["y"], obj["z"]])
-    except ValueError:  # ragged: let the per-key checks say which one
-        xyz = None
-    if xyz is not None and xyz.shape == (3, n) and xyz.dtype.kind in "if":
-        pos = np.ascontiguousarray(xyz.T, dtype=np.float64)
+        table = np.array(cols)
+    except ValueError:  # ragged: the per-key checks below say which one
+        table = None
+    checked = False
+    if table is not None and table.shape == (len(cols), n) and table.dtype.kind in "if":
+        table = table.astype(np.float64)
+        pos = np.ascontiguousarray(table[:3].T)
+        sizes = table[3].copy() if has_size else None
+        # the node rules in one go; a failure is worded by the skeleton's own checks
+        checked = bool(np.isfinite(table).all()) and (sizes is None or sizes.min() >= 0)
     else:
         pos = np.stack([_vector(obj, "x", n), _vector(obj, "y", n), _vector(obj, "z", n)], axis=1)
-    sizes = _sizes(obj, n) if "size" in obj else None
+        sizes = _sizes(obj, n) if has_size else None
     nz = upper != 0  # the upper triangle is authoritative
     edges = pairs[nz]
     try:
-        skel = Skeleton._from_matrix_parts(pos, sizes, edges, upper[nz])
+        skel = Skeleton._from_matrix_parts(pos, sizes, edges, upper[nz], nodes_checked=checked)
     except SkeletonError as e:
         return ParseResult("invalid", None, str(e), frame)
     return ParseResult("ok", skel, None, frame)

@@ -216,18 +216,20 @@ class Skeleton:
 
     @classmethod
     def _from_matrix_parts(cls, pos: np.ndarray, sz: np.ndarray | None, edges: np.ndarray,
-                           types: np.ndarray) -> "Skeleton":
+                           types: np.ndarray, nodes_checked: bool = False) -> "Skeleton":
         """Internal fast path for the description parser.
 
         The edges come from the strict upper triangle of a checked adjacency matrix, so they
         are in range, loop-free, unique and typed 1 or 2 by construction; the nodes are still
-        checked. Virtual edges get the default operator.
+        checked unless the caller has just checked them (``nodes_checked``). Virtual edges get
+        the default operator.
         """
         n = pos.shape[0]
         if n == 0:
             raise SkeletonError("skeleton has no nodes; give at least one node")
         sz = np.full(n, np.nan) if sz is None else sz
-        _check_nodes(pos, sz)
+        if not nodes_checked:
+            _check_nodes(pos, sz)
         types8 = types.astype(np.int8)
         self = object.__new__(cls)
         self._set(pos, sz, edges, types8, tuple("link" if t == VIRTUAL else None for t in types8.tolist()))

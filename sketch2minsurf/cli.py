@@ -145,6 +145,18 @@ def describe_command(
         atomic_write_text(out, text + "\n")
 
 
+def _register_heavy_commands() -> None:
+    # The decoder and the renderer keep their options beside their code.
+    from .decoder.cli import decode_command
+    from .render.cli import render_command
+
+    app.command("decode")(decode_command)
+    app.command("render")(render_command)
+
+
+_register_heavy_commands()
+
+
 def main() -> None:  # pragma: no cover - console entry point
     app()
 

@@ -115,3 +115,10 @@ def test_console_script_is_installed(ring_json):
     done = subprocess.run([exe, "score", str(ring_json), str(ring_json)], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout)["mean"]["score"] == 1.0
+
+
+def test_every_command_of_the_spec_that_exists_is_registered():
+    r = run("--help")
+    assert r.exit_code == 0
+    for name in ("score", "parse", "describe", "decode", "render"):
+        assert name in r.stdout

@@ -17,12 +17,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from functools import cached_property
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
+
+from .io import atomic_write_text
 
 __all__ = [
     "SOLID",
@@ -47,23 +48,6 @@ OPERATORS: tuple[str, ...] = ("link", "merge", "offlink")
 
 class SkeletonError(ValueError):
     """A skeleton breaks a rule of SPEC section 1; the message names the node or edge."""
-
-
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename, so no half file is left."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
 
 
 def _check_nodes(pos: np.ndarray, sz: np.ndarray) -> None:

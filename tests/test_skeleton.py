@@ -117,3 +117,18 @@ def test_importing_the_domain_modules_does_not_import_torch():
         "assert 'torch' not in sys.modules, 'torch was imported'"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_atomic_writes_get_ordinary_permissions(tmp_path):
+    import os
+    import stat
+
+    from sketch2minsurf.io import atomic_write_bytes
+
+    umask = os.umask(0o022)
+    try:
+        out = atomic_write_bytes(tmp_path / "a.bin", b"x")
+    finally:
+        os.umask(umask)
+    assert stat.S_IMODE(out.stat().st_mode) == 0o644
+    assert out.read_bytes() == b"x"

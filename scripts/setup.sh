@@ -16,7 +16,7 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
     log=.venv/install.log
     echo "setting up .venv (torch 2.13.0 CPU wheel, then the project and its extras; log: $log)" >&2
     if ! { .venv/bin/python -m pip install "torch==2.13.0" \
-           && .venv/bin/python -m pip install -e ".[geometry,ml,dev,data]"; } >"$log" 2>&1; then
+           && .venv/bin/python -m pip install -e ".[geometry,ml,dev,data,pipeline]"; } >"$log" 2>&1; then
         tail -n 25 "$log" >&2
         echo "error: installing the project failed; the full log is in $log" >&2
         exit 1

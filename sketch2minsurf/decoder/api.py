@@ -142,7 +142,7 @@ def decode(
     sizes = sk.sizes
     thick = float(thickness) if thickness is not None else config.thickness_factor * float(sizes.min())
     solid, shell_info = thicken(surface, thick)
-    solid_report = {**solid_checks(solid), **shell_info}
+    solid_report = {**solid_checks(solid, shell_info["self_intersecting_faces"]), **shell_info}
     timings["shell"] = time.perf_counter() - t
     if bar is not None:
         bar.update(1)

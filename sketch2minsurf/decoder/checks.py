@@ -69,14 +69,19 @@ def surface_checks(mesh: trimesh.Trimesh) -> dict[str, Any]:
     }
 
 
-def solid_checks(solid: trimesh.Trimesh) -> dict[str, Any]:
-    """The report's ``solid`` keys: ``watertight``, ``volume`` and the checks behind them."""
+def solid_checks(solid: trimesh.Trimesh, self_intersections: int | None = None) -> dict[str, Any]:
+    """The report's ``solid`` keys: ``watertight``, ``volume`` and the checks behind them.
+
+    ``self_intersections`` passes on a count already made (the shell builder makes one).
+    """
     watertight = bool(solid.is_watertight)
+    if self_intersections is None:
+        self_intersections = self_intersecting_faces(solid)
     return {
         "watertight": watertight,
         "is_volume": bool(solid.is_volume),
         "volume": float(solid.volume) if watertight else None,
-        "self_intersecting_faces": self_intersecting_faces(solid),
+        "self_intersecting_faces": int(self_intersections),
         "vertices": int(len(solid.vertices)),
         "faces": int(len(solid.faces)),
     }

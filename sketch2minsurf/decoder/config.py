@@ -49,8 +49,12 @@ class DecodeConfig:
         metadata={"help": "converged when scale-free mean |H| sqrt(A) falls below this"},
     )
     stall_tol: float = field(
-        default=1e-6,
+        default=2e-5,
         metadata={"help": "relative area change per step under which the flow is judged to stall"},
+    )
+    settle_step: float = field(
+        default=1e-2,
+        metadata={"help": "with the constraint active: largest step (x smallest size) of a settled surface"},
     )
     tangential: float = field(
         default=0.3, metadata={"help": "tangential smoothing per flow step (0 turns it off)"}

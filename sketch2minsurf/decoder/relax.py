@@ -251,10 +251,10 @@ def relax(
             if loose.any():
                 hn = np.abs(np.einsum("ij,ij->i", Lv, nrm)) / (2.0 * np.maximum(area, 1e-300))
                 hval = float((hn[loose] * area[loose]).sum() / area[loose].sum() * np.sqrt(area_now))
-            if hval < config.converge_tol and change < config.stall_tol * 100:
+            if hval < config.converge_tol and change < 1e-4:
                 stopped = "converged"
                 break
-            if active.any() and change < config.stall_tol and last_step < 1e-3 * s_min:
+            if active.any() and change < config.stall_tol and last_step < config.settle_step * s_min:
                 stopped = "converged"
                 break
         if steps == config.max_iterations:

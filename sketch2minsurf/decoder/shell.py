@@ -32,12 +32,37 @@ def _boundary_edges_oriented(faces: np.ndarray) -> np.ndarray:
     return e[counts[inv.ravel()] == 1]
 
 
-def offset_shell(surface: trimesh.Trimesh, thickness: float) -> trimesh.Trimesh:
-    """Two offset layers at +-thickness/2 along the vertex normals, stitched at the boundary."""
+def smoothed_normals(surface: trimesh.Trimesh, rounds: int) -> np.ndarray:
+    """Vertex normals averaged over the one-ring ``rounds`` times, then renormalised.
+
+    Where the surface creases (a relaxed surface resting on the constraint can), plain vertex
+    normals of neighbouring vertices diverge sharply and the inner offset folds over itself;
+    averaged normals turn more slowly and keep the offset layer clean.
+    """
+    import scipy.sparse as sp
+
+    nrm = np.asarray(surface.vertex_normals, float)
+    if rounds <= 0:
+        return nrm
+    e = surface.edges_unique
+    n = len(nrm)
+    adj = sp.coo_matrix((np.ones(2 * len(e)), (e.ravel(), e[:, ::-1].ravel())), shape=(n, n)).tocsr()
+    adj = adj + sp.identity(n, format="csr")
+    for _ in range(rounds):
+        nrm = adj @ nrm
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+    return nrm
+
+
+def offset_shell(surface: trimesh.Trimesh, thickness: float, smooth: int = 0) -> trimesh.Trimesh:
+    """Two offset layers at +-thickness/2 along the vertex normals, stitched at the boundary.
+
+    ``smooth`` rounds of one-ring averaging are applied to the normals first (0: plain normals).
+    """
     v = np.asarray(surface.vertices, float)
     f = np.asarray(surface.faces)
     n = len(v)
-    nrm = np.asarray(surface.vertex_normals, float)
+    nrm = smoothed_normals(surface, smooth)
     outer = v + 0.5 * thickness * nrm
     inner = v - 0.5 * thickness * nrm
     faces = [f, f[:, ::-1] + n]
@@ -90,18 +115,25 @@ def volumetric_shell(
 
 
 def thicken(surface: trimesh.Trimesh, thickness: float) -> tuple[trimesh.Trimesh, dict[str, Any]]:
-    """The watertight shell of ``surface``: the offset if it passes its checks, else volumetric."""
+    """The watertight shell of ``surface``: the offset if it passes its checks, else volumetric.
+
+    The offset is tried with plain normals, then with normals smoothed over 3 and 10 rings; the
+    first that is a closed volume without self-intersections is kept. The returned dict holds the
+    method, the thickness used and the self-intersection count of the shell.
+    """
     if not thickness > 0:
         raise ValueError(f"thickness must be > 0, got {thickness}")
-    shell = offset_shell(surface, thickness)
-    why = None
-    if not (shell.is_watertight and shell.is_volume):
-        why = "offset shell not a closed volume"
-    else:
+    reasons = []
+    for rounds in (0, 3, 10):
+        shell = offset_shell(surface, thickness, smooth=rounds)
+        if not (shell.is_watertight and shell.is_volume):
+            reasons.append(f"offset ({rounds} normal smoothing rounds) not a closed volume")
+            continue
         bad = self_intersecting_faces(shell)
-        if bad:
-            why = f"offset shell had {bad} self-intersecting faces"
-    if why is None:
-        return shell, {"method": "offset", "thickness": float(thickness)}
+        if bad == 0:
+            info = {"method": "offset", "thickness": float(thickness), "normal_smoothing": rounds}
+            return shell, {**info, "self_intersecting_faces": 0}
+        reasons.append(f"offset ({rounds} normal smoothing rounds) had {bad} self-intersecting faces")
     shell, used = volumetric_shell(surface, thickness)
-    return shell, {"method": "volumetric", "thickness": used, "fallback_reason": why}
+    info = {"method": "volumetric", "thickness": used, "fallback_reason": "; ".join(reasons)}
+    return shell, {**info, "self_intersecting_faces": self_intersecting_faces(shell)}

@@ -1,0 +1,155 @@
+"""The tiny default VLM: a real transformers architecture built from a small config.
+
+Two architectures are offered, so that the architecture comparison runs on a CPU:
+
+- ``qwen2_vl``: Qwen2-VL (ViT with 2-D rotary patches, 2 x 2 patch merger, M-RoPE language model);
+- ``qwen2_5_vl``: Qwen2.5-VL (window attention in the vision tower, SwiGLU, RMSNorm).
+
+Both read images through :class:`~sketch2minsurf.models.processor.S2MSVLProcessor`, with the
+image resized to exactly ``image_size`` square (``image_size`` a multiple of 28), so a picture
+is ``(image_size / 28) ** 2`` tokens. :func:`save_tiny` writes a folder that :func:`load_vlm`
+reads like any local Hugging Face model folder, plus ``s2ms_model.json`` naming the processor
+class (``AutoProcessor`` cannot find a video-less processor by itself).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+__all__ = ["ARCHITECTURES", "TinyModelConfig", "build_tiny", "make_processor", "save_tiny", "MODEL_INFO"]
+
+ARCHITECTURES = ("qwen2_vl", "qwen2_5_vl")
+#: Written beside the weights: which processor class to load, and how the model was made.
+MODEL_INFO = "s2ms_model.json"
+
+
+@dataclass(frozen=True)
+class TinyModelConfig:
+    """``params.yaml`` section ``base_model.model``: the size of the tiny VLM."""
+
+    arch: str = field(default="qwen2_vl", metadata={"help": f"one of {', '.join(ARCHITECTURES)}"})
+    image_size: int = field(default=224, metadata={"help": "square input side in pixels, a multiple of 28"})
+    vocab_size: int = field(default=2048, metadata={"help": "BPE vocabulary trained on the descriptions"})
+    hidden_size: int = field(default=128, metadata={"help": "language model width"})
+    layers: int = field(default=4, metadata={"help": "language model layers"})
+    heads: int = field(default=4, metadata={"help": "attention heads (language)"})
+    kv_heads: int = field(default=2, metadata={"help": "key/value heads (language)"})
+    intermediate_size: int = field(default=384, metadata={"help": "language MLP width"})
+    vision_width: int = field(default=96, metadata={"help": "vision tower width"})
+    vision_layers: int = field(default=4, metadata={"help": "vision tower depth"})
+    vision_heads: int = field(default=4, metadata={"help": "vision attention heads"})
+    max_position_embeddings: int = field(default=4096, metadata={"help": "longest sequence"})
+
+    def __post_init__(self) -> None:
+        if self.arch not in ARCHITECTURES:
+            raise ValueError(f"base_model.model.arch: {self.arch!r} is not built here; allowed: {', '.join(ARCHITECTURES)}")
+        if self.image_size <= 0 or self.image_size % 28:
+            raise ValueError(f"base_model.model.image_size: {self.image_size} must be a positive multiple of 28 (e.g. 224)")
+        head_dim, rest = divmod(self.hidden_size, self.heads)
+        if rest or head_dim % 4 or self.heads % self.kv_heads:
+            raise ValueError(
+                "base_model.model: hidden_size / heads must be a whole multiple of 4 and heads a multiple of kv_heads "
+                f"(got hidden_size={self.hidden_size}, heads={self.heads}, kv_heads={self.kv_heads})"
+            )
+        if self.vision_width % self.vision_heads or (self.vision_width // self.vision_heads) % 4:
+            raise ValueError("base_model.model: vision_width / vision_heads must be a whole multiple of 4")
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any] | None) -> "TinyModelConfig":
+        d = dict(d or {})
+        extra = set(d) - set(cls.__dataclass_fields__)
+        if extra:
+            raise ValueError(f"base_model.model: unknown key(s) {sorted(extra)}; allowed: {', '.join(cls.__dataclass_fields__)}")
+        return cls(**d)
+
+
+def _mrope_section(head_dim: int) -> list[int]:
+    # M-RoPE splits the rotary half-dimension into (time, height, width) parts; Qwen uses 1:1.5:1.5.
+    half = head_dim // 2
+    t = half // 4
+    h = (half - t) // 2
+    return [t, h, half - t - h]
+
+
+def build_tiny(cfg: TinyModelConfig, tokenizer, seed: int = 0):
+    """A freshly initialised tiny VLM whose vocabulary and special tokens are ``tokenizer``'s."""
+    import torch
+    from transformers import (
+        Qwen2_5_VLConfig,
+        Qwen2_5_VLForConditionalGeneration,
+        Qwen2VLConfig,
+        Qwen2VLForConditionalGeneration,
+    )
+
+    ids = {t: tokenizer.convert_tokens_to_ids(t) for t in ("<|image_pad|>", "<|video_pad|>", "<|vision_start|>", "<|vision_end|>", "<|im_end|>", "<|endoftext|>")}
+    head_dim = cfg.hidden_size // cfg.heads
+    text = dict(
+        vocab_size=len(tokenizer),
+        hidden_size=cfg.hidden_size,
+        intermediate_size=cfg.intermediate_size,
+        num_hidden_layers=cfg.layers,
+        num_attention_heads=cfg.heads,
+        num_key_value_heads=cfg.kv_heads,
+        max_position_embeddings=cfg.max_position_embeddings,
+        rope_parameters={"rope_type": "default", "rope_theta": 10000.0, "mrope_section": _mrope_section(head_dim)},
+        bos_token_id=None,
+        eos_token_id=ids["<|im_end|>"],
+        pad_token_id=ids["<|endoftext|>"],
+        tie_word_embeddings=True,
+    )
+    common = dict(
+        image_token_id=ids["<|image_pad|>"],
+        video_token_id=ids["<|video_pad|>"],
+        vision_start_token_id=ids["<|vision_start|>"],
+        vision_end_token_id=ids["<|vision_end|>"],
+        tie_word_embeddings=True,
+    )
+    torch.manual_seed(seed)
+    if cfg.arch == "qwen2_vl":
+        vision = dict(
+            depth=cfg.vision_layers, embed_dim=cfg.vision_width, hidden_size=cfg.hidden_size,
+            num_heads=cfg.vision_heads, mlp_ratio=4, patch_size=14, spatial_merge_size=2, temporal_patch_size=2,
+        )
+        config = Qwen2VLConfig(text_config=text, vision_config=vision, **common)
+        model = Qwen2VLForConditionalGeneration(config)
+    else:
+        vision = dict(
+            depth=cfg.vision_layers, hidden_size=cfg.vision_width, intermediate_size=4 * cfg.vision_width,
+            out_hidden_size=cfg.hidden_size, num_heads=cfg.vision_heads, patch_size=14, spatial_merge_size=2,
+            temporal_patch_size=2, window_size=112, fullatt_block_indexes=[cfg.vision_layers - 1],
+        )
+        config = Qwen2_5_VLConfig(text_config=text, vision_config=vision, **common)
+        model = Qwen2_5_VLForConditionalGeneration(config)
+    model.generation_config.eos_token_id = ids["<|im_end|>"]
+    model.generation_config.pad_token_id = ids["<|endoftext|>"]
+    return model
+
+
+def make_processor(tokenizer, image_size: int):
+    """The video-less processor, resizing every image to ``image_size`` square."""
+    from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import Qwen2VLImageProcessorPil
+
+    from .processor import S2MSVLProcessor
+
+    px = image_size * image_size
+    ip = Qwen2VLImageProcessorPil(min_pixels=px, max_pixels=px, patch_size=14, merge_size=2, temporal_patch_size=2)
+    return S2MSVLProcessor(ip, tokenizer, chat_template=tokenizer.chat_template)
+
+
+def save_tiny(model, processor, out_dir: str | Path, info: Mapping[str, Any]) -> None:
+    """Write weights (safetensors), config, processor and ``s2ms_model.json`` into ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    model.save_pretrained(out, safe_serialization=True)
+    processor.save_pretrained(out)
+    from sketch2minsurf.skeleton import atomic_write_text
+
+    meta = {"processor_class": "sketch2minsurf.models.processor.S2MSVLProcessor", **dict(info)}
+    atomic_write_text(out / MODEL_INFO, json.dumps(meta, indent=2, default=str) + "\n")
+
+
+def config_dict(cfg: TinyModelConfig) -> dict[str, Any]:
+    return asdict(cfg)

@@ -1,0 +1,64 @@
+"""A byte-level BPE tokenizer trained here on the descriptions and prompts (``tokenizers``).
+
+The whole text is one pre-token (no regex split), so merges may cross digits, signs and commas:
+``-0.35,`` or ``0,0,0,`` become single tokens and a description of 16 nodes stays a few hundred
+tokens long, which is what makes CPU training affordable. The special tokens are the Qwen chat
+and vision markers, so the tiny model reads the same sequence layout as a real Qwen2-VL.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable
+
+__all__ = ["SPECIAL_TOKENS", "CHAT_TEMPLATE", "train_tokenizer"]
+
+SPECIAL_TOKENS = [
+    "<|endoftext|>",
+    "<|im_start|>",
+    "<|im_end|>",
+    "<|vision_start|>",
+    "<|vision_end|>",
+    "<|image_pad|>",
+    "<|video_pad|>",
+]
+
+# Qwen's layout; the ShareGPT '<image>' tag and content lists of {"type": "image"} both become
+# one vision block, which the processor then widens to the image's token count.
+CHAT_TEMPLATE = (
+    "{% for m in messages %}<|im_start|>{{ m['role'] }}\n"
+    "{% if m['content'] is string %}"
+    "{{ m['content'] | replace('<image>', '<|vision_start|><|image_pad|><|vision_end|>') }}"
+    "{% else %}{% for c in m['content'] %}"
+    "{% if c['type'] == 'image' %}<|vision_start|><|image_pad|><|vision_end|>"
+    "{% else %}{{ c['text'] }}{% endif %}{% endfor %}{% endif %}"
+    "<|im_end|>\n{% endfor %}"
+    "{% if add_generation_prompt %}<|im_start|>assistant\n{% endif %}"
+)
+
+
+def train_tokenizer(texts: Iterable[str], vocab_size: int = 2048):
+    """Train a BPE tokenizer on ``texts``; returns a ``PreTrainedTokenizerFast`` with the chat template."""
+    from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
+    from transformers import PreTrainedTokenizerFast
+
+    tok = Tokenizer(models.BPE(unk_token=None, byte_fallback=False))
+    tok.pre_tokenizer = pre_tokenizers.ByteLevel(add_prefix_space=False, use_regex=False)
+    tok.decoder = decoders.ByteLevel()
+    trainer = trainers.BpeTrainer(
+        vocab_size=vocab_size,
+        special_tokens=SPECIAL_TOKENS,
+        initial_alphabet=pre_tokenizers.ByteLevel.alphabet(),
+        show_progress=False,
+    )
+    tok.train_from_iterator(list(texts), trainer=trainer)
+    fast = PreTrainedTokenizerFast(
+        tokenizer_object=tok,
+        eos_token="<|im_end|>",
+        pad_token="<|endoftext|>",
+        bos_token=None,
+        unk_token=None,
+        extra_special_tokens={"image_token": "<|image_pad|>", "video_token": "<|video_pad|>"},
+    )
+    fast.chat_template = CHAT_TEMPLATE
+    fast.model_max_length = 4096
+    return fast

@@ -23,7 +23,7 @@ import trimesh
 from skimage.measure import marching_cubes
 
 from ..skeleton import Skeleton
-from .checks import topology
+from .checks import boundary_vertices, topology
 from .config import DEFAULT_CONFIG, DecodeConfig
 from .pipes import EXTENSION, DecodeError, OpenEnd, Tubes, check_skeleton, make_tubes, open_ends
 
@@ -117,6 +117,46 @@ def _closed_level_set(tubes: Tubes, grid: Grid, config: DecodeConfig) -> trimesh
     return mesh
 
 
+def _split_by_plane(v: np.ndarray, f: np.ndarray, side: np.ndarray, d: np.ndarray, region: np.ndarray):
+    """Cut the faces in ``region`` where signed distance ``d`` changes sign; keep ``side`` (d > 0).
+
+    No vertex of the region lies on the plane (the caller nudges them off), so every face is
+    either kept, dropped, or crossed by the plane on exactly two of its edges. One new vertex is
+    made per crossed edge and shared by both faces on it, so the result needs no vertex merging.
+    """
+    pos = side[f]
+    npos = pos.sum(axis=1)
+    keep = ~region | (npos == 3)
+    cross = region & (npos > 0) & (npos < 3)
+    cf = f[cross]
+    cp = pos[cross]
+    # Rotate each crossed face so its odd vertex (the lone kept or lone dropped one) comes first;
+    # rotation keeps the winding.
+    odd_is_pos = cp.sum(axis=1) == 1
+    odd = np.where(odd_is_pos, np.argmax(cp, axis=1), np.argmin(cp, axis=1))
+    r = (odd[:, None] + np.arange(3)) % 3
+    cf = np.take_along_axis(cf, r, axis=1)
+    a, b, c = cf[:, 0], cf[:, 1], cf[:, 2]
+    # New vertices on edges a-b and a-c, one per undirected edge.
+    e = np.concatenate([np.stack([a, b], 1), np.stack([a, c], 1)])
+    key = np.sort(e, axis=1)
+    uk, inv = np.unique(key[:, 0].astype(np.int64) * len(v) + key[:, 1], return_inverse=True)
+    inv = inv.ravel()
+    i0, i1 = uk // len(v), uk % len(v)
+    t = d[i0] / (d[i0] - d[i1])
+    newv = v[i0] + (v[i1] - v[i0]) * t[:, None]
+    ids = len(v) + inv
+    ab, ac = ids[: len(a)], ids[len(a) :]
+    tri_pos = odd_is_pos
+    # Lone kept vertex: one triangle (a, ab, ac). Lone dropped vertex: quad (ab, b, c, ac).
+    t1 = np.stack([a, ab, ac], 1)[tri_pos]
+    q = ~tri_pos
+    t2 = np.stack([ab[q], b[q], c[q]], 1)
+    t3 = np.stack([ab[q], c[q], ac[q]], 1)
+    faces = np.vstack([f[keep], t1, t2, t3])
+    return np.vstack([v, newv]), faces
+
+
 def cut_open_ends(mesh: trimesh.Trimesh, ends: list[OpenEnd], h: float) -> trimesh.Trimesh:
     """Remove each open end's prolongation by a local plane cut at the end node.
 
@@ -124,8 +164,8 @@ def cut_open_ends(mesh: trimesh.Trimesh, ends: list[OpenEnd], h: float) -> trime
     happen to cross the same plane are left alone. Vertices closer than 0.3 h to a cutting plane
     are first nudged off it so the cut makes no sliver triangles.
     """
-    v = mesh.vertices.copy()
-    f = mesh.faces
+    v = np.array(mesh.vertices, dtype=np.float64)
+    f = np.asarray(mesh.faces)
     for end in ends:
         rel = v - end.center
         along = rel @ end.axis
@@ -134,23 +174,24 @@ def cut_open_ends(mesh: trimesh.Trimesh, ends: list[OpenEnd], h: float) -> trime
         reach = (EXTENSION + 1.0) * end.radius + 3 * h
         near = (radial < 1.6 * end.radius + 2 * h) & (along < 2 * h) & (along > -reach)
         close = near & (np.abs(along) < 0.3 * h)
-        v[close] += np.outer(np.where(along[close] >= 0, 0.3 * h, -0.3 * h) - along[close], end.axis)
-        region = np.flatnonzero(near[f].any(axis=1))
-        v, f, _ = trimesh.intersections.slice_faces_plane(
-            v, f, end.axis, end.center, face_index=region
-        )
-        m = trimesh.Trimesh(v, f, process=True)  # merges the duplicated cut vertices
-        v, f = m.vertices.copy(), m.faces
-    return trimesh.Trimesh(v, f, process=True)
+        shift = np.where(along[close] >= 0, 0.3 * h, -0.3 * h) - along[close]
+        v[close] += np.outer(shift, end.axis)
+        along[close] += shift
+        region = near[f].any(axis=1)
+        v, f = _split_by_plane(v, f, along > 0, along, region)
+        if len(v) > len(along):
+            along = np.concatenate([along, np.zeros(len(v) - len(along))])
+    used = np.unique(f)
+    remap = np.full(len(v), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    return trimesh.Trimesh(v[used], remap[f], process=False)
 
 
 def snap_boundaries(mesh: trimesh.Trimesh, ends: list[OpenEnd]) -> trimesh.Trimesh:
     """Move boundary vertices onto the exact circle (plane and radius) of their open end."""
     if not ends:
         return mesh
-    edges = mesh.edges_sorted
-    uniq, counts = np.unique(edges, axis=0, return_counts=True)
-    bverts = np.unique(uniq[counts == 1])
+    bverts = boundary_vertices(mesh.faces, len(mesh.vertices))
     if bverts.size == 0:
         return mesh
     v = mesh.vertices.copy()

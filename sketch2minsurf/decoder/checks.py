@@ -16,24 +16,48 @@ import trimesh
 __all__ = ["topology", "self_intersecting_faces", "surface_checks", "solid_checks"]
 
 
+def _edge_counts(faces: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unique undirected edges (k, 2) and how many faces use each, via integer keys."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    e.sort(axis=1)
+    keys, counts = np.unique(e[:, 0].astype(np.int64) * n + e[:, 1], return_counts=True)
+    return np.stack([keys // n, keys % n], axis=1), counts
+
+
+def boundary_vertices(faces: np.ndarray, n: int) -> np.ndarray:
+    """Indices of vertices on a boundary edge (an edge used by one face)."""
+    if len(faces) == 0:
+        return np.zeros(0, dtype=np.int64)
+    uniq, counts = _edge_counts(np.asarray(faces), n)
+    return np.unique(uniq[counts == 1])
+
+
 def topology(mesh: trimesh.Trimesh) -> dict[str, Any]:
     """Components, boundary loops, genus (summed over components) and non-manifold edge count.
 
     Genus follows chi = 2 C - 2 g - b; a half-integer would mean the mesh is not orientable.
+    Components are counted over vertices joined by edges (for an edge-manifold mesh the same as
+    face components).
     """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
     f = np.asarray(mesh.faces)
     if len(f) == 0:
         return {"components": 0, "boundary_loops": 0, "genus": 0, "nonmanifold_edges": 0}
-    uniq, counts = np.unique(mesh.edges_sorted, axis=0, return_counts=True)
+    n = len(mesh.vertices)
+    uniq, counts = _edge_counts(f, n)
+    used = np.unique(f)
+
+    def count(edges: np.ndarray, nodes: np.ndarray) -> int:
+        g = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+        labels = connected_components(g, directed=False)[1]
+        return len(np.unique(labels[nodes]))
+
     bnd = uniq[counts == 1]
-    loops = 0
-    if len(bnd):
-        loops = len(trimesh.graph.connected_components(bnd, min_len=1, nodes=np.unique(bnd)))
-    comps = len(
-        trimesh.graph.connected_components(mesh.face_adjacency, nodes=np.arange(len(f)), min_len=1)
-    )
-    used = len(np.unique(f))
-    chi = used - len(uniq) + len(f)
+    loops = count(bnd, np.unique(bnd)) if len(bnd) else 0
+    comps = count(uniq, used)
+    chi = len(used) - len(uniq) + len(f)
     g2 = 2 * comps - loops - chi
     return {
         "components": int(comps),

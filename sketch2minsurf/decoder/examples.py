@@ -1,4 +1,9 @@
-"""Hand-made skeletons with known topology, shared by the decoder tests and the benchmark."""
+"""Hand-made skeletons with known topology: the decoder's test cases, benchmark and demos.
+
+Each function returns a fresh :class:`~sketch2minsurf.skeleton.Skeleton` whose surface topology
+is known by construction (genus = cycle rank, one boundary loop per solid leaf), so a decoded
+surface can be checked against it; ``grid16`` is the 16-node skeleton of the speed benchmark.
+"""
 
 from __future__ import annotations
 

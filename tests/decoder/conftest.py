@@ -11,7 +11,7 @@ import pytest
 
 from sketch2minsurf.decoder import DEFAULT_CONFIG, decode
 
-from .skeletons import SKELETONS
+from sketch2minsurf.decoder.examples import SKELETONS
 
 TEST_CONFIG = DEFAULT_CONFIG.replace(cells_per_radius=3.0)
 

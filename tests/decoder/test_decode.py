@@ -9,7 +9,7 @@ from sketch2minsurf.decoder.checks import self_intersecting_faces, topology
 from sketch2minsurf.decoder.pipes import make_tubes, open_ends
 from sketch2minsurf.decoder.relax import _Constraint
 
-from .skeletons import SKELETONS
+from sketch2minsurf.decoder.examples import SKELETONS
 
 NAMES = sorted(SKELETONS)
 

@@ -11,7 +11,7 @@ from sketch2minsurf.decoder import DecodeError, decode
 from sketch2minsurf.decoder.pipes import _segment_closest, check_skeleton, make_tubes, open_ends
 from sketch2minsurf.skeleton import Skeleton
 
-from .skeletons import mixed, tree5
+from sketch2minsurf.decoder.examples import mixed, tree5
 
 
 def test_missing_sizes_named():

@@ -25,6 +25,8 @@ renders:
   workers: 2
   decode_cells_per_radius: 2.0    # decoder grid cells across the thinnest tube's radius
   decode_resolution: [24, 96]     # fewest and most grid cells along the longest side
+  decode_remesh: false            # the decoder's isotropic remeshing: 4x the cost, same picture
+  decode_retries: 2               # finer grids (x1.6 each) when a built surface has the wrong topology
   max_failed_fraction: 0.02
   modes:
     train: [line, shaded, overlay]
@@ -41,6 +43,7 @@ renders:
     size: 750
     line_width: 2.0
     crease_deg: 50.0
+    min_stroke: 6.0
     depth_eps: 0.02
     shade_range: [40, 235]
     overlay_lightness: 0.55

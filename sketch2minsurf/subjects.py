@@ -527,7 +527,8 @@ def check_subject(skeleton: Skeleton, cfg: SubjectConfig = SubjectConfig()) -> N
     The rules: node count within the configured range; one connected component; every node has a
     size; no two nodes closer than ``min_node_gap``; the surface's extent at most
     ``max_extent_ratio`` times the smallest size; every virtual edge within
-    ``perpendicular_tol_deg`` of perpendicular to each solid edge at its ends; and the decoder's
+    ``perpendicular_tol_deg`` of perpendicular to each solid edge at its ends; unrelated pipes
+    clear of every open end (its cut plane would cut them too); and the decoder's
     own check (:func:`sketch2minsurf.decoder.pipes.check_skeleton`): no pipes cutting through
     each other, open ends clear of junctions.
     """
@@ -565,6 +566,23 @@ def check_subject(skeleton: Skeleton, cfg: SubjectConfig = SubjectConfig()) -> N
                     raise SubjectError(
                         f"virtual edge {j} (nodes {a}-{b}) is not perpendicular to solid edge {s0}-{s1}"
                     )
+    # Open ends: the decoder cuts each one with a plane; another pipe near that cut would be cut
+    # too (an extra boundary loop), so keep unrelated pipes clear of every open end.
+    deg = skeleton.degree()
+    sizes = skeleton.sizes
+    for (a, b), t in zip(skeleton.edges.tolist(), skeleton.edge_types.tolist()):
+        for n in (a, b):
+            if t != SOLID or deg[n] != 1:
+                continue
+            for j, (c, d) in enumerate(skeleton.edges.tolist()):
+                if n in (c, d):
+                    continue
+                gap = _point_segment_distance(pos[n], pos[c], pos[d])
+                need = 2.5 * sizes[n] + max(sizes[c], sizes[d]) * 2
+                if gap < need:
+                    raise SubjectError(
+                        f"open end at node {n} is {gap:.3g} from edge {j} (nodes {c}-{d}); needs {need:.3g}"
+                    )
     # Imported here: the decoder pulls in trimesh, which plain skeleton users need not load.
     from .decoder.pipes import DecodeError, check_skeleton
 
@@ -572,6 +590,12 @@ def check_subject(skeleton: Skeleton, cfg: SubjectConfig = SubjectConfig()) -> N
         check_skeleton(skeleton)
     except DecodeError as e:
         raise SubjectError(f"decoder check: {e}") from e
+
+
+def _point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    ab = b - a
+    t = float(np.clip((p - a) @ ab / max(float(ab @ ab), 1e-300), 0.0, 1.0))
+    return float(np.linalg.norm(p - (a + t * ab)))
 
 
 # ------------------------------------------------------------------------ generation

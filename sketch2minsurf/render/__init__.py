@@ -80,27 +80,38 @@ def grid_resolution(skeleton: Skeleton, cells_per_radius: float = 2.0, bounds: t
     return int(np.clip(want, *bounds))
 
 
-def decode_for_render(skeleton: Skeleton, resolution: int | None = None):
-    """The decoded surface of a camera-frame skeleton (the decoder's build step)."""
-    from ..decoder.build import build_surface
+def decode_for_render(skeleton: Skeleton, resolution: int | None = None, remesh: bool = True):
+    """The decoded surface of a camera-frame skeleton (the decoder's build step, topology checked).
 
-    return build_surface(skeleton, resolution)
+    ``remesh=False`` skips the decoder's isotropic remeshing: the surface is the same level set,
+    only its triangles are less even, which shading with vertex normals does not show at 750
+    pixels, and it is four times cheaper.
+    """
+    from ..decoder.build import build_surface
+    from ..decoder.config import DEFAULT_CONFIG
+
+    config = DEFAULT_CONFIG if remesh else DEFAULT_CONFIG.replace(remesh=False)
+    return build_surface(skeleton, resolution, config=config)
 
 
 def render_skeleton(
     skeleton: Skeleton, modes: Sequence[str] = MODES, seed: int = 0,
-    style: RenderStyle = RenderStyle(), resolution: int | None = None,
+    style: RenderStyle = RenderStyle(), resolution: int | None = None, remesh: bool = True,
 ) -> dict[str, np.ndarray]:
     """Decode a camera-frame skeleton and render it with the camera-frame camera."""
-    return render_mesh(decode_for_render(skeleton, resolution), modes, seed, style)
+    return render_mesh(decode_for_render(skeleton, resolution, remesh), modes, seed, style)
 
 
 def png_bytes(image: np.ndarray) -> bytes:
-    """An 8-bit grayscale PNG, written with fixed settings so the same pixels give the same bytes."""
+    """An 8-bit grayscale PNG, written with fixed settings so the same pixels give the same bytes.
+
+    Compression level 1: the noisy ``scan`` images barely compress at any level, and level 6
+    costs half again as much time for files a quarter smaller.
+    """
     from PIL import Image
 
     buf = io.BytesIO()
-    Image.fromarray(np.asarray(image, dtype=np.uint8), mode="L").save(buf, format="PNG", optimize=False, compress_level=6)
+    Image.fromarray(np.asarray(image, dtype=np.uint8), mode="L").save(buf, format="PNG", optimize=False, compress_level=1)
     return buf.getvalue()
 
 

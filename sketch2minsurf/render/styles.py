@@ -35,6 +35,7 @@ class RenderStyle:
     size: int = field(default=750, metadata={"help": "image width and height"})
     line_width: float = field(default=2.0, metadata={"help": "clean stroke width"})
     crease_deg: float = field(default=50.0, metadata={"help": "fold angle drawn as a crease line"})
+    min_stroke: float = field(default=6.0, metadata={"help": "shorter lines are dropped (mesh noise)"})
     depth_eps: float = field(default=0.02, metadata={"help": "hidden-line depth tolerance (camera units)"})
     shade_range: tuple[int, int] = field(default=(40, 235), metadata={"help": "gray levels of the surface"})
     overlay_lightness: float = field(default=0.55, metadata={"help": "shading strength under lines, 0..1"})
@@ -146,11 +147,11 @@ def _sketch_lines(strokes: list[np.ndarray], rng: np.random.Generator, style: Re
                 ink = int(rng.uniform(10, 60)) + 40 * k
                 qq = (q + 0.5) * _SS
                 ww = np.maximum(1.0, width * _SS)
-                for j in range(len(qq) - 1):
-                    draw.line([tuple(qq[j]), tuple(qq[j + 1])], fill=ink, width=int(round(ww[j])))
-                    r = ww[j] / 2
-                    if r >= 1.5:  # round joints so thick strokes have no notches
-                        draw.ellipse([qq[j][0] - r, qq[j][1] - r, qq[j][0] + r, qq[j][1] + r], fill=ink)
+                # Pressure changes in steps of a few points: one draw call per step, joined
+                # with round joints, costs a tenth of one call per segment and looks the same.
+                for j in range(0, len(qq) - 1, 4):
+                    seg = qq[j : j + 5]
+                    draw.line([tuple(x) for x in seg], fill=ink, width=int(round(ww[j : j + 5].mean())), joint="curve")
     return _reduce(img, style)
 
 
@@ -168,23 +169,26 @@ def _scan(sketch: np.ndarray, rng: np.random.Generator, style: RenderStyle) -> n
     n = style.size
     img = Image.fromarray(sketch)
     angle = rng.uniform(-style.scan_rotation, style.scan_rotation)
-    img = img.rotate(angle, resample=Image.Resampling.BICUBIC, fillcolor=255)
+    img = img.rotate(angle, resample=Image.Resampling.BILINEAR, fillcolor=255)
     img = img.filter(ImageFilter.GaussianBlur(rng.uniform(*style.scan_blur)))
-    a = np.asarray(img, dtype=np.float64) / 255.0
+    a = np.asarray(img, dtype=np.float32) * np.float32(1 / 255)
     # Paper: off-white with ink that is never quite black.
     paper, ink = rng.uniform(225, 245), rng.uniform(35, 70)
-    a = ink + (paper - ink) * a
-    # Uneven light: a tilted gradient times a soft vignette.
-    yy, xx = np.mgrid[0:n, 0:n] / (n - 1) - 0.5
+    a = np.float32(ink) + np.float32(paper - ink) * a
+    # Uneven light: a tilted gradient times a soft vignette (broadcast, not a full grid).
+    t = (np.arange(n, dtype=np.float32) / (n - 1) - 0.5)
+    xx, yy = t[None, :], t[:, None]
     th = rng.uniform(0, 2 * np.pi)
     lo, hi = style.scan_light
-    grad = (xx * np.cos(th) + yy * np.sin(th)) + 0.5
-    light = hi - (hi - lo) * (0.7 * grad + 0.3 * (xx**2 + yy**2) * 2)
-    a = a * np.clip(light, lo, hi)
+    grad = xx * np.float32(np.cos(th)) + yy * np.float32(np.sin(th)) + np.float32(0.5)
+    light = np.float32(hi) - np.float32(hi - lo) * (np.float32(0.7) * grad + np.float32(0.6) * (xx * xx + yy * yy))
+    a *= np.clip(light, lo, hi)
     # Grain: fine noise plus a faint blotchy texture.
-    coarse = rng.normal(0, 1, (n // 25 + 1, n // 25 + 1))
-    blot = np.asarray(Image.fromarray(((coarse + 4) * 32).clip(0, 255).astype(np.uint8)).resize((n, n), Image.Resampling.BICUBIC), float) / 32 - 4
-    a = a + rng.normal(0, style.scan_noise, (n, n)) + blot * style.scan_noise * 0.6
+    coarse = rng.standard_normal((n // 25 + 1, n // 25 + 1))
+    blot = Image.fromarray(((coarse + 4) * 32).clip(0, 255).astype(np.uint8)).resize((n, n), Image.Resampling.BILINEAR)
+    blot_f = np.asarray(blot, dtype=np.float32) * np.float32(1 / 32) - np.float32(4)
+    a += rng.standard_normal((n, n), dtype=np.float32) * np.float32(style.scan_noise)
+    a += blot_f * np.float32(style.scan_noise * 0.6)
     return np.clip(np.rint(a), 0, 255).astype(np.uint8)
 
 
@@ -198,6 +202,7 @@ def compose(
         raise ValueError(f"unknown render mode(s) {bad}; allowed: {', '.join(MODES)}")
     out: dict[str, np.ndarray] = {}
     need = set(modes)
+    strokes = [s for s in strokes if len(s) > 1 and np.linalg.norm(np.diff(s, axis=0), axis=1).sum() >= style.min_stroke]
     shaded = _shaded(gray, mask, style)
     if need & {"line", "overlay"}:
         line = _clean_lines(strokes, style)

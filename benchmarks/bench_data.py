@@ -1,0 +1,141 @@
+"""Throughput of data generation on this machine (run on demand; not a test).
+
+    .venv/bin/python benchmarks/bench_data.py [--subjects 200] [--workers 2] [--profile 30]
+
+1. Profile: on one core, the median seconds per subject of each step (draw the subject, fit a
+   camera, decode, rasterise + find lines, compose all six modes, encode six PNGs) over
+   ``--profile`` subjects.
+2. Throughput: the renders stage itself (``tasks.renders.make_renders``) on ``--subjects``
+   subjects with *all six* modes for every subject and ``--workers`` processes, timed end to
+   end (process start-up included), then extrapolated linearly to the 3,000 training subjects of
+   the default params. ``--subjects 3000`` measures the full run instead of extrapolating.
+
+The target (issue 4): 3,000 subjects with all six renders in at most 10 minutes on 2 cores.
+The machine is shared, so the CPU seconds per subject are printed beside the wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(var, "1")
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+import yaml  # noqa: E402
+
+from sketch2minsurf.render import (  # noqa: E402
+    MODES, RenderStyle, grid_resolution, png_bytes, sample_camera,
+)
+from sketch2minsurf.render.camera import CameraRanges  # noqa: E402
+from sketch2minsurf.subjects import SubjectConfig, generate_subject  # noqa: E402
+
+
+def profile(n: int, params: dict) -> dict[str, float]:
+    from sketch2minsurf.render.lines import visible_strokes
+    from sketch2minsurf.render.raster import get_rasterizer
+    from sketch2minsurf.render.styles import compose
+
+    cfg = SubjectConfig.from_dict(params["subjects"]["generator"])
+    ranges = CameraRanges.from_dict(params["renders"]["camera"])
+    style = RenderStyle.from_dict(params["renders"]["style"])
+    cpr, bounds = params["renders"]["decode_cells_per_radius"], tuple(params["renders"]["decode_resolution"])
+    get_rasterizer(style.size)  # window creation is a one-off per process, not per subject
+    steps: dict[str, list[float]] = {k: [] for k in ("subject", "camera", "decode", "raster_lines", "compose6", "png6")}
+    for i in range(n):
+        t = time.process_time()
+        s = generate_subject(99, i, cfg)
+        steps["subject"].append(time.process_time() - t)
+        t = time.process_time()
+        _, sk = sample_camera(s.skeleton, np.random.default_rng(i), ranges)
+        steps["camera"].append(time.process_time() - t)
+        t = time.process_time()
+        from tasks.renders import _decode
+
+        mesh, _, _ = _decode(sk, grid_resolution(sk, cpr, bounds), params["renders"]["decode_retries"],
+                             params["renders"]["decode_remesh"])
+        steps["decode"].append(time.process_time() - t)
+        t = time.process_time()
+        v, f, nrm = mesh.vertices, mesh.faces, mesh.vertex_normals
+        buf = get_rasterizer(style.size).draw(v, f, nrm)
+        strokes = visible_strokes(v, f, nrm, buf.depth, style.depth_eps, style.crease_deg)
+        steps["raster_lines"].append(time.process_time() - t)
+        t = time.process_time()
+        imgs = compose(MODES, buf.gray, buf.mask, strokes, np.random.default_rng(i), style)
+        steps["compose6"].append(time.process_time() - t)
+        t = time.process_time()
+        for img in imgs.values():
+            png_bytes(img)
+        steps["png6"].append(time.process_time() - t)
+    return {k: statistics.median(v) for k, v in steps.items()}
+
+
+def throughput(n: int, workers: int, params: dict) -> dict[str, float]:
+    from tasks.renders import RendersParams, make_renders
+    from tasks.subjects import SubjectsParams, make_subjects
+
+    sp = dict(params["subjects"], n_train=n, n_val=0, n_test=0)
+    rp = dict(params["renders"], workers=workers, max_failed_fraction=0.99, modes={"train": list(MODES), "val": list(MODES), "test": list(MODES)})
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        make_subjects(SubjectsParams.from_dict(sp), Path(tmp) / "s", progress=False)
+        t1 = time.perf_counter()
+        summary = make_renders(RendersParams.from_dict(rp), Path(tmp) / "s", Path(tmp) / "r", progress=False)
+        t2 = time.perf_counter()
+        png = sum(p.stat().st_size for p in (Path(tmp) / "r").rglob("*.png"))
+    ok = summary["splits"]["train"]["rendered"]
+    return {
+        "subjects_s": t1 - t0,
+        "renders_s": t2 - t1,
+        "rendered": ok,
+        "failed": summary["splits"]["train"]["failed"],
+        "median_worker_s_per_subject": summary["median_seconds_per_subject"],
+        "failures": summary["failures"],
+        "png_mb_per_subject": png / max(ok, 1) / 1e6,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--subjects", type=int, default=200)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--profile", type=int, default=30)
+    ap.add_argument("--params", default=str(ROOT / "params.yaml"))
+    args = ap.parse_args()
+    params = yaml.safe_load(Path(args.params).read_text())
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, python {platform.python_version()}")
+    if args.profile:
+        prof = profile(args.profile, params)
+        total = sum(prof.values())
+        print(f"profile, one core, median CPU seconds per subject over {args.profile} subjects:")
+        for k, v in prof.items():
+            print(f"  {k:13s} {v:7.3f}")
+        print(f"  {'sum':13s} {total:7.3f}")
+    if args.subjects:
+        r = throughput(args.subjects, args.workers, params)
+        per = r["renders_s"] / args.subjects
+        target = params["subjects"]["n_train"]
+        est = (r["subjects_s"] / args.subjects + per) * target
+        print(json.dumps({k: round(v, 3) if isinstance(v, float) else v for k, v in r.items()}))
+        print(
+            f"renders stage, {args.workers} workers, all six modes: {args.subjects} subjects in "
+            f"{r['renders_s']:.1f} s wall ({per:.3f} s/subject; subjects stage {r['subjects_s']:.1f} s)"
+        )
+        kind = "measured" if args.subjects >= target else "extrapolated linearly"
+        print(f"{target} subjects: {est / 60:.1f} min ({kind}); target <= 10 min; "
+              f"PNGs {r['png_mb_per_subject'] * target / 1e3:.2f} GB")
+
+
+if __name__ == "__main__":
+    main()

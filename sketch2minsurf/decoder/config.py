@@ -22,7 +22,7 @@ class DecodeConfig:
 
     # --- build (implicit multi-tube field, marching cubes) ---
     cells_per_radius: float = field(
-        default=4.0, metadata={"help": "grid cells across the smallest tube radius (default grid)"}
+        default=3.0, metadata={"help": "grid cells across the smallest tube radius (default grid)"}
     )
     min_resolution: int = field(default=24, metadata={"help": "fewest cells along the longest axis"})
     max_resolution: int = field(default=160, metadata={"help": "most cells along the longest axis"})
@@ -31,9 +31,9 @@ class DecodeConfig:
         metadata={"help": "width of the smooth union, relative to each tube's radius"},
     )
     remesh: bool = field(default=True, metadata={"help": "isotropic remeshing after marching cubes"})
-    remesh_iterations: int = field(default=4, metadata={"help": "pymeshlab remeshing passes"})
+    remesh_iterations: int = field(default=3, metadata={"help": "pymeshlab remeshing passes"})
     edge_factor: float = field(
-        default=1.0, metadata={"help": "target edge length of the remeshed surface, in grid cells"}
+        default=1.25, metadata={"help": "target edge length of the remeshed surface, in grid cells"}
     )
     clearance: float = field(
         default=0.1,
@@ -57,7 +57,7 @@ class DecodeConfig:
         metadata={"help": "with the constraint active: largest step (x smallest size) of a settled surface"},
     )
     tangential: float = field(
-        default=0.3, metadata={"help": "tangential smoothing per flow step (0 turns it off)"}
+        default=0.5, metadata={"help": "tangential smoothing per flow step (0 turns it off)"}
     )
     pinch_ratio: float = field(
         default=0.3,

@@ -130,16 +130,17 @@ class _Constraint:
     """Distance to the skeleton's tube axes, judged against the few nearest tubes only.
 
     Checking every tube for every vertex at every step dominates the flow's cost on larger
-    skeletons; a vertex moves a fraction of a radius per step, so the three tubes nearest to it
-    (relative to their radii) are recomputed only every few steps.
+    skeletons. A vertex moves a fraction of a radius per step, so the three tubes nearest to it
+    (relative to their radii) are kept as candidates and recomputed only once some vertex has
+    moved more than a quarter of the smallest radius since the last time.
     """
 
-    def __init__(self, tubes: Tubes, keep: int = 3, every: int = 8) -> None:
+    def __init__(self, tubes: Tubes, keep: int = 3) -> None:
         self.tubes = tubes
         self.keep = min(keep, len(tubes.edge))
-        self.every = every
-        self.calls = 0
+        self.slack = 0.25 * float(tubes.radii.min())
         self.cand: np.ndarray | None = None
+        self.ref: np.ndarray | None = None
 
     def _refresh(self, v: np.ndarray) -> None:
         t = self.tubes
@@ -147,13 +148,16 @@ class _Constraint:
         for k in range(len(t.edge)):
             d, r, _ = _tube_distance(v, t, np.full(len(v), k))
             ratios[:, k] = d / r
-        self.cand = np.argsort(ratios, axis=1)[:, : self.keep]
+        if self.keep < len(t.edge):
+            self.cand = np.argpartition(ratios, self.keep - 1, axis=1)[:, : self.keep]
+        else:
+            self.cand = np.broadcast_to(np.arange(len(t.edge)), ratios.shape).copy()
+        self.ref = v.copy()
 
     def __call__(self, v: np.ndarray, idx: np.ndarray | None = None):
         """Distance to the axis, radius there and foot point, for ``v[idx]`` (all by default)."""
-        if self.cand is None or self.calls % self.every == 0:
+        if self.cand is None or len(v) != len(self.ref) or np.abs(v - self.ref).max() > self.slack:
             self._refresh(v)  # candidates are kept for every vertex, whatever ``idx`` asks
-        self.calls += 1
         pts = v if idx is None else v[idx]
         cand = self.cand if idx is None else self.cand[idx]
         best = None

@@ -1,8 +1,8 @@
 """Shared fixtures: a test-sized decoder config and one cached decode per hand-made skeleton.
 
 Decoding is the expensive part of these tests, so each skeleton is decoded once per session and
-the tests read the same result; the config uses a coarser grid than the default (3 cells per
-smallest radius) to keep the whole suite within a couple of minutes on two cores.
+the tests read the same result. The default config is used as is: its grid (3 cells across the
+smallest radius) keeps the whole suite within a couple of minutes on two cores.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from sketch2minsurf.decoder import DEFAULT_CONFIG, decode
 
 from sketch2minsurf.decoder.examples import SKELETONS
 
-TEST_CONFIG = DEFAULT_CONFIG.replace(cells_per_radius=3.0)
+TEST_CONFIG = DEFAULT_CONFIG
 
 _CACHE: dict[str, object] = {}
 

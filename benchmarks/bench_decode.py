@@ -1,0 +1,77 @@
+"""Benchmark of the surface decoder: full decode and build-only time on 16-node skeletons.
+
+Run on demand (it is not a test): ``.venv/bin/python benchmarks/bench_decode.py [--repeats N]``.
+It pins itself to one CPU core and one BLAS/OpenMP thread before numpy loads, decodes a few
+jittered 16-node skeletons (:func:`sketch2minsurf.decoder.examples.grid16`), and prints the
+median seconds of
+
+* the full decode (build, relaxation, shell and every check of the report) at the default grid,
+* the build alone at the default grid (remeshed, as ``decode`` uses it),
+* the build alone at render resolution (``--render-resolution`` cells, no remeshing), the
+  setting a renderer needs for a picture,
+
+together with the per-stage medians from the reports. Issue 3's targets are 0.5 s for the full
+decode and 0.05 s for the build at render resolution; the script prints both next to the medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repeats", type=int, default=3, help="timed runs per skeleton")
+    ap.add_argument("--skeletons", type=int, default=3, help="how many jittered 16-node skeletons")
+    ap.add_argument("--render-resolution", type=int, default=64, help="grid cells for the render build")
+    ap.add_argument("--cpu", type=int, default=None, help="pin to this core (default: the first allowed)")
+    args = ap.parse_args(argv)
+
+    if hasattr(os, "sched_setaffinity"):
+        allowed = sorted(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {args.cpu if args.cpu is not None else allowed[0]})
+
+    from sketch2minsurf.decoder import DEFAULT_CONFIG, build_surface, decode
+    from sketch2minsurf.decoder.examples import grid16
+
+    render_cfg = DEFAULT_CONFIG.replace(remesh=False)
+    skeletons = [grid16(seed) for seed in range(args.skeletons)]
+    # One untimed run warms imports, pymeshlab's plugin load and numpy's caches.
+    decode(skeletons[0])
+
+    full, build, render, faces = [], [], [], []
+    stages: dict[str, list[float]] = {}
+    for sk in skeletons:
+        for _ in range(args.repeats):
+            t = time.perf_counter()
+            res = decode(sk)
+            full.append(time.perf_counter() - t)
+            for k, v in res.report["timings"].items():
+                stages.setdefault(k, []).append(v)
+            faces.append(res.report["faces"])
+            t = time.perf_counter()
+            build_surface(sk)
+            build.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            build_surface(sk, resolution=args.render_resolution, config=render_cfg)
+            render.append(time.perf_counter() - t)
+
+    med = statistics.median
+    print(f"16-node skeletons: {len(skeletons)} x {args.repeats} runs, one core, median faces {med(faces):.0f}")
+    print(f"full decode             median {med(full):.3f} s   (target 0.5 s)")
+    for k, v in stages.items():
+        print(f"  {k:<21} median {med(v):.3f} s")
+    print(f"build, default grid     median {med(build):.3f} s")
+    print(f"build, render grid {args.render_resolution:<4} median {med(render):.3f} s   (target 0.05 s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -111,10 +111,13 @@ def _closed_level_set(tubes: Tubes, grid: Grid, config: DecodeConfig) -> trimesh
     verts, faces, _, _ = marching_cubes(
         field, level=1e-7, spacing=(grid.h,) * 3, gradient_direction="ascent", allow_degenerate=False
     )
-    mesh = trimesh.Trimesh(verts + grid.origin, faces, process=True)
-    if mesh.volume < 0:
-        mesh.invert()
-    return mesh
+    # Lewiner marching cubes already shares vertices between cells, so no merging is needed.
+    verts = verts + grid.origin
+    tri = verts[faces]
+    signed = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum()
+    if signed < 0:  # outward normals: a closed surface encloses a positive volume
+        faces = faces[:, ::-1]
+    return trimesh.Trimesh(verts, faces, process=False)
 
 
 def _split_by_plane(v: np.ndarray, f: np.ndarray, side: np.ndarray, d: np.ndarray, region: np.ndarray):

@@ -24,7 +24,7 @@ class DecodeConfig:
     cells_per_radius: float = field(
         default=3.0, metadata={"help": "grid cells across the smallest tube radius (default grid)"}
     )
-    min_resolution: int = field(default=24, metadata={"help": "fewest cells along the longest axis"})
+    min_resolution: int = field(default=48, metadata={"help": "fewest cells along the longest axis"})
     max_resolution: int = field(default=160, metadata={"help": "most cells along the longest axis"})
     blend: float = field(
         default=0.25,

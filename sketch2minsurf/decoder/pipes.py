@@ -78,17 +78,10 @@ class Tubes:
         return self.radii.max(axis=1)
 
     def radius_at(self, k: np.ndarray, s: np.ndarray) -> np.ndarray:
-        """Radius of tube ``k[i]`` at arc length ``s[i]`` (vectorised piecewise-linear profile)."""
-        kn = self.knots[k]
-        rr = self.radii[k]
-        out = np.empty(len(s))
-        for seg in range(3):
-            a, b = kn[:, seg], kn[:, seg + 1]
-            w = np.clip((s - a) / np.maximum(b - a, 1e-300), 0.0, 1.0)
-            r = rr[:, seg] * (1 - w) + rr[:, seg + 1] * w
-            sel = (s >= a) if seg else np.ones(len(s), bool)
-            out = np.where(sel, r, out)
-        return out
+        """Radius of tube ``k[i]`` at arc length ``s[i]``: flat, linear, flat along the knots."""
+        kn, rr = self.knots[k], self.radii[k]
+        w = np.clip((s - kn[:, 1]) / np.maximum(kn[:, 2] - kn[:, 1], 1e-300), 0.0, 1.0)
+        return rr[:, 1] + (rr[:, 2] - rr[:, 1]) * w
 
 
 def open_ends(skeleton: Skeleton) -> list[OpenEnd]:
@@ -277,29 +270,32 @@ def _check_tube_clearance(skeleton: Skeleton, tubes: Tubes, config: DecodeConfig
     # 2. Tubes sharing a node: the far end of one must not enter the other. For two straight
     # segments from one point the closest approach away from that point is at a far end.
     sel = shared & (tubes.edge[ii] >= 0) & (tubes.edge[jj] >= 0)
-    for i, j in zip(ii[sel], jj[sel]):
-        for x, y in ((i, j), (j, i)):
-            common = set(tubes.nodes[x].tolist()) & set(tubes.nodes[y].tolist())
-            if len(common) != 1:
-                continue
-            c = common.pop()
-            far_pt = tubes.end[x] if tubes.nodes[x, 1] != c else tubes.start[x]
-            far_s = tubes.length[x] if tubes.nodes[x, 1] != c else 0.0
-            r_far = float(tubes.radius_at(np.array([x]), np.array([far_s]))[0])
-            s, _, dist = _segment_closest(
-                tubes.start[y][None], tubes.end[y][None], far_pt[None], far_pt[None]
-            )
-            ry = float(tubes.radius_at(np.array([y]), s * tubes.length[y : y + 1])[0])
-            # Overlap next to the shared node is the junction itself; only an overlap further
-            # along ``y`` closes a loop that the skeleton does not have.
-            along = s[0] * tubes.length[y] if tubes.nodes[y, 0] == c else (1 - s[0]) * tubes.length[y]
-            r_c = float(skeleton.sizes[c])
-            if dist[0] < margin * (r_far + ry) and along > r_c + r_far:
-                raise DecodeError(
-                    f"pipes of {_label(tubes, x)} and {_label(tubes, y)} overlap beyond their "
-                    f"shared node {c} (the angle between them is too small for their sizes); "
-                    "open the angle or reduce the sizes"
-                )
+    xs = np.concatenate([ii[sel], jj[sel]])
+    ys = np.concatenate([jj[sel], ii[sel]])
+    if xs.size == 0:
+        return
+    nx, ny = tubes.nodes[xs], tubes.nodes[ys]
+    # The shared node: whichever of x's two nodes also belongs to y (pairs sharing both nodes
+    # cannot occur: one edge per pair of nodes).
+    c_is_0 = (nx[:, :1] == ny).any(axis=1)
+    c = np.where(c_is_0, nx[:, 0], nx[:, 1])
+    far_pt = np.where(c_is_0[:, None], tubes.end[xs], tubes.start[xs])
+    far_s = np.where(c_is_0, tubes.length[xs], 0.0)
+    r_far = tubes.radius_at(xs, far_s)
+    s, _, dist = _segment_closest(tubes.start[ys], tubes.end[ys], far_pt, far_pt)
+    ry = tubes.radius_at(ys, s * tubes.length[ys])
+    # Overlap next to the shared node is the junction itself; only an overlap further along
+    # ``y`` closes a loop that the skeleton does not have.
+    along = np.where(ny[:, 0] == c, s, 1 - s) * tubes.length[ys]
+    r_c = skeleton.sizes[c]
+    bad = np.flatnonzero((dist < margin * (r_far + ry)) & (along > r_c + r_far))
+    if bad.size:
+        w = bad[0]
+        raise DecodeError(
+            f"pipes of {_label(tubes, xs[w])} and {_label(tubes, ys[w])} overlap beyond their "
+            f"shared node {c[w]} (the angle between them is too small for their sizes); "
+            "open the angle or reduce the sizes"
+        )
 
 
 def _list(idx: np.ndarray, most: int = 8) -> str:

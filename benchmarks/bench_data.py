@@ -87,17 +87,25 @@ def throughput(n: int, workers: int, params: dict) -> dict[str, float]:
 
     sp = dict(params["subjects"], n_train=n, n_val=0, n_test=0)
     rp = dict(params["renders"], workers=workers, max_failed_fraction=0.99, modes={"train": list(MODES), "val": list(MODES), "test": list(MODES)})
+    import resource
+
+    def cpu() -> float:
+        # This process and its reaped worker processes: the CPU the stage really used.
+        a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
+
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         make_subjects(SubjectsParams.from_dict(sp), Path(tmp) / "s", progress=False)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), cpu()
         summary = make_renders(RendersParams.from_dict(rp), Path(tmp) / "s", Path(tmp) / "r", progress=False)
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), cpu()
         png = sum(p.stat().st_size for p in (Path(tmp) / "r").rglob("*.png"))
     ok = summary["splits"]["train"]["rendered"]
     return {
         "subjects_s": t1 - t0,
         "renders_s": t2 - t1,
+        "renders_cpu_s": c2 - c1,
         "rendered": ok,
         "failed": summary["splits"]["train"]["failed"],
         "median_worker_s_per_subject": summary["median_seconds_per_subject"],
@@ -133,8 +141,11 @@ def main() -> None:
             f"{r['renders_s']:.1f} s wall ({per:.3f} s/subject; subjects stage {r['subjects_s']:.1f} s)"
         )
         kind = "measured" if args.subjects >= target else "extrapolated linearly"
-        print(f"{target} subjects: {est / 60:.1f} min ({kind}); target <= 10 min; "
+        cpu_per = r["renders_cpu_s"] / args.subjects
+        print(f"{target} subjects: {est / 60:.1f} min wall ({kind}); target <= 10 min; "
               f"PNGs {r['png_mb_per_subject'] * target / 1e3:.2f} GB")
+        print(f"CPU: {cpu_per:.3f} s per subject, so {cpu_per * target / args.workers / 60:.1f} min for {target} "
+              f"on {args.workers} uncontended cores (load average now {os.getloadavg()[0]:.1f})")
 
 
 if __name__ == "__main__":

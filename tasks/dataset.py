@@ -33,7 +33,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-import numpy as np
 
 from sketch2minsurf.description import VERSIONS, describe
 from sketch2minsurf.prompts import get_prompt

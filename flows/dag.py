@@ -1,0 +1,244 @@
+"""The DVC stage graph as the flows see it: stages in run order, their outputs, and their roles.
+
+Nothing here knows Prefect. The graph comes from DVC itself (``dvc.repo.Repo(root).index``,
+the same graph ``dvc dag`` draws), so ``dvc.yaml`` stays the one definition of the DAG: a stage
+added there is run by the ``train-eval`` flow with no change here. The only thing the flows
+need to be told is a stage's *role*, for the ``reevaluate`` flow and for the Markdown artifact:
+``EVALUATION_STAGES`` and ``REPORT_STAGES`` list stage names or ``foreach`` group names (the part
+of ``evaluate@v4.2`` before the ``@``). A later stage wires in by adding its name to one of them.
+
+Also here: the command line and environment for running ``dvc`` with the project's interpreter,
+reading ``dvc repro``'s outcome for a stage, and the params overlay (a YAML file deep-merged
+into ``params.yaml``) by which a deployment selects a profile such as the GPU one.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import yaml
+
+# Roles, by stage name or foreach group. Evaluation stages are re-run per ablation row by the
+# `reevaluate` flow (`<group>@<row>`); report stages are re-run after them, and the Markdown
+# file among a report stage's outputs is published as the flows' artifact.
+EVALUATION_STAGES: tuple[str, ...] = ("evaluate", "decode_predictions")
+REPORT_STAGES: tuple[str, ...] = ("report",)
+
+
+class DagError(ValueError):
+    """The pipeline cannot be read, or a requested stage or row is not in it."""
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One DVC pipeline stage: its name as ``dvc repro`` takes it and what it writes."""
+
+    name: str
+    outs: tuple[str, ...]
+    metrics: tuple[str, ...]
+    upstream: tuple[str, ...]
+
+    @property
+    def group(self) -> str:
+        """The stage's name without its ``foreach`` key: ``dataset`` for ``dataset@v1``."""
+        return self.name.split("@", 1)[0]
+
+    @property
+    def key(self) -> str | None:
+        """The ``foreach`` key (an ablation row, a dataset version), or None."""
+        return self.name.split("@", 1)[1] if "@" in self.name else None
+
+
+def read_stages(root: str | os.PathLike[str] = ".") -> list[Stage]:
+    """Every stage with a command, in an order that runs each after its upstream stages.
+
+    Among stages that are ready at the same time the order is that of ``dvc.yaml``, so a run's
+    log reads like the file.
+    """
+    try:
+        from dvc.repo import Repo
+    except ImportError as e:
+        raise DagError("dvc is not installed; run scripts/setup.sh (extra 'data')") from e
+    root = Path(root).resolve()
+
+    def name(stage: Any) -> str:
+        # As `dvc repro` takes it from the root: DVC's own `addressing` is relative to the cwd.
+        where = Path(stage.path).resolve().parent
+        return stage.name if where == root else f"{os.path.relpath(stage.path, root)}:{stage.name}"
+
+    try:
+        with Repo(os.fspath(root)) as repo:
+            index = repo.index
+            listed = [s for s in index.stages if getattr(s, "cmd", None)]
+            graph = index.graph
+            # DVC's graph points from a stage to the stages it depends on.
+            upstream = {name(s): {name(d) for d in graph.successors(s) if getattr(d, "cmd", None)} for s in listed}
+            info = {
+                name(s): (
+                    tuple(o.def_path for o in s.outs),
+                    tuple(o.def_path for o in s.outs if o.metric),
+                )
+                for s in listed
+            }
+            order_in_file = [name(s) for s in listed]
+    except Exception as e:  # noqa: BLE001 - DVC raises many types; one line with the fix
+        raise DagError(f"cannot read the DVC pipeline in {root}: {' '.join(str(e).split())} "
+                       "(run from the repository root, or fix dvc.yaml)") from e
+    order = _stable_toposort(order_in_file, upstream)
+    return [Stage(n, info[n][0], info[n][1], tuple(sorted(upstream[n], key=order.index))) for n in order]
+
+
+def _stable_toposort(names: Sequence[str], upstream: Mapping[str, set[str]]) -> list[str]:
+    """Kahn's algorithm, always taking the first ready stage in file order."""
+    done: list[str] = []
+    left = list(names)
+    while left:
+        ready = next((n for n in left if upstream[n] <= set(done)), None)
+        if ready is None:  # DVC rejects cycles itself; this guards a graph read mid-edit
+            raise DagError(f"the DVC pipeline has a cycle among {', '.join(left)}; fix dvc.yaml")
+        done.append(ready)
+        left.remove(ready)
+    return done
+
+
+def with_upstream(stages: Sequence[Stage], targets: Iterable[str]) -> list[Stage]:
+    """The target stages and everything they depend on, in run order.
+
+    A target may be a stage name (``dataset@v1``) or a ``foreach`` group (``dataset``).
+    """
+    by_name = {s.name: s for s in stages}
+    wanted: set[str] = set()
+    todo: list[str] = []
+    for t in targets:
+        hits = [s.name for s in stages if s.name == t or s.group == t]
+        if not hits:
+            raise DagError(f"no stage {t!r} in dvc.yaml; stages: {', '.join(s.name for s in stages)}")
+        todo.extend(hits)
+    while todo:
+        n = todo.pop()
+        if n not in wanted:
+            wanted.add(n)
+            todo.extend(by_name[n].upstream)
+    return [s for s in stages if s.name in wanted]
+
+
+def in_role(stages: Sequence[Stage], groups: Iterable[str]) -> list[Stage]:
+    """The stages whose name or foreach group is one of ``groups``, in run order."""
+    gs = set(groups)
+    return [s for s in stages if s.name in gs or s.group in gs]
+
+
+def evaluation_stages(stages: Sequence[Stage]) -> list[Stage]:
+    """The evaluation stages; raises :class:`DagError` naming the missing stage when there are none."""
+    evals = in_role(stages, EVALUATION_STAGES)
+    if not evals:
+        raise DagError(f"reevaluate: dvc.yaml has no evaluation stage yet (looked for {', '.join(EVALUATION_STAGES)}); "
+                       "add it to dvc.yaml, or name it in EVALUATION_STAGES in flows/dag.py")
+    return evals
+
+
+def reevaluation_plan(stages: Sequence[Stage], rows: Sequence[str]) -> tuple[list[Stage], set[str]]:
+    """The stages a re-evaluation of ``rows`` runs, and those of them it forces.
+
+    Forced: every evaluation stage of those rows and every report stage. Run too, unforced: what
+    they depend on, which DVC skips when up to date (a stale model is retrained, as ``dvc repro``
+    would). Raises :class:`DagError` when the pipeline has no evaluation stage or a row is unknown.
+    """
+    evals = evaluation_stages(stages)
+    known = sorted({s.key for s in evals if s.key})
+    missing = [r for r in rows if r not in known]
+    if not rows or missing:
+        raise DagError(f"reevaluate: unknown row(s) {', '.join(missing or rows) or '(none given)'}; "
+                       f"rows with evaluation stages: {', '.join(known) or 'none'}")
+    force = {s.name for s in evals if s.key in rows} | {s.name for s in in_role(stages, REPORT_STAGES)}
+    return with_upstream(stages, force), force
+
+
+# --- running dvc ---------------------------------------------------------------------------
+
+
+def dvc_command(*args: str) -> list[str]:
+    """``python -m dvc ARGS`` with this interpreter, so a worker needs no dvc on its PATH."""
+    return [sys.executable, "-m", "dvc", *args]
+
+
+def dvc_env(base: Mapping[str, str] | None = None) -> dict[str, str]:
+    """The environment for ``dvc``: this interpreter's bin first (stage commands call ``python``),
+    no telemetry from any tool even when the worker was started without ``scripts/env.sh``."""
+    env = dict(os.environ if base is None else base)
+    bindir = str(Path(sys.executable).parent)
+    env["PATH"] = bindir + os.pathsep + env.get("PATH", "")
+    for k, v in {
+        "MLFLOW_DISABLE_TELEMETRY": "true",
+        "DO_NOT_TRACK": "1",
+        "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
+        "DVC_NO_ANALYTICS": "1",
+    }.items():
+        env.setdefault(k, v)
+    return env
+
+
+def repro_outcome(stage: str, output: str) -> str:
+    """What ``dvc repro -s STAGE`` did, from its output: ``ran``, ``restored`` or ``unchanged``."""
+    if f"Running stage '{stage}'" in output:
+        return "ran"
+    if f"Stage '{stage}' is cached" in output:
+        return "restored"  # outputs checked out from DVC's run cache
+    return "unchanged"
+
+
+LOCK_MARKERS = ("Unable to acquire lock", "is busy")
+
+
+def is_lock_error(output: str) -> bool:
+    """True when dvc failed only because another dvc process held the repository lock."""
+    return any(m in output for m in LOCK_MARKERS)
+
+
+# --- params overlay ------------------------------------------------------------------------
+
+
+def merge_params(base: Mapping[str, Any], overlay: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` with ``overlay`` merged in: mappings merge key by key, anything else replaces."""
+    out = dict(base)
+    for k, v in overlay.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+            out[k] = merge_params(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def apply_params_overlay(root: str | os.PathLike[str], overlay: str | os.PathLike[str]) -> dict[str, Any]:
+    """Merge the YAML file ``overlay`` into ``root/params.yaml`` (rewritten atomically); returns
+    the merged params. The merged file is what DVC then tracks, so dvc.lock records the values
+    a run really used. A relative ``overlay`` is taken from ``root``."""
+    root = Path(root)
+    ov = Path(overlay) if Path(overlay).is_absolute() else root / overlay
+    target = root / "params.yaml"
+    if not ov.is_file():
+        raise DagError(f"params overlay {ov} not found; give an existing YAML file or leave params_overlay empty")
+    try:
+        base = yaml.safe_load(target.read_text(encoding="utf-8")) or {}
+        extra = yaml.safe_load(ov.read_text(encoding="utf-8")) or {}
+    except (OSError, yaml.YAMLError) as e:
+        raise DagError(f"cannot read params for the overlay: {' '.join(str(e).split())}") from e
+    if not isinstance(extra, Mapping) or not isinstance(base, Mapping):
+        raise DagError(f"{ov} and {target} must each hold a YAML mapping of sections")
+    merged = merge_params(base, extra)
+    if merged != base:
+        fd, tmp = tempfile.mkstemp(dir=root, prefix=".params.", suffix=".yaml")
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                f.write(f"# params.yaml with {ov.name} merged in by the Prefect flow (flows/dag.py)\n")
+                yaml.safe_dump(merged, f, sort_keys=False)
+            os.replace(tmp, target)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)  # never leave a half-written params file behind
+            raise
+    return merged

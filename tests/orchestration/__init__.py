@@ -1,0 +1,1 @@
+"""Tests of the Prefect flows, deployments and the Dask fan-out."""

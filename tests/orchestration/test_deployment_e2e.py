@@ -1,0 +1,73 @@
+"""End to end with real parts: Prefect server, work pool, deployment from prefect.yaml, worker,
+and the real DVC stages, on tiny parameters in a temporary copy of the repository.
+
+The run goes the way a user drives it: ``prefect work-pool create``, ``prefect deploy``,
+``prefect deployment run train-eval/default``, ``prefect worker start --run-once``. The test then
+reads the flow run's state and artifacts from the server's REST API and checks that every stage
+of ``dvc.yaml`` wrote its outputs. Every process it starts is stopped by its process group.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from .conftest import BIN, ROOT, TINY_PARAMS, api, prefect_server, run, stop
+
+sys.path.insert(0, str(ROOT))
+
+from flows.dag import REPORT_STAGES, in_role, read_stages  # noqa: E402
+
+
+def _deployment(repo: Path, name: str) -> dict:
+    spec = yaml.safe_load((repo / "prefect.yaml").read_text())
+    return next(d for d in spec["deployments"] if d["name"] == name)
+
+
+@pytest.mark.slow
+def test_train_eval_deployment_runs_the_pipeline(repo_copy: Path, tmp_path: Path):
+    """`prefect deployment run train-eval/default` with a worker runs every DVC stage."""
+    repo = repo_copy
+    pool = _deployment(repo, "default")["work_pool"]["name"]
+    prefect = str(BIN / "prefect")
+    with prefect_server(repo / ".prefect", tmp_path / "server.log") as env:
+        url = env["PREFECT_API_URL"]
+        # 1. Pool and deployment, from the copy's own prefect.yaml.
+        run([prefect, "work-pool", "create", pool, "--type", "process"], cwd=repo, env=env)
+        run([prefect, "--no-prompt", "deploy", "--name", "default"], cwd=repo, env=env)
+        # 2. A flow run with the tiny params, picked up by a worker that exits when it is done.
+        out = run([prefect, "deployment", "run", "train-eval/default", "--param", f"params_overlay={TINY_PARAMS}"],
+                  cwd=repo, env=env)
+        run_id = re.search(r"UUID: ([0-9a-f-]{36})", out).group(1)
+        log = tmp_path / "worker.log"
+        with open(log, "w") as f:
+            worker = subprocess.Popen([prefect, "worker", "start", "--pool", pool, "--run-once"],
+                                      cwd=repo, env=env, stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+        try:
+            worker.wait(timeout=240)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"worker still running after 240 s:\n{log.read_text()[-4000:]}")
+        finally:
+            stop(worker)
+        # 3. The flow run completed, and published its summary.
+        fr = api(url, f"/flow_runs/{run_id}")
+        assert fr["state_type"] == "COMPLETED", log.read_text()[-4000:]
+        arts = api(url, "/artifacts/filter", {"artifacts": {"flow_run_id": {"any_": [run_id]}}})
+        by_key = {a["key"]: a for a in arts}
+        assert "pipeline-summary" in by_key
+        summary = by_key["pipeline-summary"]["data"]
+        assert "| subjects | ran |" in summary and "n_train: 4" in summary
+    # 4. Every stage of dvc.yaml ran and wrote its outputs, on the tiny params.
+    stages = read_stages(repo)
+    for s in stages:
+        assert f"| {s.name} | ran |" in summary
+        for o in s.outs:
+            assert (repo / o).exists(), f"{s.name}: output {o} missing"
+    assert yaml.safe_load((repo / "params.yaml").read_text())["subjects"]["n_train"] == 4
+    if in_role(stages, REPORT_STAGES):
+        assert "ablation-table" in by_key

@@ -212,11 +212,14 @@ def save_png_rgb(path: Path, image) -> None:
     """Write a PIL image atomically (temporary file, then rename)."""
     import tempfile
 
+    from sketch2minsurf.render import _umask_mode
+
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
         image.save(tmp, format="PNG")
+        _umask_mode(tmp)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

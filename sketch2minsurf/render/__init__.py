@@ -115,6 +115,13 @@ def png_bytes(image: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
+def _umask_mode(path: str) -> None:
+    """Give a temporary file the mode a plain ``open`` would (mkstemp makes it 0600)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, 0o666 & ~umask)
+
+
 def save_png(path: str | os.PathLike[str], image: np.ndarray) -> None:
     """Write ``image`` as PNG atomically (temporary file in the same folder, then rename)."""
     import tempfile
@@ -126,6 +133,7 @@ def save_png(path: str | os.PathLike[str], image: np.ndarray) -> None:
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
+        _umask_mode(tmp)
         os.replace(tmp, path)
     except BaseException:
         try:

@@ -21,7 +21,6 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Mapping
 
 import numpy as np
-from PIL import Image, ImageDraw, ImageFilter
 
 __all__ = ["MODES", "RenderStyle", "compose"]
 
@@ -69,12 +68,17 @@ def _shaded(gray: np.ndarray, mask: np.ndarray, style: RenderStyle) -> np.ndarra
     return np.where(mask, g, 255.0).astype(np.uint8)
 
 
-def _canvas(style: RenderStyle) -> tuple[Image.Image, ImageDraw.ImageDraw]:
+# PIL is imported inside the drawing functions so that `s2ms` can list MODES without loading it.
+def _canvas(style: RenderStyle):
+    from PIL import Image, ImageDraw
+
     img = Image.new("L", (style.size * _SS, style.size * _SS), 255)
     return img, ImageDraw.Draw(img)
 
 
-def _reduce(img: Image.Image, style: RenderStyle) -> np.ndarray:
+def _reduce(img, style: RenderStyle) -> np.ndarray:
+    from PIL import Image
+
     return np.asarray(img.resize((style.size, style.size), Image.Resampling.BOX), dtype=np.uint8)
 
 
@@ -166,6 +170,8 @@ def _over(lines: np.ndarray, base: np.ndarray) -> np.ndarray:
 
 
 def _scan(sketch: np.ndarray, rng: np.random.Generator, style: RenderStyle) -> np.ndarray:
+    from PIL import Image, ImageFilter
+
     n = style.size
     img = Image.fromarray(sketch)
     angle = rng.uniform(-style.scan_rotation, style.scan_rotation)

@@ -9,6 +9,8 @@ stages:
       - sketch2minsurf/subjects.py
       - sketch2minsurf/skeleton.py
       - sketch2minsurf/decoder/pipes.py
+      - sketch2minsurf/decoder/config.py
+      - sketch2minsurf/render/camera.py
     params:
       - subjects
     outs:
@@ -18,6 +20,7 @@ stages:
     cmd: python -m tasks.renders --params params.yaml --subjects data/subjects --out data/renders
     deps:
       - tasks/renders.py
+      - sketch2minsurf/skeleton.py
       - sketch2minsurf/render
       - sketch2minsurf/decoder
       - sketch2minsurf/frames.py
@@ -35,6 +38,7 @@ stages:
         --renders data/renders --out data/datasets/${key}
       deps:
         - tasks/dataset.py
+        - sketch2minsurf/skeleton.py
         - sketch2minsurf/description.py
         - sketch2minsurf/frames.py
         - data/renders

@@ -23,3 +23,8 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
     fi
     touch "$stamp"
 fi
+# Off-screen rendering: the vtk wheel draws through the system's EGL, and Mesa's software
+# rasteriser needs neither a GPU nor a display. Warn (not fail) so non-rendering work still runs.
+if ! ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1'; then
+    echo "warning: libEGL not found; rendering needs it: apt-get install -y libegl1 libegl-mesa0 libgl1-mesa-dri" >&2
+fi

@@ -6,8 +6,9 @@ is fixed to the camera frame of SPEC section 2: orthographic, looking down -z fr
 a parallel scale of ``size / (size - 1)`` so that x = -1 and x = 1 fall on the *centres* of the
 first and last pixel columns (:func:`sketch2minsurf.frames.camera_to_pixel`).
 
-Without a display VTK's wheel falls back to EGL or OSMesa by itself, but it first tries X and
-logs a warning; naming the EGL window class up front skips that try. Set
+Without a display VTK's wheel falls back to EGL by itself (the system's libEGL with Mesa's
+software rasteriser: Debian packages ``libegl1 libegl-mesa0 libgl1-mesa-dri``), but it first
+tries X and logs a warning; naming the EGL window class up front skips that try. Set
 ``VTK_DEFAULT_OPENGL_WINDOW`` yourself to choose another back end.
 """
 

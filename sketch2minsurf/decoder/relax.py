@@ -1,7 +1,7 @@
 """Curvature relaxation: discrete minimal-surface flow with the boundary fixed, held by the skeleton.
 
 Each step is a semi-implicit cotangent mean-curvature-flow step (Desbrun et al. 1999): solve
-``(M - dt L) x' = M x`` for the free vertices with ``L`` the cotangent Laplacian and ``M`` the
+``(M - dt L) x' = M x`` (conjugate gradients) for the free vertices with ``L`` the cotangent Laplacian and ``M`` the
 lumped (barycentric) mass of the current mesh, boundary vertices held as Dirichlet values. The
 update is projected on the vertex normals, so vertices do not slide along the surface and the
 triangles stay as well shaped as the remesher left them; a fixed point is still a surface whose
@@ -160,30 +160,19 @@ class _Constraint:
             self._refresh(v)  # candidates are kept for every vertex, whatever ``idx`` asks
         pts = v if idx is None else v[idx]
         cand = self.cand if idx is None else self.cand[idx]
-        best = None
-        for c in range(cand.shape[1]):
-            d, r, foot = _tube_distance(pts, self.tubes, cand[:, c])
-            if best is None:
-                best = [d, r, foot, d / r]
-            else:
-                better = d / r < best[3]
-                best[0] = np.where(better, d, best[0])
-                best[1] = np.where(better, r, best[1])
-                best[2] = np.where(better[:, None], foot, best[2])
-                best[3] = np.where(better, d / r, best[3])
-        return best[0], best[1], best[2]
-
-
-def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    return fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+        m, c = cand.shape
+        # All candidates in one vectorised pass, then the best (smallest d / r) per point.
+        d, r, foot = _tube_distance(np.repeat(pts, c, axis=0), self.tubes, cand.ravel())
+        best = np.argmin((d / r).reshape(m, c), axis=1)
+        pick = np.arange(m) * c + best
+        return d[pick], r[pick], foot[pick]
 
 
 def _tube_distance(points: np.ndarray, tubes: Tubes, k: np.ndarray):
     """Distance of ``points[i]`` to the axis of tube ``k[i]``, the radius there and the foot."""
-    p0, p1 = tubes.start[k], tubes.end[k]
-    d = p1 - p0
-    L = np.linalg.norm(d, axis=1)
+    p0 = tubes.start[k]
+    d = tubes.end[k] - p0
+    L = np.sqrt(np.einsum("ij,ij->i", d, d))
     u = d / np.maximum(L, 1e-300)[:, None]
     s = np.clip(np.einsum("ij,ij->i", points - p0, u), 0.0, L)
     foot = p0 + u * s[:, None]
@@ -191,7 +180,13 @@ def _tube_distance(points: np.ndarray, tubes: Tubes, k: np.ndarray):
     kn, rr = tubes.knots[k], tubes.radii[k]
     w = np.clip((s - kn[:, 1]) / np.maximum(kn[:, 2] - kn[:, 1], 1e-300), 0.0, 1.0)
     r = rr[:, 1] + (rr[:, 2] - rr[:, 1]) * w
-    return np.linalg.norm(points - foot, axis=1), r, foot
+    diff = points - foot
+    return np.sqrt(np.einsum("ij,ij->i", diff, diff)), r, foot
+
+
+def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    return fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
 
 
 def relax(
@@ -279,8 +274,13 @@ def relax(
         rows = A[fi]
         Aff = rows[:, fi]
         rhs = area[fi, None] * v[fi] - rows[:, np.flatnonzero(held)] @ v[held]
-        solve = spla.factorized(Aff.tocsc())
-        new = np.column_stack([solve(rhs[:, c]) for c in range(3)])
+        # The system is symmetric positive definite and the surface moves little per step, so
+        # Jacobi-preconditioned conjugate gradients from the current positions beat a fresh
+        # sparse factorisation every step.
+        jacobi = sp.diags(1.0 / Aff.diagonal())
+        new = np.column_stack(
+            [spla.cg(Aff, rhs[:, c], x0=v[fi, c], rtol=1e-7, M=jacobi, maxiter=500)[0] for c in range(3)]
+        )
         # 4. Keep the normal part of the move, each vertex's step capped in length.
         step = np.clip(np.einsum("ij,ij->i", new - v[fi], nrm[fi]), -max_step, max_step)
         cand = v.copy()

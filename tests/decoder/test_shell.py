@@ -1,0 +1,59 @@
+"""Thickening: the offset shell, its stitched open ends, and the volumetric fallback."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from sketch2minsurf.decoder.build import build_surface
+from sketch2minsurf.decoder.checks import self_intersecting_faces, topology
+from sketch2minsurf.decoder.shell import offset_shell, thicken, volumetric_shell
+from sketch2minsurf.skeleton import Skeleton
+
+
+@pytest.fixture(scope="module")
+def tube():
+    return build_surface(Skeleton([(0, 0, 0), (0, 0, 1)], [0.3, 0.3], [(0, 1)], ["solid"]))
+
+
+def test_offset_shell_of_open_tube_is_an_annular_solid(tube):
+    shell = offset_shell(tube, 0.03)
+    assert shell.is_watertight and shell.is_volume
+    # A thickened open cylinder is a solid torus topologically: one closed genus-1 surface.
+    assert topology(shell) == {"components": 1, "boundary_loops": 0, "genus": 1, "nonmanifold_edges": 0}
+    # Volume of a thin shell ~ area x thickness.
+    assert shell.volume == pytest.approx(tube.area * 0.03, rel=0.03)
+
+
+def test_offset_shell_of_closed_surface_has_two_layers():
+    ring = Skeleton([(0, 0, 0), (1, 0, 0), (0.5, 0.8, 0)], [0.12] * 3, [(0, 1), (1, 2), (2, 0)], ["virtual"] * 3)
+    surf = build_surface(ring)
+    shell, info = thicken(surf, 0.01)
+    assert info["method"] == "offset"
+    assert shell.is_watertight and shell.is_volume
+    assert topology(shell)["components"] == 2  # outer and (reversed) inner layer
+
+
+def test_fallback_to_volumetric_when_offset_folds(tube):
+    # Thicker than the tube's radius: the inner offset turns inside out, so the offset fails
+    # its checks and the volumetric method must give a clean closed shell instead.
+    t0 = time.perf_counter()
+    shell, info = thicken(tube, 0.7)
+    assert info["method"] == "volumetric"
+    assert "self-intersecting" in info["fallback_reason"] or "closed volume" in info["fallback_reason"]
+    assert shell.is_watertight and shell.is_volume
+    assert self_intersecting_faces(shell) == 0
+    assert info["thickness"] >= 0.7
+    assert time.perf_counter() - t0 < 60  # generous: a fallback, not a hot path
+
+
+def test_volumetric_shell_direct(tube):
+    shell, used = volumetric_shell(tube, 0.1, max_cells=80)
+    assert shell.is_watertight and shell.is_volume
+    assert used >= 0.1
+
+
+def test_thickness_must_be_positive(tube):
+    with pytest.raises(ValueError, match="thickness must be > 0"):
+        thicken(tube, 0.0)

@@ -98,14 +98,16 @@ def build_tiny(cfg: TinyModelConfig, tokenizer, seed: int = 0):
         bos_token_id=None,
         eos_token_id=ids["<|im_end|>"],
         pad_token_id=ids["<|endoftext|>"],
-        tie_word_embeddings=True,
+        # Untied: with tied embeddings a fresh model's argmax copies its input token, which makes
+        # the teacher-forced decode look like a near-perfect description before any training.
+        tie_word_embeddings=False,
     )
     common = dict(
         image_token_id=ids["<|image_pad|>"],
         video_token_id=ids["<|video_pad|>"],
         vision_start_token_id=ids["<|vision_start|>"],
         vision_end_token_id=ids["<|vision_end|>"],
-        tie_word_embeddings=True,
+        tie_word_embeddings=False,
     )
     torch.manual_seed(seed)
     if cfg.arch == "qwen2_vl":

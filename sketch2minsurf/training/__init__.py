@@ -1,0 +1,9 @@
+"""LoRA fine-tuning with the S2MS loss (SPEC section 5), on transformers and peft.
+
+Read it as a recipe, one module per step: ``params`` (typed, frozen settings from
+``params.yaml``), ``data`` (ShareGPT records and their ground truth into model batches),
+``s2ms_config`` / ``s2ms_trainer`` (the Trainer whose ``compute_loss`` scales each sample's
+cross-entropy by its detached reward factor), ``tracking`` (MLflow), ``run`` (one stage, or the
+two-stage recipe, with checkpoints and resume) and ``diagnose`` (the learning check).
+The domain library does not import this package; it imports torch, transformers and peft.
+"""

@@ -1,0 +1,162 @@
+"""ShareGPT records and their ground truth, turned into model batches.
+
+A record is what ``tasks/dataset.py`` writes: a user turn ``"<image>...PROMPT"`` (one tag per
+image, image paths relative to the dataset folder) and an assistant turn, the description. The
+ground truth for the Accuracy of the S2MS loss is the camera-frame skeleton of the renders index
+(``index.jsonl``, keyed by the record's ``id``); the scorer moves it into the prediction's frame.
+
+The collator builds, per record, ``prompt ids`` (the chat template with a generation prompt, run
+through the model's processor so image tokens are expanded) followed by ``target ids`` (the
+description and the end-of-turn token). Labels are ``-100`` on the prompt: the loss and the
+Accuracy see the target span only. Building the two parts separately, rather than masking a
+rendered conversation afterwards, keeps the span exact for any chat template.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+from sketch2minsurf.skeleton import Skeleton
+
+__all__ = ["Record", "load_records", "load_ground_truth", "S2MSDataset", "S2MSCollator", "conversation"]
+
+IGNORE = -100
+
+
+@dataclass(frozen=True)
+class Record:
+    id: str
+    prompt: str  # user text without the <image> tags
+    target: str  # the description
+    images: tuple[Path, ...]  # absolute paths
+    gt: Skeleton | None
+
+
+def load_ground_truth(renders_dir: str | Path) -> dict[str, Skeleton]:
+    """``{id: camera-frame skeleton}`` from the renders stage's ``index.jsonl``."""
+    index = Path(renders_dir) / "index.jsonl"
+    if not index.is_file():
+        raise ValueError(f"{index}: missing; pass the renders folder the dataset was built from (dvc repro renders)")
+    out = {}
+    for line in index.read_text(encoding="utf-8").splitlines():
+        if line.strip():
+            e = json.loads(line)
+            out[e["id"]] = Skeleton.from_dict(e["skeleton"])
+    return out
+
+
+def load_records(jsonl: str | Path, gt: dict[str, Skeleton] | None = None, limit: int | None = None) -> list[Record]:
+    """Records of one dataset file; every record must have a ground truth when ``gt`` is given."""
+    path = Path(jsonl)
+    if not path.is_file():
+        raise ValueError(f"{path}: missing; build the dataset first (dvc repro dataset@vN)")
+    base = path.parent
+    out: list[Record] = []
+    for k, line in enumerate(path.read_text(encoding="utf-8").splitlines()):
+        if not line.strip():
+            continue
+        r = json.loads(line)
+        user, assistant = r["messages"][0]["content"], r["messages"][1]["content"]
+        n_tags = user.count("<image>")
+        if n_tags != len(r["images"]):
+            raise ValueError(f"{path}:{k + 1}: {n_tags} <image> tags for {len(r['images'])} images")
+        rid = r.get("id", str(k))
+        if gt is not None and rid not in gt:
+            raise ValueError(f"{path}:{k + 1}: no ground truth for id {rid!r} in the renders index; pass the matching renders folder")
+        out.append(Record(rid, user.replace("<image>", ""), assistant, tuple((base / p).resolve() for p in r["images"]),
+                          gt.get(rid) if gt is not None else None))
+        if limit is not None and len(out) >= limit:
+            break
+    return out
+
+
+def conversation(n_images: int, prompt: str) -> list[dict[str, Any]]:
+    """The user turn in the content-list form every VLM chat template reads."""
+    return [{"role": "user", "content": [{"type": "image"}] * n_images + [{"type": "text", "text": prompt}]}]
+
+
+class S2MSDataset:
+    """A list of records; items carry the record and its index (for the image-shuffle diagnostic)."""
+
+    def __init__(self, records: Sequence[Record]):
+        self.records = list(records)
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def __getitem__(self, i: int) -> Record:
+        return self.records[i]
+
+
+class S2MSCollator:
+    """Records to a padded batch with labels, pixel inputs and ``s2ms_gt`` (ground-truth skeletons)."""
+
+    def __init__(self, processor, max_length: int = 4096, image_override: dict[str, tuple[Path, ...]] | None = None):
+        self.processor = processor
+        self.tok = processor.tokenizer
+        self.max_length = max_length
+        self.eos = self.tok.eos_token_id
+        self.pad = self.tok.pad_token_id if self.tok.pad_token_id is not None else self.eos
+        self.image_override = image_override or {}
+        self._prompt_cache: dict[tuple[int, str], str] = {}
+
+    def _prompt_text(self, n_images: int, prompt: str) -> str:
+        key = (n_images, prompt)
+        if key not in self._prompt_cache:
+            self._prompt_cache[key] = self.processor.apply_chat_template(
+                conversation(n_images, prompt), tokenize=False, add_generation_prompt=True
+            )
+        return self._prompt_cache[key]
+
+    def encode(self, rec: Record) -> dict[str, Any]:
+        import torch
+        from PIL import Image
+
+        paths = self.image_override.get(rec.id, rec.images)
+        images = [Image.open(p).convert("RGB") for p in paths]
+        enc = self.processor(text=[self._prompt_text(len(images), rec.prompt)], images=images, return_tensors="pt")
+        prompt_ids = enc["input_ids"][0]
+        target = self.tok(rec.target, add_special_tokens=False)["input_ids"] + [self.eos]
+        room = self.max_length - len(prompt_ids)
+        if room < 2:
+            raise ValueError(f"record {rec.id}: the prompt with its images is {len(prompt_ids)} tokens; raise train.max_length above it")
+        target = torch.tensor(target[:room], dtype=prompt_ids.dtype)
+        item = {
+            "input_ids": torch.cat([prompt_ids, target]),
+            "labels": torch.cat([torch.full_like(prompt_ids, IGNORE), target]),
+            "extra": {k: v for k, v in enc.items() if k not in ("input_ids", "attention_mask", "mm_token_type_ids", "token_type_ids")},
+        }
+        for k in ("mm_token_type_ids", "token_type_ids"):
+            if k in enc:
+                item[k] = torch.cat([enc[k][0], torch.zeros_like(target)])
+        return item
+
+    def __call__(self, records: Sequence[Record]) -> dict[str, Any]:
+        import torch
+
+        items = [self.encode(r) for r in records]
+        width = max(len(it["input_ids"]) for it in items)
+
+        def padded(key: str, fill: int):
+            return torch.stack([torch.cat([it[key], torch.full((width - len(it[key]),), fill, dtype=it[key].dtype)]) for it in items])
+
+        batch: dict[str, Any] = {
+            "input_ids": padded("input_ids", self.pad),
+            "labels": padded("labels", IGNORE),
+            "attention_mask": torch.stack([
+                torch.cat([torch.ones(len(it["input_ids"]), dtype=torch.long), torch.zeros(width - len(it["input_ids"]), dtype=torch.long)])
+                for it in items
+            ]),
+        }
+        for k in ("mm_token_type_ids", "token_type_ids"):
+            if k in items[0]:
+                batch[k] = padded(k, 0)
+        # Pixel tensors: Qwen stacks patches of all images along dim 0, LLaVA-style models stack
+        # images along dim 0; concatenation is right for both.
+        for k in items[0]["extra"]:
+            batch[k] = torch.cat([it["extra"][k] for it in items], dim=0)
+        batch["s2ms_gt"] = [r.gt for r in records]
+        return batch

@@ -1,0 +1,139 @@
+"""Typed, frozen training settings read from ``params.yaml`` (sections ``train`` and ``base_model``).
+
+Every section is a frozen dataclass with ``from_dict``; an unknown key or a bad value is one
+line that names the allowed ones, raised before any model is loaded. The same settings drive the
+tiny CPU model and a 72B VLM on a GPU node: only the numbers change (see the ``gpu`` profile).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, Mapping
+
+from sketch2minsurf.description import VERSIONS
+
+__all__ = ["LoraParams", "StageParams", "TrainParams", "TrackingParams", "RECIPES", "from_mapping"]
+
+RECIPES = ("single", "two_stage")
+_SCHEDULERS = ("cosine", "linear", "constant", "constant_with_warmup")
+_DTYPES = ("auto", "float32", "bfloat16", "float16")
+
+
+def from_mapping(cls, d: Mapping[str, Any] | None, where: str):
+    """Build the frozen dataclass ``cls`` from ``d``, naming ``where`` and the allowed keys on error."""
+    d = dict(d or {})
+    names = [f.name for f in fields(cls)]
+    extra = sorted(set(d) - set(names))
+    if extra:
+        raise ValueError(f"params {where}: unknown key(s) {extra}; allowed: {', '.join(names)}")
+    try:
+        return cls(**d)
+    except TypeError as e:
+        raise ValueError(f"params {where}: {e}") from e
+
+
+def _choice(where: str, value: Any, allowed) -> None:
+    if value not in allowed:
+        raise ValueError(f"params {where}: {value!r} is not allowed; allowed: {', '.join(map(str, allowed))}")
+
+
+@dataclass(frozen=True)
+class LoraParams:
+    """``train.lora``: the adapter (peft ``LoraConfig``)."""
+
+    rank: int = field(default=16, metadata={"help": "LoRA rank r (paper: 64)"})
+    alpha: int = field(default=32, metadata={"help": "LoRA alpha (paper: 128)"})
+    dropout: float = field(default=0.0, metadata={"help": "dropout on the LoRA path"})
+    target_modules: str | tuple[str, ...] = field(
+        default="all-linear", metadata={"help": "'all-linear' (paper) or a list of module names"}
+    )
+
+    def __post_init__(self) -> None:
+        if self.rank < 1 or self.alpha <= 0:
+            raise ValueError(f"params train.lora: rank >= 1 and alpha > 0 needed (got rank={self.rank}, alpha={self.alpha})")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"params train.lora.dropout: {self.dropout} must be in [0, 1)")
+        if isinstance(self.target_modules, list):
+            object.__setattr__(self, "target_modules", tuple(self.target_modules))
+
+
+@dataclass(frozen=True)
+class StageParams:
+    """One training stage: beta of the S2MS loss and its optimiser steps."""
+
+    beta: float = field(default=0.0, metadata={"help": "S2MS factor weight; 0 is plain cross-entropy"})
+    steps: int = field(default=100, metadata={"help": "optimiser steps of this stage"})
+
+    def __post_init__(self) -> None:
+        if self.beta < 0 or self.steps < 1:
+            raise ValueError(f"params train stage: beta >= 0 and steps >= 1 needed (got beta={self.beta}, steps={self.steps})")
+
+
+@dataclass(frozen=True)
+class TrackingParams:
+    """``train.tracking``: where MLflow writes."""
+
+    uri: str = field(default="sqlite:///mlruns/mlflow.db", metadata={"help": "MLflow tracking URI"})
+    artifacts: str = field(default="mlruns/artifacts", metadata={"help": "artifact root of new experiments"})
+    experiment: str = field(default="s2ms-train", metadata={"help": "experiment name"})
+
+
+@dataclass(frozen=True)
+class TrainParams:
+    """``params.yaml`` section ``train``: one ablation row's fine-tuning."""
+
+    version: str = field(default="v4", metadata={"help": f"dataset version, one of {', '.join(VERSIONS)}"})
+    recipe: str = field(default="two_stage", metadata={"help": f"one of {', '.join(RECIPES)}"})
+    single: StageParams = field(default_factory=lambda: StageParams(0.0, 600))
+    stage1: StageParams = field(default_factory=lambda: StageParams(0.5, 300))
+    stage2: StageParams = field(default_factory=lambda: StageParams(1.6, 300))
+    lora: LoraParams = field(default_factory=LoraParams)
+    tracking: TrackingParams = field(default_factory=TrackingParams)
+    learning_rate: float = field(default=2e-5, metadata={"help": "peak learning rate (paper: 2e-5)"})
+    scheduler: str = field(default="cosine", metadata={"help": f"one of {', '.join(_SCHEDULERS)}"})
+    warmup_ratio: float = field(default=0.0, metadata={"help": "fraction of steps warming up"})
+    batch_size: int = field(default=1, metadata={"help": "per-device batch (paper: 1)"})
+    grad_accum: int = field(default=8, metadata={"help": "gradient accumulation steps (paper: 8)"})
+    max_length: int = field(default=4096, metadata={"help": "longest token sequence; longer targets are cut"})
+    dtype: str = field(default="auto", metadata={"help": f"one of {', '.join(_DTYPES)}; auto is bf16 on a GPU"})
+    gradient_checkpointing: bool = field(default=False, metadata={"help": "trade compute for memory (GPU)"})
+    save_steps: int = field(default=50, metadata={"help": "checkpoint interval in optimiser steps"})
+    save_total_limit: int = field(default=2, metadata={"help": "checkpoints kept"})
+    logging_steps: int = field(default=5, metadata={"help": "curve interval in optimiser steps"})
+    seed: int = field(default=0, metadata={"help": "seed of data order and LoRA init"})
+    num_threads: int = field(default=2, metadata={"help": "torch CPU threads (the machine has 2 cores)"})
+    trust_remote_code: bool = field(default=False, metadata={"help": "run model code shipped in the model folder"})
+    max_samples: int | None = field(default=None, metadata={"help": "use only the first N training records"})
+
+    def __post_init__(self) -> None:
+        _choice("train.version", self.version, VERSIONS)
+        _choice("train.recipe", self.recipe, RECIPES)
+        _choice("train.scheduler", self.scheduler, _SCHEDULERS)
+        _choice("train.dtype", self.dtype, _DTYPES)
+        if self.learning_rate <= 0 or self.batch_size < 1 or self.grad_accum < 1 or self.max_length < 16:
+            raise ValueError("params train: learning_rate > 0, batch_size >= 1, grad_accum >= 1 and max_length >= 16 needed")
+        if not 0.0 <= self.warmup_ratio < 1.0:
+            raise ValueError(f"params train.warmup_ratio: {self.warmup_ratio} must be in [0, 1)")
+        if self.save_steps < 1 or self.logging_steps < 1:
+            raise ValueError("params train: save_steps and logging_steps must be >= 1")
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any] | None, where: str = "train") -> "TrainParams":
+        d = dict(d or {})
+        sub = {
+            "single": StageParams, "stage1": StageParams, "stage2": StageParams,
+            "lora": LoraParams, "tracking": TrackingParams,
+        }
+        for key, kind in sub.items():
+            if key in d:
+                d[key] = from_mapping(kind, d[key], f"{where}.{key}")
+        return from_mapping(cls, d, where)
+
+    def stages(self) -> list[tuple[str, StageParams]]:
+        """The stages this recipe runs, in order."""
+        if self.recipe == "single":
+            return [("single", self.single)]
+        return [("stage1", self.stage1), ("stage2", self.stage2)]
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)

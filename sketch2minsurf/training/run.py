@@ -1,0 +1,200 @@
+"""One ablation row's fine-tuning: single-stage (beta 0) or two-stage (beta 0.5, then 1.6).
+
+:func:`run_training` is the recipe; every stage goes the same way:
+
+1. load the base VLM (the tiny one or a local real one) and its processor;
+2. wrap it in a fresh LoRA adapter, or, for stage two, in stage one's adapter (trainable);
+3. open (or resume) the stage's MLflow run and log every resolved parameter, the dataset version
+   and its DVC hash, beta and steps;
+4. train with :class:`S2MSTrainer`, checkpointing every ``save_steps``; a stage folder with a
+   checkpoint resumes from the last one;
+5. save the adapter and the resolved config, log them as artifacts with the curves, and write
+   ``run.json`` (with the run id) into the stage folder; a stage with ``run.json`` is done and is
+   skipped when the row is run again. An exception marks the run FAILED and propagates.
+
+Output layout (the ``train`` DVC stage's ``out``)::
+
+    out/stage1/{adapter/, checkpoints/, run.json, resolved_config.json, curves.csv}
+    out/stage2/...
+    out/train.json      # recipe, final adapter, run ids per stage
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+from sketch2minsurf.skeleton import atomic_write_text
+
+from .params import StageParams, TrainParams
+
+__all__ = ["run_training", "run_stage", "attach_lora", "last_checkpoint"]
+
+
+def last_checkpoint(ckpt_dir: Path) -> str | None:
+    if not ckpt_dir.is_dir():
+        return None
+    cks = [p for p in ckpt_dir.glob("checkpoint-*") if p.is_dir() and p.name.split("-")[-1].isdigit()]
+    # A checkpoint is complete once the Trainer wrote its state; a half-written one is skipped.
+    cks = [p for p in cks if (p / "trainer_state.json").is_file()]
+    return str(max(cks, key=lambda p: int(p.name.split("-")[-1]))) if cks else None
+
+
+def attach_lora(model, params: TrainParams, init_adapter: str | Path | None = None):
+    """A peft model: a new LoRA adapter from ``params.lora``, or ``init_adapter`` loaded trainable."""
+    from peft import LoraConfig, PeftModel, get_peft_model
+
+    if init_adapter is not None:
+        return PeftModel.from_pretrained(model, str(init_adapter), is_trainable=True)
+    lp = params.lora
+    cfg = LoraConfig(
+        r=lp.rank, lora_alpha=lp.alpha, lora_dropout=lp.dropout,
+        target_modules=lp.target_modules if isinstance(lp.target_modules, str) else list(lp.target_modules),
+        bias="none", task_type="CAUSAL_LM",
+    )
+    return get_peft_model(model, cfg)
+
+
+def _checkpointing(on: bool) -> dict[str, Any]:
+    # transformers renamed gradient_checkpointing to activation_checkpointing; pass whichever
+    # this version has, and nothing when off (the old name warns even when False).
+    if not on:
+        return {}
+    from transformers import TrainingArguments
+
+    name = "activation_checkpointing" if "activation_checkpointing" in TrainingArguments.__dataclass_fields__ else "gradient_checkpointing"
+    return {name: True, "gradient_checkpointing_kwargs": {"use_reentrant": False}}
+
+
+def _training_args(params: TrainParams, stage: StageParams, out: Path):
+    import torch
+
+    from .s2ms_config import S2MSConfig
+
+    cuda = torch.cuda.is_available()
+    bf16 = cuda and params.dtype in ("auto", "bfloat16") and torch.cuda.is_bf16_supported()
+    return S2MSConfig(
+        output_dir=str(out / "checkpoints"),
+        beta=stage.beta,
+        version=params.version,
+        max_steps=stage.steps,
+        learning_rate=params.learning_rate,
+        lr_scheduler_type=params.scheduler,
+        warmup_steps=params.warmup_ratio,  # a float in [0, 1) is a ratio of the steps
+        per_device_train_batch_size=params.batch_size,
+        gradient_accumulation_steps=params.grad_accum,
+        **_checkpointing(params.gradient_checkpointing),
+        bf16=bf16,
+        save_strategy="steps",
+        save_steps=params.save_steps,
+        save_total_limit=params.save_total_limit,
+        logging_steps=params.logging_steps,
+        report_to="none",  # our callback logs to MLflow, with the S2MS statistics
+        remove_unused_columns=False,  # the collator's s2ms_gt must reach compute_loss
+        dataloader_num_workers=0,
+        seed=params.seed,
+        data_seed=params.seed,
+        use_cpu=not cuda,
+        disable_tqdm=False,
+    )
+
+
+def run_stage(name: str, stage: StageParams, params: TrainParams, *, base_model: str | Path, records: Sequence,
+              out_dir: str | Path, init_adapter: str | Path | None = None, log_params: Mapping[str, Any] | None = None,
+              tags: Mapping[str, str] | None = None, callbacks: Sequence = ()) -> dict[str, Any]:
+    """Train one stage into ``out_dir`` (see the module docstring); returns its ``run.json``."""
+    import torch
+
+    from sketch2minsurf.models.load import load_vlm
+
+    from .data import S2MSCollator, S2MSDataset
+    from .s2ms_trainer import S2MSTrainer
+    from .tracking import S2MSTrackingCallback, _mlflow, flatten, open_run
+
+    out = Path(out_dir)
+    done = out / "run.json"
+    if done.is_file():
+        return json.loads(done.read_text())
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(params.num_threads)
+    mlflow = _mlflow()
+    tp = params.tracking
+    run = open_run(tp.uri, tp.experiment, tp.artifacts, out / "mlflow_run_id", name,
+                   {"stage": name, "recipe": params.recipe, **dict(tags or {})})
+    run_id = run.info.run_id
+    try:
+        # 1-2. Model, processor, adapter.
+        model, processor = load_vlm(base_model, dtype=params.dtype, trust_remote_code=params.trust_remote_code)
+        model = attach_lora(model, params, init_adapter)
+        trainable = sum(p.numel() for p in model.parameters() if p.requires_grad)
+        total = sum(p.numel() for p in model.parameters())
+        # 3. Parameters (logged once: a resumed run already holds them).
+        resolved = {
+            "stage": name, "beta": stage.beta, "steps": stage.steps, "base_model": str(base_model),
+            "init_adapter": str(init_adapter) if init_adapter else "", "train": params.as_dict(),
+            "trainable_params": trainable, "total_params": total, "train_records": len(records),
+            **dict(log_params or {}),
+        }
+        if not mlflow.get_run(run_id).data.params:
+            mlflow.log_params(flatten(resolved))
+        atomic_write_text(out / "resolved_config.json", json.dumps(resolved, indent=2, default=str) + "\n")
+        # 4. Train, resuming from the last complete checkpoint.
+        callback = S2MSTrackingCallback()
+        trainer = S2MSTrainer(
+            model=model, args=_training_args(params, stage, out), train_dataset=S2MSDataset(records),
+            data_collator=S2MSCollator(processor, params.max_length), processing_class=processor, callbacks=[callback, *callbacks],
+        )
+        callback.trainer = trainer
+        resume = last_checkpoint(out / "checkpoints")
+        t0 = time.time()
+        result = trainer.train(resume_from_checkpoint=resume)
+        # 5. Adapter, config, curves, run id.
+        model.save_pretrained(str(out / "adapter"), safe_serialization=True)
+        processor.save_pretrained(str(out / "adapter"))
+        curves = out / "curves.csv"
+        keys = sorted({k for h in callback.history for k in h})
+        atomic_write_text(curves, ",".join(keys) + "\n" + "".join(",".join(str(h.get(k, "")) for k in keys) + "\n" for h in callback.history))
+        mlflow.log_metrics({"train_runtime_s": float(time.time() - t0), "final_train_loss": float(result.training_loss)})
+        mlflow.log_artifacts(str(out / "adapter"), artifact_path="adapter")
+        mlflow.log_artifact(str(out / "resolved_config.json"))
+        mlflow.log_artifact(str(curves))
+        info = {"stage": name, "run_id": run_id, "beta": stage.beta, "steps": stage.steps,
+                "adapter": "adapter", "global_step": int(trainer.state.global_step),
+                "resumed_from": resume, "train_loss": float(result.training_loss)}
+        atomic_write_text(done, json.dumps(info, indent=2) + "\n")
+        mlflow.end_run(status="FINISHED")
+        return info
+    except BaseException:
+        # KeyboardInterrupt and kills by signal land here too: the run is FAILED, but its id
+        # file and checkpoints stay, so starting the stage again resumes it.
+        mlflow.end_run(status="FAILED")
+        raise
+
+
+def run_training(params: TrainParams, *, base_model: str | Path, dataset_dir: str | Path, renders_dir: str | Path,
+                 out_dir: str | Path, lock_path: str | Path | None = "dvc.lock", row: str | None = None) -> dict[str, Any]:
+    """The recipe of ``params`` (single or two-stage) on ``dataset_dir``/train.jsonl; writes ``train.json``."""
+    from .data import load_ground_truth, load_records
+    from .tracking import dataset_hash
+
+    out = Path(out_dir)
+    gt = load_ground_truth(renders_dir)
+    records = load_records(Path(dataset_dir) / "train.jsonl", gt, limit=params.max_samples)
+    log = {"dataset_version": params.version, "dataset_dir": str(dataset_dir),
+           "dataset_dvc_md5": dataset_hash(dataset_dir, lock_path), "row": row or ""}
+    tags = {"dataset_version": params.version, **({"row": row} if row else {})}
+    runs: dict[str, Any] = {}
+    adapter: Path | None = None
+    for name, stage in params.stages():
+        info = run_stage(name, stage, params, base_model=base_model, records=records, out_dir=out / name,
+                         init_adapter=adapter, log_params=log, tags=tags)
+        runs[name] = info
+        adapter = out / name / "adapter"
+    summary = {"recipe": params.recipe, "version": params.version, "row": row, "adapter": str(adapter.relative_to(out)),
+               "base_model": str(base_model), "dataset_dvc_md5": log["dataset_dvc_md5"],
+               "runs": {k: v["run_id"] for k, v in runs.items()}, "stages": runs, "params": asdict(params)}
+    atomic_write_text(out / "train.json", json.dumps(summary, indent=2, default=str) + "\n")
+    return summary

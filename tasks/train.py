@@ -1,0 +1,69 @@
+"""DVC stage ``train``: one ablation row's LoRA fine-tuning (single- or two-stage S2MS).
+
+``train_row(params, base_model, dataset_dir, renders_dir, out_dir)`` runs
+:func:`sketch2minsurf.training.run.run_training` and writes ``out_dir/train.json`` (the recipe,
+the final adapter and the MLflow run id of every stage). A row's settings are the ``train``
+section of params.yaml, optionally overlaid by ``train_rows.<row>`` (``--row``), so that the
+evaluation issue can declare one ``train@<row>`` stage per ablation row with ``foreach``.
+
+Run by ``dvc.yaml``::
+
+    python -m tasks.train --params params.yaml --base-model data/models/tiny \
+        --dataset data/datasets/v4 --renders data/renders --out data/train/default
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any, Mapping
+
+
+def row_params(section: Mapping[str, Any], rows: Mapping[str, Any] | None, row: str | None):
+    """The ``train`` section with the row's overrides merged in (one level deep for sub-sections)."""
+    from sketch2minsurf.training.params import TrainParams
+
+    d = dict(section or {})
+    if row:
+        if not rows or row not in rows:
+            raise ValueError(f"no train_rows.{row} in params; known rows: {', '.join(sorted(rows or {})) or '(none)'}")
+        for k, v in (rows[row] or {}).items():
+            d[k] = {**d.get(k, {}), **v} if isinstance(v, Mapping) and isinstance(d.get(k), Mapping) else v
+    return TrainParams.from_dict(d, f"train (row {row})" if row else "train")
+
+
+def train_row(params, base_model: str | Path, dataset_dir: str | Path, renders_dir: str | Path, out_dir: str | Path,
+              lock_path: str | Path | None = "dvc.lock", row: str | None = None) -> dict[str, Any]:
+    from sketch2minsurf.training.run import run_training
+
+    return run_training(params, base_model=base_model, dataset_dir=dataset_dir, renders_dir=renders_dir,
+                        out_dir=out_dir, lock_path=lock_path, row=row)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import yaml
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--params", required=True)
+    ap.add_argument("--base-model", required=True, help="local model folder (tiny, or a real VLM)")
+    ap.add_argument("--dataset", required=True, help="dataset folder with train.jsonl")
+    ap.add_argument("--renders", required=True, help="renders folder (ground truth for the Accuracy)")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--row", default=None, help="name of a train_rows entry to overlay")
+    ap.add_argument("--lock", default="dvc.lock", help="dvc.lock to read the dataset hash from")
+    a = ap.parse_args(argv)
+    try:
+        data = yaml.safe_load(Path(a.params).read_text()) or {}
+        if "train" not in data:
+            raise ValueError(f"{a.params}: no 'train' section; add one (see the project's params.yaml)")
+        params = row_params(data["train"], data.get("train_rows"), a.row)
+        train_row(params, a.base_model, a.dataset, a.renders, a.out, a.lock, a.row)
+    except ValueError as e:
+        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,73 @@
+"""Tiny VLMs from config, the video-less processor, and safetensors-only local loading."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+import torch
+
+from sketch2minsurf.models.load import load_vlm
+from sketch2minsurf.models.tiny import ARCHITECTURES, TinyModelConfig, build_tiny, make_processor, save_tiny
+from sketch2minsurf.models.tokenizer import train_tokenizer
+from sketch2minsurf.training.data import S2MSCollator, load_ground_truth, load_records
+
+from tiny_fixtures import TINY_MODEL
+
+
+def test_tokenizer_round_trips_descriptions(tiny_data):
+    recs = load_records(tiny_data[0] / "train.jsonl")
+    tok = train_tokenizer([r.target for r in recs], 300)
+    for r in recs:
+        ids = tok(r.target, add_special_tokens=False)["input_ids"]
+        assert tok.decode(ids) == r.target
+        assert len(ids) < len(r.target)  # merges across digits and commas
+    assert tok.convert_tokens_to_ids("<|image_pad|>") != tok.unk_token_id
+
+
+@pytest.mark.parametrize("arch", ARCHITECTURES)
+def test_build_save_load_same_logits(arch, tiny_data, tmp_path):
+    ds, renders = tiny_data
+    recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
+    tok = train_tokenizer([r.target for r in recs] + [recs[0].prompt], 300)
+    cfg = TinyModelConfig(**{**TINY_MODEL, "arch": arch})
+    model = build_tiny(cfg, tok).eval()
+    proc = make_processor(tok, cfg.image_size)
+    assert not hasattr(proc, "video_processor") or proc.video_processor is None
+    save_tiny(model, proc, tmp_path / "m", {"kind": "test"})
+    assert list((tmp_path / "m").glob("*.safetensors"))
+    loaded, proc2 = load_vlm(tmp_path / "m", dtype="float32")
+    assert type(proc2).__name__ == "S2MSVLProcessor"
+    batch = S2MSCollator(proc2, 512)(recs[:2])
+    batch.pop("labels"), batch.pop("s2ms_gt")
+    with torch.no_grad():
+        a, b = model(**batch).logits, loaded.eval()(**batch).logits
+    # Image tokens: (56 / 28)^2 = 4 per image, wrapped in vision start/end.
+    assert int((batch["input_ids"] == tok.convert_tokens_to_ids("<|image_pad|>")).sum()) == 2 * 4
+    torch.testing.assert_close(a, b)
+
+
+def test_load_refuses_pickled_weights_and_non_folders(tiny_model_dir, tmp_path):
+    with pytest.raises(ValueError, match="config.json"):
+        load_vlm(tmp_path)
+    bare = tmp_path / "bin_only"
+    shutil.copytree(tiny_model_dir, bare)
+    for f in bare.glob("*.safetensors"):
+        f.rename(f.with_suffix(".bin"))
+    with pytest.raises(ValueError, match="safetensors"):
+        load_vlm(bare)
+
+
+def test_bad_model_config_names_the_fix():
+    with pytest.raises(ValueError, match="allowed: qwen2_vl, qwen2_5_vl"):
+        TinyModelConfig(arch="llama")
+    with pytest.raises(ValueError, match="multiple of 28"):
+        TinyModelConfig(image_size=100)
+    with pytest.raises(ValueError, match="unknown key"):
+        TinyModelConfig.from_dict({"layerz": 3})
+
+
+def test_saved_info_names_processor(tiny_model_dir):
+    info = json.loads((tiny_model_dir / "s2ms_model.json").read_text())
+    assert info["processor_class"].endswith("S2MSVLProcessor")

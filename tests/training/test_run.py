@@ -1,0 +1,111 @@
+"""Stages end to end on the tiny model: LoRA, MLflow, two-stage hand-over, checkpoints and resume."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from transformers import TrainerCallback
+
+from sketch2minsurf.training.data import load_ground_truth, load_records
+from sketch2minsurf.training.params import StageParams, TrainParams
+from sketch2minsurf.training.run import run_stage, run_training
+
+
+def _params(tracking, **kw):
+    base = dict(recipe="two_stage", stage1=StageParams(0.5, 2), stage2=StageParams(1.6, 2), batch_size=2, grad_accum=2,
+                learning_rate=5e-3, save_steps=2, logging_steps=1, tracking=tracking, lora=dict(rank=4, alpha=8))
+    base.update(kw)
+    return TrainParams.from_dict({k: (v.__dict__ if hasattr(v, "__dataclass_fields__") else v) for k, v in base.items()})
+
+
+def _mlflow(tracking):
+    import mlflow
+
+    mlflow.set_tracking_uri(tracking.uri)
+    return mlflow
+
+
+def test_two_stage_lora_changes_adapter_only_and_tracks(tiny_model_dir, tiny_data, tracking, tmp_path):
+    from safetensors.torch import load_file
+
+    ds, renders = tiny_data
+    p = _params(tracking)
+    out = tmp_path / "train"
+    summary = run_training(p, base_model=tiny_model_dir, dataset_dir=ds, renders_dir=renders, out_dir=out, lock_path=None)
+    assert set(summary["runs"]) == {"stage1", "stage2"} and summary["adapter"] == "stage2/adapter"
+    assert json.loads((out / "train.json").read_text())["runs"] == summary["runs"]
+
+    # LoRA weights moved from their init (B starts at zero), base weights are untouched.
+    a1 = load_file(out / "stage1" / "adapter" / "adapter_model.safetensors")
+    a2 = load_file(out / "stage2" / "adapter" / "adapter_model.safetensors")
+    lora_b = [k for k in a1 if "lora_B" in k]
+    assert lora_b and any(a1[k].abs().max() > 0 for k in lora_b)
+    assert any(not torch.equal(a1[k], a2[k]) for k in a1)  # stage two trained on from stage one
+    assert not any("base_layer" in k for k in a1)
+    base = load_file(next(tiny_model_dir.glob("*.safetensors")))
+    from sketch2minsurf.models.load import load_vlm
+    from peft import PeftModel
+
+    fresh = {k: v.clone() for k, v in load_vlm(tiny_model_dir, dtype="float32")[0].state_dict().items()}
+    model, _ = load_vlm(tiny_model_dir, dtype="float32")
+    peft_model = PeftModel.from_pretrained(model, str(out / "stage2" / "adapter"))
+    frozen = {k.replace("base_model.model.", "").replace(".base_layer", ""): v for k, v in peft_model.state_dict().items()
+              if "lora_" not in k}
+    assert frozen.keys() == fresh.keys() and all(torch.equal(frozen[k], fresh[k]) for k in fresh)
+    merged = peft_model.merge_and_unload().state_dict()  # merging folds the adapter in ...
+    assert any(not torch.equal(merged[k], fresh[k]) for k in fresh)
+    again = load_file(next(tiny_model_dir.glob("*.safetensors")))
+    assert all(torch.equal(base[k], again[k]) for k in base)  # ... but the base folder never changes
+
+    # MLflow: one finished run per stage holding the parameters and curves.
+    mlflow = _mlflow(tracking)
+    for name, beta in (("stage1", 0.5), ("stage2", 1.6)):
+        run = mlflow.get_run(summary["runs"][name])
+        assert run.info.status == "FINISHED"
+        prm = run.data.params
+        assert prm["beta"] == str(beta) and prm["steps"] == "2" and prm["stage"] == name
+        assert prm["dataset_version"] == "v4" and prm["dataset_dvc_md5"] == "untracked"
+        assert prm["train.lora.rank"] == "4" and prm["train.learning_rate"] == "0.005"
+        assert {"loss", "accuracy", "s2ms_factor", "ce"} <= set(run.data.metrics)
+        arts = {a.path for a in mlflow.MlflowClient().list_artifacts(run.info.run_id)}
+        assert {"adapter", "resolved_config.json", "curves.csv"} <= arts
+    assert mlflow.get_run(summary["runs"]["stage2"]).data.params["init_adapter"].endswith("stage1/adapter")
+
+
+class _Crash(TrainerCallback):
+    def on_step_end(self, args, state, control, **kw):
+        if state.global_step == 3:
+            raise RuntimeError("simulated crash")
+
+
+def test_crash_marks_failed_and_rerun_resumes(tiny_model_dir, tiny_data, tracking, tmp_path):
+    ds, renders = tiny_data
+    recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
+    p = _params(tracking, recipe="single", single=StageParams(0.0, 4))
+    out = tmp_path / "single"
+    with pytest.raises(RuntimeError, match="simulated"):
+        run_stage("single", p.single, p, base_model=tiny_model_dir, records=recs, out_dir=out, callbacks=[_Crash()])
+    run_id = (out / "mlflow_run_id").read_text().strip()
+    mlflow = _mlflow(tracking)
+    assert mlflow.get_run(run_id).info.status == "FAILED"
+    assert (out / "checkpoints" / "checkpoint-2").is_dir() and not (out / "run.json").exists()
+
+    info = run_stage("single", p.single, p, base_model=tiny_model_dir, records=recs, out_dir=out)
+    assert info["run_id"] == run_id and info["resumed_from"].endswith("checkpoint-2") and info["global_step"] == 4
+    run = mlflow.get_run(run_id)
+    assert run.info.status == "FINISHED"
+    steps = [m.step for m in mlflow.MlflowClient().get_metric_history(run_id, "loss")]
+    assert max(steps) == 4 and 3 in steps  # curves go on from the checkpoint
+    # A finished stage is not trained again.
+    assert run_stage("single", p.single, p, base_model=tiny_model_dir, records=recs, out_dir=out) == info
+
+
+def test_bad_train_params_name_the_fix():
+    with pytest.raises(ValueError, match="allowed: single, two_stage"):
+        TrainParams.from_dict({"recipe": "three_stage"})
+    with pytest.raises(ValueError, match="unknown key"):
+        TrainParams.from_dict({"lora": {"rnak": 4}})
+    with pytest.raises(ValueError, match="allowed: v1, v2, v3, v4"):
+        TrainParams.from_dict({"version": "v9"})

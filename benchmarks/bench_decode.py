@@ -46,30 +46,42 @@ def main(argv: list[str] | None = None) -> int:
     # One untimed run warms imports, pymeshlab's plugin load and numpy's caches.
     decode(skeletons[0])
 
+    def timed(fn):
+        # Wall time, and the process's CPU time: on a shared machine the second is what one
+        # unloaded core would take (the process is pinned to one core and one thread).
+        w, c = time.perf_counter(), time.process_time()
+        out = fn()
+        return out, time.perf_counter() - w, time.process_time() - c
+
     full, build, render, faces = [], [], [], []
     stages: dict[str, list[float]] = {}
     for sk in skeletons:
         for _ in range(args.repeats):
-            t = time.perf_counter()
-            res = decode(sk)
-            full.append(time.perf_counter() - t)
+            res, w, c = timed(lambda: decode(sk))
+            full.append((w, c))
             for k, v in res.report["timings"].items():
                 stages.setdefault(k, []).append(v)
             faces.append(res.report["faces"])
-            t = time.perf_counter()
-            build_surface(sk)
-            build.append(time.perf_counter() - t)
-            t = time.perf_counter()
-            build_surface(sk, resolution=args.render_resolution, config=render_cfg)
-            render.append(time.perf_counter() - t)
+            _, w, c = timed(lambda: build_surface(sk))
+            build.append((w, c))
+            _, w, c = timed(lambda: build_surface(sk, resolution=args.render_resolution, config=render_cfg))
+            render.append((w, c))
 
     med = statistics.median
-    print(f"16-node skeletons: {len(skeletons)} x {args.repeats} runs, one core, median faces {med(faces):.0f}")
-    print(f"full decode             median {med(full):.3f} s   (target 0.5 s)")
+
+    def both(xs):
+        return f"wall {med(x[0] for x in xs):.3f} s, cpu {med(x[1] for x in xs):.3f} s"
+
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(
+        f"16-node skeletons: {len(skeletons)} x {args.repeats} runs, one core, "
+        f"median faces {med(faces):.0f}, load average {load:.1f}"
+    )
+    print(f"full decode             median {both(full)}   (target 0.5 s)")
     for k, v in stages.items():
-        print(f"  {k:<21} median {med(v):.3f} s")
-    print(f"build, default grid     median {med(build):.3f} s")
-    print(f"build, render grid {args.render_resolution:<4} median {med(render):.3f} s   (target 0.05 s)")
+        print(f"  {k:<21} median wall {med(v):.3f} s")
+    print(f"build, default grid     median {both(build)}")
+    print(f"build, render grid {args.render_resolution:<4} median {both(render)}   (target 0.05 s)")
     return 0
 
 

@@ -69,6 +69,9 @@ def grid_for(tubes: Tubes, resolution: int | None, config: DecodeConfig) -> Grid
         resolution = min(max(resolution, config.min_resolution), config.max_resolution)
     if resolution < 8:
         raise DecodeError(f"resolution {resolution} is too coarse; use at least 8 cells")
+    if resolution > 512:
+        # (res + 5)^3 float64 samples: 512 cells is already about a gigabyte.
+        raise DecodeError(f"resolution {resolution} is too fine; use at most 512 cells")
     h = extent / resolution
     # Two empty cells on every side keep the level set closed inside the grid.
     origin = lo - 2 * h
@@ -247,9 +250,12 @@ def build_surface(
     skeleton : Skeleton
         Needs a size > 0 on every node.
     resolution : int, optional
-        Grid cells along the longest side of the skeleton's bounding box; the default follows the
-        smallest size (``config.cells_per_radius`` cells per radius, clamped). The remeshed edge
-        length is about one cell.
+        Grid cells along the longest side of the tubes' bounding box (the skeleton's, padded by
+        about 2.5 sizes); the default follows the smallest size (``config.cells_per_radius``
+        cells per radius, clamped to ``[min_resolution, max_resolution]``). The remeshed edge
+        length is ``config.edge_factor`` cells. For a quick picture, pass
+        ``config=DEFAULT_CONFIG.replace(remesh=False)``: the marching-cubes mesh is already
+        correct, only less evenly triangulated.
     config : DecodeConfig
         Tolerances and defaults.
     check : bool

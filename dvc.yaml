@@ -49,3 +49,44 @@ stages:
             - ${item.prompt}
       outs:
         - data/datasets/${key}
+
+  # The tiny default VLM, pretrained from scratch on every version's training set.
+  base_model:
+    cmd: >-
+      python -m tasks.pretrain --params params.yaml
+      --datasets data/datasets/v1 data/datasets/v2 data/datasets/v3 data/datasets/v4
+      --renders data/renders --out data/models/tiny
+    deps:
+      - tasks/pretrain.py
+      - sketch2minsurf/models
+      - sketch2minsurf/training/data.py
+      - data/datasets/v1
+      - data/datasets/v2
+      - data/datasets/v3
+      - data/datasets/v4
+      - data/renders
+    params:
+      - base_model
+    outs:
+      - data/models/tiny
+
+  # One row's LoRA fine-tuning with the `train` section as it stands; the evaluation part of the
+  # DAG can add `train@<row>` stages with `--row <row>` (see train_rows in params.yaml).
+  train:
+    cmd: >-
+      python -m tasks.train --params params.yaml --base-model data/models/tiny
+      --dataset data/datasets/${train.version} --renders data/renders --out data/train/default
+    deps:
+      - tasks/train.py
+      - sketch2minsurf/training
+      - sketch2minsurf/models
+      - sketch2minsurf/scoring.py
+      - sketch2minsurf/metrics.py
+      - sketch2minsurf/description.py
+      - data/models/tiny
+      - data/datasets/${train.version}
+      - data/renders
+    params:
+      - train
+    outs:
+      - data/train/default

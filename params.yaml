@@ -69,3 +69,75 @@ dataset:
     v2: {prompt: TextExact, images: [line], test_images: ["{treatment}"]}
     v3: {prompt: TextDetailed, images: [line, shaded], test_images: ["{treatment}", shaded]}
     v4: {prompt: TextDetailed, images: [overlay], test_images: ["{treatment}"]}
+
+# The tiny default VLM (stage base_model, SPEC section 8): built from config and pretrained from
+# scratch on the pooled training sets of v1-v4, so every ablation row fine-tunes it with LoRA as
+# it would a pretrained VLM. Sized for this machine's two CPU cores.
+base_model:
+  model:
+    arch: qwen2_vl                # or qwen2_5_vl (architecture comparison)
+    image_size: 224               # 8 x 8 = 64 image tokens
+    vocab_size: 2048
+    hidden_size: 128
+    layers: 4
+    heads: 4
+    kv_heads: 2
+    intermediate_size: 384
+    vision_width: 96
+    vision_layers: 4
+    vision_heads: 4
+    max_position_embeddings: 4096
+  pretrain:
+    steps: 1500
+    max_minutes: 30.0
+    batch_size: 8
+    learning_rate: 1.0e-3
+    warmup_steps: 50
+    weight_decay: 0.01
+    dense_weight: 1.0             # the vision tower's dense node/edge targets; 0 turns them off
+    max_length: 1024
+    seed: 0
+    num_threads: 2
+    log_every: 20
+
+# One ablation row's LoRA fine-tuning (stage train, SPEC section 5). These are the CPU settings
+# for the tiny model; train_rows.paper_gpu holds the paper's recipe for a real VLM on a GPU node.
+train:
+  version: v4
+  recipe: two_stage               # or single (beta 0 throughout)
+  single: {beta: 0.0, steps: 120}
+  stage1: {beta: 0.5, steps: 60}
+  stage2: {beta: 1.6, steps: 60}
+  lora: {rank: 16, alpha: 32, dropout: 0.0, target_modules: all-linear}
+  tracking: {uri: "sqlite:///mlruns/mlflow.db", artifacts: mlruns/artifacts, experiment: s2ms-train}
+  learning_rate: 1.0e-3
+  scheduler: cosine
+  warmup_ratio: 0.0
+  batch_size: 4
+  grad_accum: 2
+  max_length: 1024
+  dtype: auto
+  gradient_checkpointing: false
+  save_steps: 20
+  save_total_limit: 2
+  logging_steps: 5
+  seed: 0
+  num_threads: 2
+  trust_remote_code: false
+  max_samples: null
+
+# Overlays on `train` for `python -m tasks.train --row NAME` (one level deep for sub-sections).
+train_rows:
+  single: {recipe: single}
+  two_stage: {recipe: two_stage}
+  paper_gpu:
+    lora: {rank: 64, alpha: 128}
+    learning_rate: 2.0e-5
+    batch_size: 1
+    grad_accum: 8
+    max_length: 4096
+    dtype: bfloat16
+    gradient_checkpointing: true
+    single: {steps: 600}
+    stage1: {steps: 300}
+    stage2: {steps: 300}

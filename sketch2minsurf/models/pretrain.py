@@ -68,21 +68,16 @@ class BaseModelParams:
 
     model: TinyModelConfig = field(default_factory=TinyModelConfig)
     pretrain: PretrainParams = field(default_factory=PretrainParams)
-    versions: tuple[str, ...] = field(default=("v1", "v2", "v3", "v4"), metadata={"help": "datasets whose training records are pooled"})
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | None) -> "BaseModelParams":
         from sketch2minsurf.training.params import from_mapping
 
         d = dict(d or {})
-        extra = set(d) - {"model", "pretrain", "versions"}
+        extra = set(d) - {"model", "pretrain"}
         if extra:
-            raise ValueError(f"params base_model: unknown key(s) {sorted(extra)}; allowed: model, pretrain, versions")
-        return cls(
-            TinyModelConfig.from_dict(d.get("model")),
-            from_mapping(PretrainParams, d.get("pretrain"), "base_model.pretrain"),
-            tuple(d.get("versions", ("v1", "v2", "v3", "v4"))),
-        )
+            raise ValueError(f"params base_model: unknown key(s) {sorted(extra)}; allowed: model, pretrain")
+        return cls(TinyModelConfig.from_dict(d.get("model")), from_mapping(PretrainParams, d.get("pretrain"), "base_model.pretrain"))
 
 
 def dense_targets(gt, grid: int) -> np.ndarray:
@@ -100,8 +95,10 @@ def dense_targets(gt, grid: int) -> np.ndarray:
         t[r, c, 0] = 1.0
         t[r, c, 3] = sizes[i] * 10.0
         t[r, c, 4] = pos[i, 2]
+    from sketch2minsurf.skeleton import SOLID
+
     for (a, b), ty in zip(gt.edges.tolist(), gt.edge_types.tolist()):
-        ch = 1 if ty == 0 else 2
+        ch = 1 if ty == SOLID else 2
         for s in np.linspace(0.0, 1.0, 4 * grid):
             r = int(row[a] + s * (row[b] - row[a]))
             c = int(col[a] + s * (col[b] - col[a]))
@@ -118,13 +115,12 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     import torch
     from tqdm import tqdm
 
-    from sketch2minsurf.skeleton import SOLID, atomic_write_text
+    from sketch2minsurf.skeleton import atomic_write_text
     from sketch2minsurf.training.data import S2MSCollator
 
     from .tiny import build_tiny, make_processor, save_tiny
     from .tokenizer import train_tokenizer
 
-    assert SOLID == 0  # dense_targets codes solid edges as type 0
     p = params.pretrain
     torch.set_num_threads(p.num_threads)
     torch.manual_seed(p.seed)
@@ -184,7 +180,7 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     model.eval()
     summary = {
         "steps_done": step + 1, "minutes": (time.time() - t0) / 60.0, "records": len(records),
-        "params": {"model": asdict(params.model), "pretrain": asdict(p), "versions": list(params.versions)},
+        "params": {"model": asdict(params.model), "pretrain": asdict(p)},
         "n_parameters": sum(x.numel() for x in model.parameters()), "log": log,
     }
     save_tiny(model, processor, out_dir, {"kind": "tiny", **summary["params"]})

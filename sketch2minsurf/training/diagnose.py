@@ -1,0 +1,132 @@
+"""The learning check: does a trained model read the sketch, or only the output format?
+
+:func:`learning_check` measures three things on a test file of a dataset version:
+
+1. **parse rate**: the share of generated descriptions (greedy by default) that parse into a
+   valid skeleton;
+2. **score against the best blind answer**: the model's mean score, and the mean score of the
+   one training skeleton that scores best when given for every image
+   (:func:`sketch2minsurf.baselines.best_blind_skeleton`, chosen on the training set, in the
+   version's frame); a model that ignores its input cannot beat it;
+3. **true against shuffled images**: the teacher-forced target loss with each record's own
+   image(s), and with the images of another record (a fixed derangement). If the model uses the
+   picture, the first is clearly lower.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["learning_check", "teacher_forced_loss", "generate_descriptions"]
+
+
+def _model(base_model, adapter, dtype="float32"):
+    from sketch2minsurf.models.load import load_vlm
+
+    model, proc = load_vlm(base_model, dtype=dtype)
+    if adapter:
+        from peft import PeftModel
+
+        model = PeftModel.from_pretrained(model, str(adapter)).merge_and_unload()
+    return model.eval(), proc
+
+
+def teacher_forced_loss(model, proc, records, image_override=None, batch_size: int = 4, max_length: int = 4096) -> float:
+    """Token-mean target cross-entropy over ``records`` (optionally with other records' images)."""
+    import torch
+
+    from .data import S2MSCollator
+    from .s2ms_trainer import per_sample_ce
+
+    collate = S2MSCollator(proc, max_length, image_override=image_override)
+    tot, n = 0.0, 0
+    with torch.no_grad():
+        for i in range(0, len(records), batch_size):
+            b = collate(records[i:i + batch_size])
+            labels = b.pop("labels")
+            b.pop("s2ms_gt")
+            s, c = per_sample_ce(model(**b).logits, labels)
+            tot, n = tot + float(s.sum()), n + int(c.sum())
+    return tot / max(1, n)
+
+
+def generate_descriptions(model, proc, records, max_new_tokens: int = 1024, sample: bool = False,
+                          temperature: float = 1.0, top_p: float = 0.95, progress: bool = True) -> list[str]:
+    """One generated description per record (one at a time: M-RoPE positions need no padding)."""
+    import torch
+    from PIL import Image
+    from tqdm import tqdm
+
+    from .data import conversation
+
+    out = []
+    for r in tqdm(records, desc="generate", disable=not progress):
+        text = proc.apply_chat_template(conversation(len(r.images), r.prompt), tokenize=False, add_generation_prompt=True)
+        enc = proc(text=[text], images=[Image.open(p).convert("RGB") for p in r.images], return_tensors="pt")
+        kw = dict(do_sample=True, temperature=temperature, top_p=top_p) if sample else dict(do_sample=False)
+        with torch.no_grad():
+            ids = model.generate(**enc, max_new_tokens=max_new_tokens, **kw)
+        out.append(proc.tokenizer.decode(ids[0, enc["input_ids"].shape[1]:], skip_special_tokens=True))
+    return out
+
+
+def learning_check(base_model: str | Path, dataset_dir: str | Path, renders_dir: str | Path, *, adapter: str | Path | None = None,
+                   version: str = "v4", test_file: str = "test_overlay.jsonl", limit: int | None = None,
+                   max_new_tokens: int = 1024, seed: int = 0, num_threads: int = 2, progress: bool = True) -> dict[str, Any]:
+    """The three measurements of the module docstring, as a dict (also what the CLI prints)."""
+    import torch
+
+    from sketch2minsurf.baselines import best_blind_skeleton
+    from sketch2minsurf.description import ParseResult, get_version, parse
+    from sketch2minsurf.frames import to_frame
+    from sketch2minsurf.scoring import score_sample
+
+    from .data import load_ground_truth, load_records
+
+    torch.set_num_threads(num_threads)
+    torch.manual_seed(seed)
+    t0 = time.time()
+    spec = get_version(version)
+    gt = load_ground_truth(renders_dir)
+    test = load_records(Path(dataset_dir) / test_file, gt, limit=limit)
+    train = load_records(Path(dataset_dir) / "train.jsonl", gt)
+    model, proc = _model(base_model, adapter)
+
+    # 3. Teacher-forced loss, own images against a derangement (shift by one).
+    shuffled = {r.id: test[(i + 1) % len(test)].images for i, r in enumerate(test)}
+    loss_true = teacher_forced_loss(model, proc, test)
+    loss_shuf = teacher_forced_loss(model, proc, test, image_override=shuffled)
+
+    # 1. Parse rate and 2. score of generated descriptions.
+    texts = generate_descriptions(model, proc, test, max_new_tokens=max_new_tokens, progress=progress)
+    results = [parse(t, version) for t in texts]
+    scores = [score_sample(pr, r.gt).metrics["score"] for pr, r in zip(results, test)]
+    parse_ok = float(np.mean([pr.ok for pr in results]))
+
+    # 2. The best blind answer, chosen on the training skeletons in the version's frame.
+    blind, blind_train = best_blind_skeleton([to_frame(r.gt, spec.frame) for r in train], seed=seed)
+    blind_pr = ParseResult("ok", blind, None, spec.frame)
+    blind_test = float(np.mean([score_sample(blind_pr, r.gt).metrics["score"] for r in test]))
+    distinct = len(set(texts))
+    return {
+        "version": version, "test_file": test_file, "n_test": len(test), "adapter": str(adapter or ""),
+        "parse_rate": parse_ok, "mean_score": float(np.mean(scores)),
+        "blind_score_test": blind_test, "blind_score_train": float(blind_train),
+        "loss_true_images": loss_true, "loss_shuffled_images": loss_shuf,
+        "distinct_outputs": distinct, "seconds": time.time() - t0,
+        "passed": {
+            "parse_rate>=0.9": parse_ok >= 0.9,
+            "beats_blind": float(np.mean(scores)) > blind_test,
+            "true_below_shuffled": loss_true < loss_shuf,
+        },
+        "examples": [{"id": r.id, "text": t[:300], "score": s} for r, t, s in list(zip(test, texts, scores))[:3]],
+    }
+
+
+def main_print(report: dict[str, Any]) -> str:
+    return json.dumps(report, indent=2)

@@ -1,0 +1,50 @@
+"""Pretraining the tiny model (a few steps) and the learning-check diagnostic, end to end."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from sketch2minsurf.models.pretrain import DENSE_CHANNELS, BaseModelParams, dense_targets
+from sketch2minsurf.skeleton import Skeleton
+from sketch2minsurf.training.data import load_ground_truth, load_records
+
+from tiny_fixtures import TINY_MODEL
+
+
+def test_dense_targets_mark_nodes_and_edges():
+    sk = Skeleton.from_dict({"nodes": [{"x": -0.9, "y": 0.9, "z": 0.3, "size": 0.1}, {"x": 0.9, "y": 0.9, "z": 0.0, "size": 0.2}],
+                             "edges": [{"source": 0, "target": 1, "type": "virtual"}]})
+    t = dense_targets(sk, 4).reshape(4, 4, DENSE_CHANNELS)
+    assert t[0, 0, 0] == 1 and t[0, 3, 0] == 1 and t[..., 0].sum() == 2  # top-left and top-right cells
+    assert t[0, :, 2].all() and not t[1:, :, 2].any() and not t[..., 1].any()  # a virtual edge along the top row
+    assert t[0, 0, 4] == pytest.approx(0.3) and t[0, 3, 3] == pytest.approx(2.0)
+
+
+def test_pretrain_saves_a_loadable_model_and_diagnose_reports(tiny_data, tmp_path):
+    from sketch2minsurf.models.load import load_vlm
+    from sketch2minsurf.models.pretrain import pretrain_tiny
+    from sketch2minsurf.training.diagnose import learning_check
+
+    ds, renders = tiny_data
+    recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
+    params = BaseModelParams.from_dict({"model": dict(TINY_MODEL), "pretrain": {"steps": 3, "batch_size": 2, "log_every": 1}})
+    summary = pretrain_tiny(params, recs, tmp_path / "tiny", progress=False)
+    assert summary["steps_done"] == 3 and all(np.isfinite(x["dense_loss"]) and x["dense_loss"] > 0 for x in summary["log"])
+    model, proc = load_vlm(tmp_path / "tiny", dtype="float32")
+    assert model.config.text_config.vocab_size == len(proc.tokenizer)
+
+    # The diagnostic on the training file itself (the tiny dataset has no test split).
+    (ds / "test_line.jsonl").write_text((ds / "train.jsonl").read_text())
+    rep = learning_check(tmp_path / "tiny", ds, renders, test_file="test_line.jsonl", limit=3, max_new_tokens=8, progress=False)
+    assert rep["n_test"] == 3 and 0.0 <= rep["parse_rate"] <= 1.0
+    assert rep["loss_true_images"] > 0 and rep["loss_shuffled_images"] > 0
+    assert 0.0 <= rep["blind_score_test"] <= 1.0 and set(rep["passed"]) == {"parse_rate>=0.9", "beats_blind", "true_below_shuffled"}
+
+
+def test_bad_pretrain_params_name_the_fix():
+    with pytest.raises(ValueError, match="unknown key"):
+        BaseModelParams.from_dict({"pretrain": {"stepz": 3}})
+    with pytest.raises(ValueError, match="allowed: model, pretrain"):
+        BaseModelParams.from_dict({"tokenizer": {}})

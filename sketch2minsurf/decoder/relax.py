@@ -23,7 +23,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 import trimesh
 
 from ..skeleton import Skeleton
@@ -189,6 +188,34 @@ def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     return fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
 
 
+def _block_cg(A: sp.csr_matrix, B: np.ndarray, X: np.ndarray, rtol: float, maxiter: int = 500) -> np.ndarray:
+    """Jacobi-preconditioned conjugate gradients for the columns of ``B`` at once.
+
+    The three coordinates are independent systems with one matrix; iterating them together makes
+    each step one sparse-times-dense product instead of three calls through scipy's solver.
+    """
+    dinv = 1.0 / A.diagonal()
+    X = X.copy()
+    R = B - A @ X
+    Z = R * dinv[:, None]
+    P = Z.copy()
+    rz = np.einsum("ij,ij->j", R, Z)
+    stop = (rtol * np.linalg.norm(B, axis=0)) ** 2
+    for _ in range(maxiter):
+        if (np.einsum("ij,ij->j", R, R) <= stop).all():
+            break
+        AP = A @ P
+        pap = np.einsum("ij,ij->j", P, AP)
+        a = rz / np.where(pap > 0, pap, 1.0)
+        X += P * a
+        R -= AP * a
+        Z = R * dinv[:, None]
+        rz_new = np.einsum("ij,ij->j", R, Z)
+        P = Z + P * (rz_new / np.where(rz > 0, rz, 1.0))
+        rz = rz_new
+    return X
+
+
 def relax(
     mesh: trimesh.Trimesh,
     skeleton: Skeleton,
@@ -277,10 +304,7 @@ def relax(
         # The system is symmetric positive definite and the surface moves little per step, so
         # Jacobi-preconditioned conjugate gradients from the current positions beat a fresh
         # sparse factorisation every step.
-        jacobi = sp.diags(1.0 / Aff.diagonal())
-        new = np.column_stack(
-            [spla.cg(Aff, rhs[:, c], x0=v[fi, c], rtol=1e-7, M=jacobi, maxiter=500)[0] for c in range(3)]
-        )
+        new = _block_cg(Aff, rhs, v[fi], rtol=1e-7)
         # 4. Keep the normal part of the move, each vertex's step capped in length.
         step = np.clip(np.einsum("ij,ij->i", new - v[fi], nrm[fi]), -max_step, max_step)
         cand = v.copy()

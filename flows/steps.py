@@ -36,6 +36,7 @@ from flows.dag import (
 
 TAIL_LINES = 40  # lines of a stage's output kept in the log and in an error
 _BAR = re.compile(r"\d+%\|")  # a tqdm progress line
+_EXC = re.compile(r"^[A-Za-z_][\w.]*(Error|Exception|Interrupt)\b")  # a traceback's last line
 
 
 class StageFailed(RuntimeError):
@@ -134,7 +135,7 @@ def repro_stage(root: str, stage: str, force: bool = False) -> StageRun:
         # The stage's own one-line error (the stages print "error: ...") says more than DVC's.
         lines = [ln.strip() for ln in out.splitlines() if ln.strip()]
         last = next((ln for ln in reversed(lines) if ln.lower().startswith("error:") and "failed to reproduce" not in ln),
-                    lines[-1] if lines else "no output")
+                    None) or next((ln for ln in reversed(lines) if _EXC.match(ln)), lines[-1] if lines else "no output")
         raise StageFailed(f"stage {stage!r} failed (exit {res.returncode}): {last.strip()} "
                           f"- fix it and run again (dvc repro {stage} shows the full output)")
     outcome = repro_outcome(stage, out)

@@ -128,3 +128,11 @@ def prefect_server(home: Path, log: Path, start_timeout: float = 150) -> Iterato
         yield env
     finally:
         stop(proc)
+
+
+@pytest.fixture(scope="session")
+def prefect_env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, str]]:
+    """One Prefect server for the session's orchestration tests (starting one costs ~30 s)."""
+    home = tmp_path_factory.mktemp("prefect")
+    with prefect_server(home, home / "server.log") as env:
+        yield env

@@ -12,12 +12,13 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 import yaml
 
-from .conftest import BIN, ROOT, TINY_PARAMS, api, prefect_server, run, stop
+from .conftest import BIN, ROOT, TINY_PARAMS, api, run, stop
 
 sys.path.insert(0, str(ROOT))
 
@@ -30,38 +31,41 @@ def _deployment(repo: Path, name: str) -> dict:
 
 
 @pytest.mark.slow
-def test_train_eval_deployment_runs_the_pipeline(repo_copy: Path, tmp_path: Path):
+def test_train_eval_deployment_runs_the_pipeline(repo_copy: Path, tmp_path: Path, prefect_env: dict[str, str]):
     """`prefect deployment run train-eval/default` with a worker runs every DVC stage."""
     repo = repo_copy
     pool = _deployment(repo, "default")["work_pool"]["name"]
     prefect = str(BIN / "prefect")
-    with prefect_server(repo / ".prefect", tmp_path / "server.log") as env:
-        url = env["PREFECT_API_URL"]
-        # 1. Pool and deployment, from the copy's own prefect.yaml.
-        run([prefect, "work-pool", "create", pool, "--type", "process"], cwd=repo, env=env)
-        run([prefect, "--no-prompt", "deploy", "--name", "default"], cwd=repo, env=env)
-        # 2. A flow run with the tiny params, picked up by a worker that exits when it is done.
-        out = run([prefect, "deployment", "run", "train-eval/default", "--param", f"params_overlay={TINY_PARAMS}"],
-                  cwd=repo, env=env)
-        run_id = re.search(r"UUID: ([0-9a-f-]{36})", out).group(1)
-        log = tmp_path / "worker.log"
-        with open(log, "w") as f:
-            worker = subprocess.Popen([prefect, "worker", "start", "--pool", pool, "--run-once"],
-                                      cwd=repo, env=env, stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
-        try:
-            worker.wait(timeout=240)
-        except subprocess.TimeoutExpired:
-            pytest.fail(f"worker still running after 240 s:\n{log.read_text()[-4000:]}")
-        finally:
-            stop(worker)
-        # 3. The flow run completed, and published its summary.
-        fr = api(url, f"/flow_runs/{run_id}")
-        assert fr["state_type"] == "COMPLETED", log.read_text()[-4000:]
-        arts = api(url, "/artifacts/filter", {"artifacts": {"flow_run_id": {"any_": [run_id]}}})
-        by_key = {a["key"]: a for a in arts}
-        assert "pipeline-summary" in by_key
-        summary = by_key["pipeline-summary"]["data"]
-        assert "| subjects | ran |" in summary and "n_train: 4" in summary
+    t0 = time.monotonic()
+    env = prefect_env
+    url = env["PREFECT_API_URL"]
+    # 1. Pool and deployment, from the copy's own prefect.yaml.
+    run([prefect, "work-pool", "create", pool, "--type", "process"], cwd=repo, env=env)
+    run([prefect, "--no-prompt", "deploy", "--name", "default"], cwd=repo, env=env)
+    # 2. A flow run with the tiny params, picked up by a worker that exits when it is done.
+    out = run([prefect, "deployment", "run", "train-eval/default", "--param", f"params_overlay={TINY_PARAMS}"],
+              cwd=repo, env=env)
+    print(f"pool, deployment and flow run after {time.monotonic() - t0:.1f} s")
+    run_id = re.search(r"UUID: ([0-9a-f-]{36})", out).group(1)
+    log = tmp_path / "worker.log"
+    with open(log, "w") as f:
+        worker = subprocess.Popen([prefect, "worker", "start", "--pool", pool, "--run-once"],
+                                  cwd=repo, env=env, stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        worker.wait(timeout=240)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"worker still running after 240 s:\n{log.read_text()[-4000:]}")
+    finally:
+        stop(worker)
+    print(f"worker done after {time.monotonic() - t0:.1f} s")
+    # 3. The flow run completed, and published its summary.
+    fr = api(url, f"/flow_runs/{run_id}")
+    assert fr["state_type"] == "COMPLETED", log.read_text()[-4000:]
+    arts = api(url, "/artifacts/filter", {"artifacts": {"flow_run_id": {"any_": [run_id]}}})
+    by_key = {a["key"]: a for a in arts}
+    assert "pipeline-summary" in by_key
+    summary = by_key["pipeline-summary"]["data"]
+    assert "| subjects | ran |" in summary and "n_train: 4" in summary
     # 4. Every stage of dvc.yaml ran and wrote its outputs, on the tiny params.
     stages = read_stages(repo)
     for s in stages:
@@ -71,3 +75,12 @@ def test_train_eval_deployment_runs_the_pipeline(repo_copy: Path, tmp_path: Path
     assert yaml.safe_load((repo / "params.yaml").read_text())["subjects"]["n_train"] == 4
     if in_role(stages, REPORT_STAGES):
         assert "ablation-table" in by_key
+    # Training stages log to the MLflow store named in params (relative to the repository root).
+    uri = (yaml.safe_load((repo / "params.yaml").read_text()).get("train") or {}).get("tracking", {}).get("uri")
+    if in_role(stages, ["train"]) and uri:
+        import mlflow
+
+        store = uri.replace("sqlite:///", f"sqlite:///{repo}/", 1) if not uri.startswith("sqlite:////") else uri
+        client = mlflow.MlflowClient(tracking_uri=store)
+        runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
+        assert runs and all(r.info.status == "FINISHED" for r in runs), [r.info for r in runs]

@@ -1,0 +1,97 @@
+#!/usr/bin/env bash
+# A local Prefect server for the pipeline's deployments, on 127.0.0.1 only.
+#
+#   scripts/prefect_local.sh up        start the server, create the work pools, deploy prefect.yaml
+#   scripts/prefect_local.sh run [ARGS] run train-eval/default now and a worker until it is done
+#                                       (ARGS go to `prefect deployment run`, e.g.
+#                                        --param params_overlay=tests/orchestration/params.tiny.yaml)
+#   scripts/prefect_local.sh worker    start a long-running worker on the process pool
+#   scripts/prefect_local.sh env       print the exports that point prefect at this server
+#   scripts/prefect_local.sh down      stop the server and worker that `up`/`worker` started
+#
+# State (database, logs, PID files) lives in PREFECT_HOME, by default a folder per checkout under
+# the temp dir, so nothing of it lands in the repository. S2MS_PREFECT_PORT picks the port (4200).
+# Processes are started in their own session and stopped by that process group, never by name.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source scripts/env.sh
+root=$(pwd -P)
+tag=$(printf '%s' "$root" | sha1sum | cut -c1-8)
+export PREFECT_HOME=${PREFECT_HOME:-${TMPDIR:-/tmp}/s2ms-prefect-$tag}
+port=${S2MS_PREFECT_PORT:-4200}
+export PREFECT_API_URL="http://127.0.0.1:$port/api"
+export PREFECT_SERVER_API_HOST=127.0.0.1
+export PREFECT_SERVER_ANALYTICS_ENABLED=false
+PROCESS_POOL=s2ms-process
+GPU_POOL=s2ms-gpu
+mkdir -p "$PREFECT_HOME"
+
+die() { echo "error: $*" >&2; exit 1; }
+command -v prefect >/dev/null || die "prefect not found in .venv; run scripts/setup.sh (extra 'pipeline')"
+
+# A PID file names a live process of ours only if that process is still a prefect command: a PID
+# reused by the system for something else is never signalled.
+running() { [ -f "$1" ] && kill -0 "$(cat "$1")" 2>/dev/null && tr '\0' ' ' <"/proc/$(cat "$1")/cmdline" 2>/dev/null | grep -q prefect; }
+
+healthy() { python -c "import sys, urllib.request; urllib.request.urlopen(sys.argv[1], timeout=2)" "$PREFECT_API_URL/health" 2>/dev/null; }
+
+stop_pidfile() {  # stop the process group recorded in a PID file, then forget it
+    local f=$1 pid
+    [ -f "$f" ] || return 0
+    pid=$(cat "$f")
+    if running "$f"; then
+        kill -TERM -- "-$pid" 2>/dev/null || true
+        for _ in $(seq 1 30); do kill -0 "$pid" 2>/dev/null || break; sleep 0.5; done
+        kill -0 "$pid" 2>/dev/null && kill -KILL -- "-$pid" 2>/dev/null || true
+        echo "stopped $(basename "$f" .pid) (pid $pid)"
+    fi
+    rm -f "$f"
+}
+
+up() {
+    if running "$PREFECT_HOME/server.pid"; then
+        echo "server already running at $PREFECT_API_URL (pid $(cat "$PREFECT_HOME/server.pid"))"
+    else
+        setsid prefect server start --host 127.0.0.1 --port "$port" >"$PREFECT_HOME/server.log" 2>&1 &
+        echo $! >"$PREFECT_HOME/server.pid"
+        echo "starting the Prefect server at $PREFECT_API_URL (log: $PREFECT_HOME/server.log)"
+        for _ in $(seq 1 300); do
+            healthy && break
+            running "$PREFECT_HOME/server.pid" || die "the server exited; see $PREFECT_HOME/server.log (port $port in use? set S2MS_PREFECT_PORT)"
+            sleep 0.5
+        done
+        healthy || die "the server did not answer within 150 s; see $PREFECT_HOME/server.log"
+    fi
+    for pool in "$PROCESS_POOL" "$GPU_POOL"; do
+        prefect work-pool inspect "$pool" >/dev/null 2>&1 || prefect work-pool create "$pool" --type process >/dev/null
+    done
+    prefect --no-prompt deploy --all >"$PREFECT_HOME/deploy.log" 2>&1 || { tail -20 "$PREFECT_HOME/deploy.log" >&2; die "prefect deploy failed; full log in $PREFECT_HOME/deploy.log"; }
+    echo "deployed train-eval/default (pool $PROCESS_POOL) and reevaluate/gpu-nightly (pool $GPU_POOL)"
+    echo "UI and API: ${PREFECT_API_URL%/api}; run: scripts/prefect_local.sh run; stop: scripts/prefect_local.sh down"
+}
+
+case "${1:-}" in
+    up) up ;;
+    run)
+        shift
+        running "$PREFECT_HOME/server.pid" || up
+        prefect deployment run train-eval/default "$@"
+        # One poll, then the worker waits for the run it picked up and exits.
+        prefect worker start --pool "$PROCESS_POOL" --run-once
+        ;;
+    worker)
+        running "$PREFECT_HOME/server.pid" || die "no server; run scripts/prefect_local.sh up first"
+        running "$PREFECT_HOME/worker.pid" && { echo "worker already running (pid $(cat "$PREFECT_HOME/worker.pid"))"; exit 0; }
+        setsid prefect worker start --pool "$PROCESS_POOL" >"$PREFECT_HOME/worker.log" 2>&1 &
+        echo $! >"$PREFECT_HOME/worker.pid"
+        echo "worker on $PROCESS_POOL started (pid $!, log: $PREFECT_HOME/worker.log)"
+        ;;
+    env)
+        echo "export PREFECT_HOME='$PREFECT_HOME' PREFECT_API_URL='$PREFECT_API_URL' PREFECT_SERVER_ANALYTICS_ENABLED=false"
+        ;;
+    down)
+        stop_pidfile "$PREFECT_HOME/worker.pid"
+        stop_pidfile "$PREFECT_HOME/server.pid"
+        ;;
+    *) die "usage: scripts/prefect_local.sh up | run [prefect deployment run args] | worker | env | down" ;;
+esac

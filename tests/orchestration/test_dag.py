@@ -1,0 +1,115 @@
+"""The flows' view of the DVC pipeline: run order, upstream closure, roles, re-evaluation plan,
+params overlay and reading ``dvc repro``'s outcome. Fast: no Prefect server."""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+import yaml
+
+from .conftest import ROOT
+
+sys.path.insert(0, str(ROOT))
+
+from flows.dag import (  # noqa: E402
+    DagError,
+    Stage,
+    _stable_toposort,
+    apply_params_overlay,
+    evaluation_stages,
+    is_lock_error,
+    merge_params,
+    read_stages,
+    reevaluation_plan,
+    repro_outcome,
+    with_upstream,
+)
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+
+
+def _st(name: str, *up: str) -> Stage:
+    return Stage(name, (f"out/{name}",), (), tuple(up))
+
+
+# A pipeline shaped like the finished one: data, base model, per-row training and evaluation, report.
+FULL = [
+    _st("subjects"), _st("renders", "subjects"), _st("dataset@v1", "renders"), _st("dataset@v4", "renders"),
+    _st("base_model", "dataset@v1", "dataset@v4"),
+    _st("train@v1.0", "base_model", "dataset@v1"), _st("train@v4.2", "base_model", "dataset@v4"),
+    _st("evaluate@v1.0", "train@v1.0"), _st("evaluate@v4.2", "train@v4.2"),
+    _st("decode_predictions@v4.2", "evaluate@v4.2"),
+    _st("report", "evaluate@v1.0", "evaluate@v4.2", "decode_predictions@v4.2"),
+]
+
+
+def test_read_stages_follows_dvc_yaml_in_dependency_order():
+    stages = read_stages(ROOT)
+    names = [s.name for s in stages]
+    assert names[:2] == ["subjects", "renders"] and {"dataset@v1", "dataset@v4"} <= set(names)
+    for i, s in enumerate(stages):  # every stage after everything it depends on
+        assert all(names.index(u) < i for u in s.upstream), s
+    assert next(s for s in stages if s.name == "renders").outs == ("data/renders",)
+
+
+def test_read_stages_outside_a_pipeline_says_what_to_do(tmp_path):
+    with pytest.raises(DagError, match="repository root"):
+        read_stages(tmp_path)
+
+
+def test_toposort_is_stable_and_rejects_cycles():
+    assert _stable_toposort(["b", "a", "c"], {"a": set(), "b": {"a"}, "c": set()}) == ["a", "b", "c"]
+    with pytest.raises(DagError, match="cycle"):
+        _stable_toposort(["a", "b"], {"a": {"b"}, "b": {"a"}})
+
+
+def test_with_upstream_takes_groups_and_keeps_order():
+    plan = [s.name for s in with_upstream(FULL, ["train@v1.0"])]
+    assert plan == ["subjects", "renders", "dataset@v1", "dataset@v4", "base_model", "train@v1.0"]
+    assert [s.name for s in with_upstream(FULL, ["dataset"])][-2:] == ["dataset@v1", "dataset@v4"]
+    with pytest.raises(DagError, match="no stage 'nope'.*subjects"):
+        with_upstream(FULL, ["nope"])
+
+
+def test_reevaluation_forces_the_rows_evaluation_and_the_report_only():
+    plan, force = reevaluation_plan(FULL, ["v4.2"])
+    assert force == {"evaluate@v4.2", "decode_predictions@v4.2", "report"}
+    # The report needs every row's evaluation, so v1.0's runs too, unforced (DVC skips it if fresh).
+    assert [s.name for s in plan][-4:] == ["evaluate@v1.0", "evaluate@v4.2", "decode_predictions@v4.2", "report"]
+    with pytest.raises(DagError, match=r"unknown row\(s\) v9; rows with evaluation stages: v1.0, v4.2"):
+        reevaluation_plan(FULL, ["v9"])
+
+
+def test_reevaluation_without_an_evaluation_stage_names_it():
+    data_only = FULL[:5]
+    with pytest.raises(DagError, match="no evaluation stage yet .looked for evaluate, decode_predictions.") as e:
+        evaluation_stages(data_only)
+    assert "\n" not in str(e.value)
+    with pytest.raises(DagError, match="no evaluation stage"):
+        reevaluation_plan(data_only, ["v4.2"])
+
+
+def test_merge_params_merges_mappings_and_replaces_the_rest():
+    base = {"a": {"x": 1, "y": [1, 2], "z": {"k": 1}}, "b": 2}
+    assert merge_params(base, {"a": {"y": [3], "z": {"j": 2}}, "c": 3}) == {
+        "a": {"x": 1, "y": [3], "z": {"k": 1, "j": 2}}, "b": 2, "c": 3}
+    assert base["a"]["z"] == {"k": 1}  # the input is not changed
+
+
+def test_params_overlay_rewrites_params_yaml_whole(tmp_path):
+    (tmp_path / "params.yaml").write_text("subjects: {n_train: 3000, seed: 1}\n")
+    (tmp_path / "tiny.yaml").write_text("subjects: {n_train: 4}\n")
+    apply_params_overlay(tmp_path, "tiny.yaml")
+    assert yaml.safe_load((tmp_path / "params.yaml").read_text()) == {"subjects": {"n_train": 4, "seed": 1}}
+    assert not list(tmp_path.glob(".params.*"))  # no temporary file left behind
+    with pytest.raises(DagError, match="params overlay .*gpu.yaml not found"):
+        apply_params_overlay(tmp_path, "gpu.yaml")
+
+
+def test_repro_outcome_and_lock_errors():
+    assert repro_outcome("renders", "Running stage 'renders':\n> python ...") == "ran"
+    assert repro_outcome("renders", "Stage 'renders' didn't change, skipping") == "unchanged"
+    assert repro_outcome("renders", "Stage 'renders' is cached - skipping run, checking out outputs") == "restored"
+    assert is_lock_error("ERROR: Unable to acquire lock. Most likely another DVC process is running")
+    assert not is_lock_error("ERROR: failed to reproduce 'renders'")

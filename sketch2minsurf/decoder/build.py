@@ -163,12 +163,39 @@ def _split_by_plane(v: np.ndarray, f: np.ndarray, side: np.ndarray, d: np.ndarra
     return np.vstack([v, newv]), faces
 
 
-def cut_open_ends(mesh: trimesh.Trimesh, ends: list[OpenEnd], h: float) -> trimesh.Trimesh:
+def _owner(points: np.ndarray, tubes: Tubes) -> np.ndarray:
+    """Index of the tube whose term dominates the field at each point (smallest d / r)."""
+    best = np.full(len(points), np.inf)
+    owner = np.full(len(points), -1)
+    for k in range(len(tubes.edge)):
+        p0, p1 = tubes.start[k], tubes.end[k]
+        d = p1 - p0
+        L = float(np.linalg.norm(d))
+        rel = points - p0
+        if L > 0:
+            u = d / L
+            s = np.clip(rel @ u, 0.0, L)
+            dist = np.linalg.norm(rel - np.outer(s, u), axis=1)
+            r = np.interp(s, tubes.knots[k], tubes.radii[k])
+        else:
+            dist = np.linalg.norm(rel, axis=1)
+            r = tubes.radii[k, 0]
+        ratio = dist / r
+        better = ratio < best
+        best[better] = ratio[better]
+        owner[better] = k
+    return owner
+
+
+def cut_open_ends(
+    mesh: trimesh.Trimesh, ends: list[OpenEnd], h: float, tubes: Tubes | None = None
+) -> trimesh.Trimesh:
     """Remove each open end's prolongation by a local plane cut at the end node.
 
-    Only faces within the prolongation's cylinder are cut, so other parts of the surface that
-    happen to cross the same plane are left alone. Vertices closer than 0.3 h to a cutting plane
-    are first nudged off it so the cut makes no sliver triangles.
+    Only faces of the prolongation are cut: those near its cylinder and, when ``tubes`` is given,
+    made of vertices that belong to the end's own tube (its term dominates the field there), so
+    another tube passing close by, or crossing the same plane elsewhere, is left alone. Vertices
+    closer than 0.3 h to a cutting plane are first nudged off it so the cut makes no slivers.
     """
     v = np.array(mesh.vertices, dtype=np.float64)
     f = np.asarray(mesh.faces)
@@ -179,6 +206,10 @@ def cut_open_ends(mesh: trimesh.Trimesh, ends: list[OpenEnd], h: float) -> trime
         # The prolongation is a cylinder of length EXTENSION x radius plus a round cap.
         reach = (EXTENSION + 1.0) * end.radius + 3 * h
         near = (radial < 1.6 * end.radius + 2 * h) & (along < 2 * h) & (along > -reach)
+        if tubes is not None and near.any():
+            own = np.flatnonzero(tubes.edge == end.edge)
+            ids = np.flatnonzero(near)
+            near[ids[~np.isin(_owner(v[ids], tubes), own)]] = False
         close = near & (np.abs(along) < 0.3 * h)
         shift = np.where(along[close] >= 0, 0.3 * h, -0.3 * h) - along[close]
         v[close] += np.outer(shift, end.axis)
@@ -270,7 +301,7 @@ def build_surface(
     mesh = _closed_level_set(tubes, grid, config)
     ends = open_ends(skeleton)
     if ends:
-        mesh = cut_open_ends(mesh, ends, grid.h)
+        mesh = cut_open_ends(mesh, ends, grid.h, tubes)
         mesh = snap_boundaries(mesh, ends)
     if config.remesh:
         mesh = remesh(mesh, config.edge_factor * grid.h, config.remesh_iterations)

@@ -36,7 +36,9 @@ class DecodeConfig:
         default=1.25, metadata={"help": "target edge length of the remeshed surface, in grid cells"}
     )
     clearance: float = field(
-        default=0.1,
+        default=0.25,
+        # The smooth union fuses two tube surfaces closer than about 2 ln 2 x blend x r (0.35 r
+        # at blend 0.25); a gap of 0.25 x (r_i + r_j) on each side keeps them apart.
         metadata={"help": "smallest allowed gap between unrelated pipes, relative to their radii"},
     )
     # --- relaxation (semi-implicit cotangent mean-curvature flow) ---

@@ -235,6 +235,33 @@ def check_skeleton(skeleton: Skeleton, config: DecodeConfig = DEFAULT_CONFIG) ->
             )
     tubes = make_tubes(skeleton)
     _check_tube_clearance(skeleton, tubes, config)
+    _check_open_end_clearance(skeleton, tubes, config)
+
+
+def _check_open_end_clearance(skeleton: Skeleton, tubes: Tubes, config: DecodeConfig) -> None:
+    # The plane cut at an open end reaches 1.6 sizes from the end's axis (build.cut_open_ends);
+    # no other tube may come into that disc, or the cut would open a hole in it too.
+    ends = open_ends(skeleton)
+    if not ends or len(tubes.edge) < 2:
+        return
+    margin = 1.0 + config.clearance
+    for end in ends:
+        tip = end.center - end.axis * EXTENSION * end.radius
+        others = np.flatnonzero(tubes.edge != end.edge)
+        k = len(others)
+        s, t, dist = _segment_closest(
+            np.repeat(end.center[None], k, 0), np.repeat(tip[None], k, 0), tubes.start[others], tubes.end[others]
+        )
+        ry = tubes.radius_at(others, t * tubes.length[others])
+        bad = np.flatnonzero(dist < 1.6 * end.radius + margin * ry)
+        if bad.size:
+            y = others[bad[np.argmin(dist[bad])]]
+            a, b = skeleton.edges[end.edge]
+            raise DecodeError(
+                f"edge {end.edge} (nodes {a}-{b}): the open end at node {end.node} is too close to "
+                f"the pipe of {_label(tubes, y)}; move them apart, reduce the sizes or make the "
+                "edge virtual"
+            )
 
 
 def _label(tubes: Tubes, k: int) -> str:

@@ -95,3 +95,46 @@ def test_segment_distance_matches_brute_force(c):
     brute = np.linalg.norm(a[:, None] - b[None], axis=2).min()
     assert d[0] <= brute + 1e-9
     assert d[0] >= brute - 0.02 * (np.linalg.norm(q1 - p1) + np.linalg.norm(q2 - p2)) - 1e-9
+
+
+def test_open_end_near_other_pipe_named():
+    # The open end at node 4 sits right beside the pipe 0-2 (18 degrees apart from node 0):
+    # the plane cut there would open a hole in that pipe too.
+    sk = Skeleton(
+        [(-0.14, -0.82, 0.04), (0.19, 0.57, 0.12), (0.74, -0.35, -0.03), (-0.78, -0.2, -0.01), (0.18, -0.5, 0.08)],
+        [0.077, 0.085, 0.07, 0.093, 0.049],
+        [(0, 1), (0, 2), (0, 3), (0, 4)],
+        ["solid", "solid", "virtual", "solid"],
+    )
+    with pytest.raises(DecodeError, match=r"edge 3 \(nodes 0-4\): the open end at node 4 is too close to the pipe of edge 1"):
+        check_skeleton(sk)
+
+
+def test_random_skeletons_decode_or_explain():
+    # Random trees with a few extra edges: the build either gives the skeleton's topology or
+    # raises a DecodeError, never a wrong surface.
+    from sketch2minsurf.decoder import DEFAULT_CONFIG, build_surface
+    from sketch2minsurf.decoder.build import expected_topology
+    from sketch2minsurf.decoder.checks import topology
+
+    cfg = DEFAULT_CONFIG.replace(remesh=False)
+    built = 0
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        n = int(rng.integers(4, 10))
+        pos = np.c_[rng.uniform(-1, 1, (n, 2)), rng.uniform(-0.15, 0.15, n)]
+        edges = [(int(np.argmin(np.linalg.norm(pos[:i] - pos[i], axis=1))), i) for i in range(1, n)]
+        types = ["solid" if rng.random() < 0.7 else "virtual" for _ in edges]
+        ops = [None if t == "solid" else str(rng.choice(["link", "merge", "offlink"])) for t in types]
+        sk = Skeleton(pos, rng.uniform(0.04, 0.1, n), edges, types, ops)
+        try:
+            m = build_surface(sk, config=cfg)
+        except DecodeError as e:
+            # Rejected up front by a rule naming nodes or edges, not by the final topology check.
+            assert "built surface" not in str(e)
+            assert "\n" not in str(e) and ("edge" in str(e) or "node" in str(e))
+            continue
+        built += 1
+        top, want = topology(m), expected_topology(sk)
+        assert all(top[k] == v for k, v in want.items())
+    assert built >= 3

@@ -1,0 +1,44 @@
+"""The stage task's retry rule against a real DVC lock: a stage that cannot take the repository
+lock is retried, any other failure is not. No Prefect server: the task body runs with Prefect's
+run logger disabled, and the retry condition is given real Prefect states."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+from .conftest import ROOT
+
+sys.path.insert(0, str(ROOT))
+
+from prefect.logging import disable_run_logger  # noqa: E402
+from prefect.states import Completed, Failed  # noqa: E402
+
+from flows.steps import DvcLockBusy, StageFailed, _retry_on_lock, repro_stage  # noqa: E402
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+
+
+def test_a_held_dvc_lock_is_the_retryable_failure(repo_copy: Path):
+    import zc.lockfile
+
+    (repo_copy / ".dvc" / "tmp").mkdir(parents=True, exist_ok=True)
+    lock = zc.lockfile.LockFile(str(repo_copy / ".dvc" / "tmp" / "lock"))  # what a running dvc holds
+    try:
+        with disable_run_logger(), pytest.raises(DvcLockBusy, match="another dvc process holds the lock"):
+            repro_stage.fn(str(repo_copy), "subjects")
+    finally:
+        lock.close()
+
+
+def test_a_failing_stage_is_not_retried(repo_copy: Path):
+    with disable_run_logger(), pytest.raises(StageFailed, match="stage 'nope' failed .exit \\d+.: .*nope"):
+        repro_stage.fn(str(repo_copy), "nope")
+
+
+def test_retry_condition():
+    assert _retry_on_lock(None, None, Failed(data=DvcLockBusy("busy"))) is True
+    assert _retry_on_lock(None, None, Failed(data=StageFailed("stage 'x' failed"))) is False
+    assert _retry_on_lock(None, None, Completed()) is False

@@ -125,6 +125,7 @@ train:
   num_threads: 2
   trust_remote_code: false
   max_samples: null
+  cache_images: true
 
 # Overlays on `train` for `python -m tasks.train --row NAME` (one level deep for sub-sections).
 train_rows:

@@ -107,7 +107,8 @@ def dense_targets(gt, grid: int) -> np.ndarray:
 
 
 def _texts(records) -> list[str]:
-    return [r.target for r in records] + sorted({r.prompt for r in records})
+    # Real frequencies: the prompt comes with every record, so BPE compresses it hardest.
+    return [r.target for r in records] + [r.prompt for r in records]
 
 
 def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Path, progress: bool = True) -> dict[str, Any]:
@@ -131,7 +132,7 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     tok = train_tokenizer(_texts(records), params.model.vocab_size)
     model = build_tiny(params.model, tok, seed=p.seed)
     processor = make_processor(tok, params.model.image_size)
-    collate = S2MSCollator(processor, p.max_length)
+    collate = S2MSCollator(processor, p.max_length, cache=True)
     grid = params.model.image_size // 28
     head = torch.nn.Linear(params.model.hidden_size, DENSE_CHANNELS)
     captured: list[torch.Tensor] = []

@@ -1,8 +1,12 @@
 """A byte-level BPE tokenizer trained here on the descriptions and prompts (``tokenizers``).
 
-The whole text is one pre-token (no regex split), so merges may cross digits, signs and commas:
-``-0.35,`` or ``0,0,0,`` become single tokens and a description of 16 nodes stays a few hundred
-tokens long, which is what makes CPU training affordable. The special tokens are the Qwen chat
+Decimal numbers (``-0.35``) and runs of at most four adjacency entries (``0,0,1,``) are
+isolated pre-tokens, so each frequent value becomes one token and an adjacency row a few;
+everything between them (keys, brackets, the prompt) is a free stretch where merges may cross
+any character. Without the cap on runs, BPE learns whole rows (with the node count) as single,
+rare tokens, and the model has to memorise rather than count. Train on the texts with their real
+frequencies (the prompt once per record): the constant prompt then merges into a handful of
+tokens instead of hundreds, which is what keeps CPU training affordable. The special tokens are the Qwen chat
 and vision markers, so the tiny model reads the same sequence layout as a real Qwen2-VL.
 """
 
@@ -11,6 +15,9 @@ from __future__ import annotations
 from typing import Iterable
 
 __all__ = ["SPECIAL_TOKENS", "CHAT_TEMPLATE", "train_tokenizer"]
+
+# Numbers, and adjacency entries in runs of up to four; see the module docstring.
+_PIECES = r"-?\d+\.\d+|(?:[0-2],){1,4}"
 
 SPECIAL_TOKENS = [
     "<|endoftext|>",
@@ -38,11 +45,14 @@ CHAT_TEMPLATE = (
 
 def train_tokenizer(texts: Iterable[str], vocab_size: int = 2048):
     """Train a BPE tokenizer on ``texts``; returns a ``PreTrainedTokenizerFast`` with the chat template."""
-    from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
+    from tokenizers import Regex, Tokenizer, decoders, models, pre_tokenizers, trainers
     from transformers import PreTrainedTokenizerFast
 
     tok = Tokenizer(models.BPE(unk_token=None, byte_fallback=False))
-    tok.pre_tokenizer = pre_tokenizers.ByteLevel(add_prefix_space=False, use_regex=False)
+    tok.pre_tokenizer = pre_tokenizers.Sequence([
+        pre_tokenizers.Split(Regex(_PIECES), behavior="isolated"),
+        pre_tokenizers.ByteLevel(add_prefix_space=False, use_regex=False),
+    ])
     tok.decoder = decoders.ByteLevel()
     trainer = trainers.BpeTrainer(
         vocab_size=vocab_size,

@@ -94,7 +94,8 @@ class S2MSDataset:
 class S2MSCollator:
     """Records to a padded batch with labels, pixel inputs and ``s2ms_gt`` (ground-truth skeletons)."""
 
-    def __init__(self, processor, max_length: int = 4096, image_override: dict[str, tuple[Path, ...]] | None = None):
+    def __init__(self, processor, max_length: int = 4096, image_override: dict[str, tuple[Path, ...]] | None = None,
+                 cache: bool = False):
         self.processor = processor
         self.tok = processor.tokenizer
         self.max_length = max_length
@@ -102,6 +103,9 @@ class S2MSCollator:
         self.pad = self.tok.pad_token_id if self.tok.pad_token_id is not None else self.eos
         self.image_override = image_override or {}
         self._prompt_cache: dict[tuple[int, str], str] = {}
+        # Processed prompt + pixels per record: decoding and resizing a 750-pixel PNG costs more
+        # than the tiny model's step, and the images never change within a run.
+        self._enc_cache: dict[tuple, Any] | None = {} if cache else None
 
     def _prompt_text(self, n_images: int, prompt: str) -> str:
         key = (n_images, prompt)
@@ -116,8 +120,13 @@ class S2MSCollator:
         from PIL import Image
 
         paths = self.image_override.get(rec.id, rec.images)
-        images = [Image.open(p).convert("RGB") for p in paths]
-        enc = self.processor(text=[self._prompt_text(len(images), rec.prompt)], images=images, return_tensors="pt")
+        key = (tuple(paths), rec.prompt)
+        enc = self._enc_cache.get(key) if self._enc_cache is not None else None
+        if enc is None:
+            images = [Image.open(p).convert("RGB") for p in paths]
+            enc = self.processor(text=[self._prompt_text(len(images), rec.prompt)], images=images, return_tensors="pt")
+            if self._enc_cache is not None:
+                self._enc_cache[key] = enc
         prompt_ids = enc["input_ids"][0]
         target = self.tok(rec.target, add_special_tokens=False)["input_ids"] + [self.eos]
         room = self.max_length - len(prompt_ids)

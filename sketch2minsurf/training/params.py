@@ -104,6 +104,7 @@ class TrainParams:
     num_threads: int = field(default=2, metadata={"help": "torch CPU threads (the machine has 2 cores)"})
     trust_remote_code: bool = field(default=False, metadata={"help": "run model code shipped in the model folder"})
     max_samples: int | None = field(default=None, metadata={"help": "use only the first N training records"})
+    cache_images: bool = field(default=True, metadata={"help": "keep processed images in memory (~1.2 MB per 224-px image)"})
 
     def __post_init__(self) -> None:
         _choice("train.version", self.version, VERSIONS)

@@ -145,7 +145,7 @@ def run_stage(name: str, stage: StageParams, params: TrainParams, *, base_model:
         callback = S2MSTrackingCallback()
         trainer = S2MSTrainer(
             model=model, args=_training_args(params, stage, out), train_dataset=S2MSDataset(records),
-            data_collator=S2MSCollator(processor, params.max_length), processing_class=processor, callbacks=[callback, *callbacks],
+            data_collator=S2MSCollator(processor, params.max_length, cache=params.cache_images), processing_class=processor, callbacks=[callback, *callbacks],
         )
         callback.trainer = trainer
         resume = last_checkpoint(out / "checkpoints")

@@ -22,6 +22,7 @@ Output layout (the ``train`` DVC stage's ``out``)::
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -120,11 +121,15 @@ def run_stage(name: str, stage: StageParams, params: TrainParams, *, base_model:
         return json.loads(done.read_text())
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(params.num_threads)
+    # Under `accelerate launch` / torchrun every process runs this; only rank 0 tracks and writes.
+    main = int(os.environ.get("RANK", "0")) == 0
     mlflow = _mlflow()
     tp = params.tracking
-    run = open_run(tp.uri, tp.experiment, tp.artifacts, out / "mlflow_run_id", name,
-                   {"stage": name, "recipe": params.recipe, **dict(tags or {})})
-    run_id = run.info.run_id
+    run_id = None
+    if main:
+        run = open_run(tp.uri, tp.experiment, tp.artifacts, out / "mlflow_run_id", name,
+                       {"stage": name, "recipe": params.recipe, **dict(tags or {})})
+        run_id = run.info.run_id
     try:
         # 1-2. Model, processor, adapter.
         model, processor = load_vlm(base_model, dtype=params.dtype, trust_remote_code=params.trust_remote_code)
@@ -138,11 +143,12 @@ def run_stage(name: str, stage: StageParams, params: TrainParams, *, base_model:
             "trainable_params": trainable, "total_params": total, "train_records": len(records),
             **dict(log_params or {}),
         }
-        if not mlflow.get_run(run_id).data.params:
-            mlflow.log_params(flatten(resolved))
-        atomic_write_text(out / "resolved_config.json", json.dumps(resolved, indent=2, default=str) + "\n")
+        if main:
+            if not mlflow.get_run(run_id).data.params:
+                mlflow.log_params(flatten(resolved))
+            atomic_write_text(out / "resolved_config.json", json.dumps(resolved, indent=2, default=str) + "\n")
         # 4. Train, resuming from the last complete checkpoint.
-        callback = S2MSTrackingCallback()
+        callback = S2MSTrackingCallback(enabled=main)
         trainer = S2MSTrainer(
             model=model, args=_training_args(params, stage, out), train_dataset=S2MSDataset(records),
             data_collator=S2MSCollator(processor, params.max_length, cache=params.cache_images), processing_class=processor, callbacks=[callback, *callbacks],
@@ -152,6 +158,12 @@ def run_stage(name: str, stage: StageParams, params: TrainParams, *, base_model:
         t0 = time.time()
         result = trainer.train(resume_from_checkpoint=resume)
         # 5. Adapter, config, curves, run id.
+        info = {"stage": name, "run_id": run_id, "beta": stage.beta, "steps": stage.steps,
+                "adapter": "adapter", "global_step": int(trainer.state.global_step),
+                "resumed_from": resume, "train_loss": float(result.training_loss)}
+        if not main:
+            trainer.accelerator.wait_for_everyone()  # rank 0 writes the adapter the next stage reads
+            return info
         model.save_pretrained(str(out / "adapter"), safe_serialization=True)
         processor.save_pretrained(str(out / "adapter"))
         curves = out / "curves.csv"
@@ -161,16 +173,15 @@ def run_stage(name: str, stage: StageParams, params: TrainParams, *, base_model:
         mlflow.log_artifacts(str(out / "adapter"), artifact_path="adapter")
         mlflow.log_artifact(str(out / "resolved_config.json"))
         mlflow.log_artifact(str(curves))
-        info = {"stage": name, "run_id": run_id, "beta": stage.beta, "steps": stage.steps,
-                "adapter": "adapter", "global_step": int(trainer.state.global_step),
-                "resumed_from": resume, "train_loss": float(result.training_loss)}
         atomic_write_text(done, json.dumps(info, indent=2) + "\n")
         mlflow.end_run(status="FINISHED")
+        trainer.accelerator.wait_for_everyone()
         return info
     except BaseException:
         # KeyboardInterrupt and kills by signal land here too: the run is FAILED, but its id
         # file and checkpoints stay, so starting the stage again resumes it.
-        mlflow.end_run(status="FAILED")
+        if main:
+            mlflow.end_run(status="FAILED")
         raise
 
 
@@ -193,6 +204,8 @@ def run_training(params: TrainParams, *, base_model: str | Path, dataset_dir: st
                          init_adapter=adapter, log_params=log, tags=tags)
         runs[name] = info
         adapter = out / name / "adapter"
+    if int(os.environ.get("RANK", "0")) != 0:
+        return {"runs": {k: v["run_id"] for k, v in runs.items()}}
     summary = {"recipe": params.recipe, "version": params.version, "row": row, "adapter": str(adapter.relative_to(out)),
                "base_model": str(base_model), "dataset_dvc_md5": log["dataset_dvc_md5"],
                "runs": {k: v["run_id"] for k, v in runs.items()}, "stages": runs, "params": asdict(params)}

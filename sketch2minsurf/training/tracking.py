@@ -84,11 +84,14 @@ def open_run(uri: str, experiment: str, artifacts: str, run_id_file: Path, run_n
 class S2MSTrackingCallback(TrainerCallback):
     """Logs the Trainer's curves and the S2MS statistics (mean Accuracy, factor, CE) to the active run."""
 
-    def __init__(self):
+    def __init__(self, enabled: bool = True):
+        self.enabled = enabled
         self.trainer = None
         self.history: list[dict[str, float]] = []
 
     def on_log(self, args, state, control, logs=None, **kwargs):
+        if not self.enabled:
+            return
         mlflow = _mlflow()
         metrics = {k: float(v) for k, v in (logs or {}).items() if isinstance(v, (int, float))}
         stats = getattr(self.trainer, "s2ms_stats", None) if self.trainer is not None else None

@@ -196,9 +196,10 @@ def check_skeleton(skeleton: Skeleton, config: DecodeConfig = DEFAULT_CONFIG) ->
     """Raise :class:`DecodeError` unless the skeleton decodes to a surface of the right topology.
 
     The rules, in order: every node has a size, every size is > 0, no two nodes coincide, an open
-    end is not closer to a junction than 1.5 sizes, and no two tubes that share no node come
-    closer than the sum of their radii (plus ``config.clearance``), nor does a tube's far end
-    enter a neighbouring tube at a shared node.
+    end is not closer to a junction than 1.5 sizes, no two tubes that share no node come closer
+    than ``(1 + config.clearance)`` times the sum of their radii, a tube's far end does not enter
+    a neighbouring tube beyond their shared node, and no other tube comes into the disc (1.6
+    sizes) that the plane cut at an open end sweeps.
     """
     sz = skeleton.sizes
     missing = np.flatnonzero(np.isnan(sz))

@@ -188,6 +188,23 @@ def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     return fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
 
 
+def _contacts(x: np.ndarray, nrm: np.ndarray, gap: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """Free vertices with another sheet of the surface closer than ``gap`` behind them.
+
+    "Another sheet" is a nearby vertex whose normal points the opposite way and which lies on
+    the inner side of this vertex; vertices of the same sheet have nearly parallel normals.
+    """
+    from scipy.spatial import cKDTree
+
+    k = min(12, len(x))
+    dist, idx = cKDTree(x).query(x, k=k, distance_upper_bound=float(gap.max()))
+    valid = idx < len(x)
+    j = np.where(valid, idx, 0)
+    opposed = np.einsum("ij,ikj->ik", nrm, nrm[j]) < -0.5
+    behind = np.einsum("ij,ikj->ik", nrm, x[:, None, :] - x[j]) > 0
+    return free & (valid & opposed & behind & (dist < gap[:, None])).any(axis=1)
+
+
 def _block_cg(A: sp.csr_matrix, B: np.ndarray, X: np.ndarray, rtol: float, maxiter: int = 500) -> np.ndarray:
     """Jacobi-preconditioned conjugate gradients for the columns of ``B`` at once.
 
@@ -257,6 +274,7 @@ def relax(
     # Active set of the constraint: vertices resting on it are held like the boundary during a
     # solve, and let go once the flow would pull them outwards, away from the axis.
     active = np.zeros(n, bool)
+    contact = np.zeros(n, bool)  # vertices ever held apart from another sheet
     steps = 0
     bar = None
     if progress:
@@ -315,19 +333,41 @@ def relax(
             dlt = (ops.adjacency @ cand) / ops.degree[:, None] - cand
             dlt -= nrm * np.einsum("ij,ij->i", dlt, nrm)[:, None]
             cand[free] += config.tangential * dlt[free]
-        # 5. Skeletal constraint: vertices pushed below it go onto it and join the active set.
+        # 5. Contact: where two sheets of the surface close in on each other (the web that the
+        # smooth union leaves between tubes at an acute angle), the flow would push them through
+        # each other, which no distance to the axes can see. Vertices with another sheet closer
+        # than alpha r (pinch_ratio r in a free flow) behind them keep their place this step.
+        d, r, foot = near(cand)
+        gap = (alpha if alpha > 0 else config.pinch_ratio) * r
+        touching = _contacts(cand, nrm, gap, free)
+        if alpha == 0 and touching.any():
+            stopped = "pinch"  # two sheets about to meet: the surface would change topology
+            break
+        if touching.any():
+            cand[touching] = v[touching]
+            d[touching], r[touching], foot[touching] = (x[touching] for x in near(cand))
+        # 6. Skeletal constraint: vertices pushed below it go onto it and join the active set.
         if alpha > 0:
-            d, r, foot = near(cand)
-            low = free & (d < alpha * r * (1 - 1e-9))
+            low = free & ~touching & (d < alpha * r * (1 - 1e-9))
             if low.any():
                 dirn = cand[low] - foot[low]
                 nr = np.linalg.norm(dirn, axis=1, keepdims=True)
                 cand[low] = foot[low] + dirn / np.maximum(nr, 1e-300) * (alpha * r[low])[:, None]
             active |= low
+            contact |= touching
+            # 7. No folds: where the step turns a face over (a tight fillet moving fast along
+            # diverging normals), its vertices keep their place this step; repeat until clean.
+            fn_old = _face_normals(v, f)
+            for _ in range(4):
+                turned = np.einsum("ij,ij->i", _face_normals(cand, f), fn_old) < 0.2
+                if not turned.any():
+                    break
+                back = np.zeros(n, bool)
+                back[f[turned].ravel()] = True
+                cand[back] = v[back]
             v = cand
         else:
-            # 6. Free flow: pinch watch on the thinnest neck and on faces turned over.
-            d, r, _ = near(cand)
+            # 8. Free flow: pinch watch on the thinnest neck and on faces turned over.
             cand_neck = float((d[free] / r[free]).min()) if free.any() else float("inf")
             flipped = (np.einsum("ij,ij->i", _face_normals(cand, f), _face_normals(v, f)) < 0).any()
             if cand_neck < config.pinch_ratio or flipped:
@@ -348,7 +388,7 @@ def relax(
     # Constrained fraction: share of the area (lumped vertex areas) resting on the constraint.
     cf = 0.0
     if alpha > 0:
-        on = free & (d <= alpha * r * (1 + 1e-6))
+        on = free & ((d <= alpha * r * (1 + 1e-6)) | contact)
         _, area, _ = ops.laplacian(v)
         cf = float(area[on].sum() / area.sum())
     return RelaxResult(out, steps, stopped, cf, h0, h1, neck)

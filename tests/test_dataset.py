@@ -119,6 +119,30 @@ def test_test_sets_share_subjects_disjoint_from_training(built):
     assert all(r0[t][0].endswith(f"_{t}.png") for t in TREATMENTS)
 
 
+def test_dataset_stage_is_deterministic(built, tmp_path):
+    p = tiny_params()["dataset"]
+    v = "v3"
+    make_dataset(v, VersionParams.from_dict(v, p["versions"][v]), SheetParams.from_dict(p["common"]),
+                 built / "renders", tmp_path / v)
+    for f in sorted((built / "datasets" / v).iterdir()):
+        assert (tmp_path / v / f.name).read_bytes() == f.read_bytes(), f.name
+
+
+def test_v3_pairs_each_image_with_its_shading(built):
+    for f in _files(built / "datasets" / "v3"):
+        for r in _records(f):
+            assert r["images"][1].endswith("_shaded.png")
+
+
+def test_bad_version_params_name_the_fix():
+    with pytest.raises(ValueError, match="allowed: TextSimple"):
+        VersionParams.from_dict("v1", {"prompt": "TextFancy", "images": ["line"]})
+    with pytest.raises(ValueError, match="needs 'prompt' and 'images'"):
+        VersionParams.from_dict("v1", {"prompt": "TextSimple"})
+    with pytest.raises(ValueError, match="allowed: line, shaded"):
+        RendersParams.from_dict({"modes": {"train": ["pastel"]}})
+
+
 def test_rendered_nodes_lie_on_the_surface(built):
     from PIL import Image
 
@@ -159,8 +183,11 @@ def test_dvc_repro_tiny_then_noop(tmp_path):
     """`dvc repro` of the data stages in a temp copy, a no-op rerun, and per-version prompts."""
     work = tmp_path / "repo"
     work.mkdir()
-    for name in ("dvc.yaml", ".dvcignore"):
-        shutil.copy(ROOT / name, work / name)
+    shutil.copy(ROOT / ".dvcignore", work / ".dvcignore")
+    # Only the data stages: the project's dvc.yaml also trains models, which is not this test's job.
+    pipeline = yaml.safe_load((ROOT / "dvc.yaml").read_text())
+    pipeline["stages"] = {k: v for k, v in pipeline["stages"].items() if k in ("subjects", "renders", "dataset")}
+    (work / "dvc.yaml").write_text(yaml.safe_dump(pipeline, sort_keys=False))
     for d in ("tasks", "sketch2minsurf"):
         shutil.copytree(ROOT / d, work / d, ignore=shutil.ignore_patterns("__pycache__"))
     p = tiny_params()

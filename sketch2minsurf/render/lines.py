@@ -57,7 +57,7 @@ def feature_segments(
             has = (ga > 0) != (gb > 0)
             t = np.where(has, ga / np.where(has, ga - gb, 1.0), 0.0)[:, None]
             pts.append((v[a] * (1 - t) + v[b] * t, has))
-            # Offset by nv * nv so silhouette ids never collide with vertex ids.
+            # Shifted by nv so silhouette ids (one per mesh edge) never collide with vertex ids.
             keys.append(_edge_key(a, b, nv) + nv)
         P = np.stack([p for p, _ in pts], axis=1)  # (k, 3, 3)
         H = np.stack([h for _, h in pts], axis=1)  # (k, 3)

@@ -104,10 +104,8 @@ class Rasterizer:
         prop.SetInterpolationToPhong()
         ren.AddActor(actor)
         self._mapper = mapper
-        self._grab = vtk.vtkWindowToImageFilter()
-        self._grab.SetInput(win)
-        self._grab.SetInputBufferTypeToRGB()
-        self._grab.ReadFrontBufferOff()
+        self._rgb = vtk.vtkUnsignedCharArray()
+        self._z = vtk.vtkFloatArray()
 
     def draw(self, vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray) -> Buffers:
         """Rasterise a camera-frame triangle mesh with per-vertex ``normals``."""
@@ -130,12 +128,12 @@ class Rasterizer:
         self._poly.Modified()
         self._win.Render()
         n = self.size
-        self._grab.Modified()
-        self._grab.Update()
-        rgb = nps.vtk_to_numpy(self._grab.GetOutput().GetPointData().GetScalars()).reshape(n, n, 3)
-        zf = vtk.vtkFloatArray()
-        self._win.GetZbufferData(0, 0, n - 1, n - 1, zf)
-        zb = nps.vtk_to_numpy(zf).reshape(n, n)
+        # Read the back buffer straight into reused arrays: a tenth of the cost of a
+        # vtkWindowToImageFilter, which copies through an image pipeline.
+        self._win.GetPixelData(0, 0, n - 1, n - 1, 0, self._rgb, 0)
+        rgb = nps.vtk_to_numpy(self._rgb).reshape(n, n, 3)
+        self._win.GetZbufferData(0, 0, n - 1, n - 1, self._z)
+        zb = nps.vtk_to_numpy(self._z).reshape(n, n)
         # VTK images start at the bottom row; flip to the usual top-first order.
         rgb, zb = rgb[::-1], zb[::-1]
         mask = zb < 1.0

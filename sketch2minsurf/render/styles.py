@@ -77,9 +77,8 @@ def _canvas(style: RenderStyle):
 
 
 def _reduce(img, style: RenderStyle) -> np.ndarray:
-    from PIL import Image
-
-    return np.asarray(img.resize((style.size, style.size), Image.Resampling.BOX), dtype=np.uint8)
+    # Image.reduce is a box filter by an integer factor: the same pixels as resize(BOX), faster.
+    return np.asarray(img.reduce(_SS), dtype=np.uint8)
 
 
 def _clean_lines(strokes: list[np.ndarray], style: RenderStyle) -> np.ndarray:

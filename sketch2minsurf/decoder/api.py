@@ -6,8 +6,10 @@ into a shell, check that, and collect everything into the report. Nothing is wri
 ``write_outputs``, so bad input never leaves files behind.
 
 One repair is documented and recorded in ``report["repairs"]``: if relaxation leaves faces that
-cut through each other (which the flow does not guard against in every case), the unrelaxed
-multi-tube surface, which passed its own checks, is used instead. No other input is repaired; it
+cut through each other (the flow guards against folds and touching sheets, but not in every
+case), the latest earlier iterate without self-intersections is used instead (step 8, 4, 2, 1,
+or finally the unrelaxed multi-tube surface, which passed its own checks), and
+``report["relaxation"]["surface_iteration"]`` says which. No other input is repaired; it
 is rejected with a :class:`DecodeError` that names the nodes or edges.
 """
 
@@ -26,11 +28,11 @@ import trimesh
 
 from ..skeleton import Skeleton, SkeletonError, atomic_write_text
 from .build import build_surface, expected_topology
-from .checks import solid_checks, surface_checks
+from .checks import boundary_vertices, self_intersecting_faces, solid_checks, surface_checks
 from .config import DEFAULT_CONFIG, DecodeConfig
 from .export import FORMATS, write_3dm, write_mesh
 from .pipes import DecodeError, open_ends
-from .relax import relax
+from .relax import mean_curvature, relax
 from .shell import thicken
 
 __all__ = ["DecodeResult", "decode", "write_outputs", "as_skeleton"]
@@ -120,18 +122,24 @@ def decode(
     if bar is not None:
         bar.update(1)
 
-    # 3. Surface checks; the one documented repair.
+    # 3. Surface checks; the one documented repair: roll back to the latest clean iterate.
     t = time.perf_counter()
     surface = rel.mesh
+    curvature_final = rel.curvature_final
+    used_iteration = rel.iterations
     checks = surface_checks(surface)
     if checks["self_intersecting_faces"]:
-        repairs.append(
-            {
-                "repair": "relaxation reverted",
-                "reason": f"relaxed surface had {checks['self_intersecting_faces']} self-intersecting faces",
-            }
-        )
-        surface = built
+        reason = f"relaxed surface had {checks['self_intersecting_faces']} self-intersecting faces"
+        earlier = [(k, x) for k, x in rel.snapshots if k < rel.iterations][::-1] + [(0, None)]
+        for k, x in earlier:
+            candidate = built if x is None else trimesh.Trimesh(x, rel.mesh.faces, process=False)
+            if self_intersecting_faces(candidate) == 0:
+                break
+        surface, used_iteration = candidate, k
+        curvature_final = rel.curvature_initial if x is None else mean_curvature(
+            np.asarray(candidate.vertices), np.asarray(candidate.faces), _interior(candidate)
+        )[0]
+        repairs.append({"repair": "relaxation rolled back", "to_iteration": k, "reason": reason})
         checks = surface_checks(surface)
     timings["checks"] = time.perf_counter() - t
     if bar is not None:
@@ -148,7 +156,6 @@ def decode(
         bar.update(1)
         bar.close()
 
-    reverted = bool(repairs)
     report: dict[str, Any] = {
         "genus": checks["genus"],
         "boundary_loops": checks["boundary_loops"],
@@ -159,17 +166,14 @@ def decode(
         "self_intersecting_faces": checks["self_intersecting_faces"],
         "vertices": checks["vertices"],
         "faces": checks["faces"],
-        "mean_curvature": {
-            "initial": rel.curvature_initial,
-            "final": rel.curvature_initial if reverted else rel.curvature_final,
-        },
+        "mean_curvature": {"initial": rel.curvature_initial, "final": curvature_final},
         "relaxation": {
             "iterations": rel.iterations,
             "stopped": rel.stopped,
             "constrained_fraction": rel.constrained_fraction,
             "alpha": float(alpha),
             "neck_ratio": rel.neck_ratio if math.isfinite(rel.neck_ratio) else None,
-            "reverted": reverted,
+            "surface_iteration": used_iteration,
         },
         "solid": solid_report,
         "expected": expected_topology(sk),
@@ -185,6 +189,12 @@ def decode(
         "seconds": time.perf_counter() - t_start,
     }
     return DecodeResult(surface, solid, report, sk, built)
+
+
+def _interior(mesh: trimesh.Trimesh) -> np.ndarray:
+    mask = np.ones(len(mesh.vertices), bool)
+    mask[boundary_vertices(np.asarray(mesh.faces), len(mesh.vertices))] = False
+    return mask
 
 
 def _formats(formats: Iterable[str]) -> list[str]:

@@ -19,7 +19,7 @@ stops, keeping the last good surface, once it falls below ``config.pinch_ratio``
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
@@ -41,6 +41,9 @@ class RelaxResult:
     curvature_initial: float
     curvature_final: float
     neck_ratio: float
+    #: Vertex positions after steps 1, 2, 4, 8, ... (same faces as ``mesh``), newest last: a
+    #: caller that finds a fault in the final surface can fall back to an earlier one.
+    snapshots: list[tuple[int, np.ndarray]] = field(default_factory=list, repr=False)
 
 
 def cotan_laplacian(v: np.ndarray, f: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
@@ -275,6 +278,7 @@ def relax(
     # solve, and let go once the flow would pull them outwards, away from the axis.
     active = np.zeros(n, bool)
     contact = np.zeros(n, bool)  # vertices ever held apart from another sheet
+    snapshots: list[tuple[int, np.ndarray]] = []
     steps = 0
     bar = None
     if progress:
@@ -376,6 +380,8 @@ def relax(
             v, neck = cand, cand_neck
         last_step = float(np.abs(step).max()) if step.size else 0.0
         steps += 1
+        if steps & (steps - 1) == 0:  # a power of two
+            snapshots.append((steps, v.copy()))
         if bar is not None:
             bar.update(1)
     if bar is not None:
@@ -391,4 +397,4 @@ def relax(
         on = free & ((d <= alpha * r * (1 + 1e-6)) | contact)
         _, area, _ = ops.laplacian(v)
         cf = float(area[on].sum() / area.sum())
-    return RelaxResult(out, steps, stopped, cf, h0, h1, neck)
+    return RelaxResult(out, steps, stopped, cf, h0, h1, neck, snapshots)

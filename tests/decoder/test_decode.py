@@ -99,3 +99,29 @@ def test_report_keys_and_relaxation(decoded, name):
     assert rep["seconds"] > 0
     assert rep["repairs"] == []
     assert decoded(name).surface.area < decoded(name).built.area  # relaxation lowered the area
+
+
+def test_rollback_to_latest_clean_iterate(monkeypatch):
+    # Pretend the final relaxed surface cuts through itself: decode must fall back to the
+    # latest earlier iterate that is clean and record the repair.
+    from sketch2minsurf.decoder import api
+    from sketch2minsurf.decoder.examples import square_ring
+
+    real_checks, real_si = api.surface_checks, api.self_intersecting_faces
+    state = {"first": True}
+
+    def fake_checks(mesh):
+        out = real_checks(mesh)
+        if state.pop("first", False):
+            out["self_intersecting_faces"] = 7
+        return out
+
+    monkeypatch.setattr(api, "surface_checks", fake_checks)
+    res = api.decode(square_ring())
+    rep = res.report
+    assert rep["repairs"] and rep["repairs"][0]["repair"] == "relaxation rolled back"
+    used = rep["relaxation"]["surface_iteration"]
+    assert used == rep["repairs"][0]["to_iteration"] < rep["relaxation"]["iterations"]
+    assert used & (used - 1) == 0  # snapshots are kept at powers of two
+    assert rep["self_intersecting_faces"] == 0 and real_si(res.surface) == 0
+    assert rep["genus"] == 1

@@ -1,20 +1,24 @@
 """Curvature relaxation: discrete minimal-surface flow with the boundary fixed, held by the skeleton.
 
 Each step is a semi-implicit cotangent mean-curvature-flow step (Desbrun et al. 1999): solve
-``(M - dt L) x' = M x`` (conjugate gradients) for the free vertices with ``L`` the cotangent Laplacian and ``M`` the
-lumped (barycentric) mass of the current mesh, boundary vertices held as Dirichlet values. The
-update is projected on the vertex normals, so vertices do not slide along the surface and the
-triangles stay as well shaped as the remesher left them; a fixed point is still a surface whose
-discrete mean curvature vanishes. A step is also capped in length, because a large implicit step
-can carry a neck vertex across the skeleton axis, where no projection can repair it.
+``(M - dt L) x' = M x`` by conjugate gradients for the free vertices, with ``L`` the cotangent
+Laplacian and ``M`` the lumped (barycentric) mass of the current mesh and the boundary vertices as
+Dirichlet values. The update keeps only its component along the vertex normals, so vertices do
+not slide along the surface, plus a light tangential smoothing that keeps triangles even; a fixed
+point is still a surface whose discrete mean curvature vanishes. A step is capped in length,
+because a large implicit step can carry a neck vertex across the skeleton axis, where no
+projection can repair it, and a vertex whose step would turn a face over, or push it into another
+sheet of the surface (the web between tubes at an acute angle), stays where it is for that step.
 
 The skeletal constraint keeps every vertex at least ``alpha x r`` from the nearest tube axis, with
-``r`` the tube radius there: a violating vertex is moved radially onto that distance. The stop rule
-reads curvature, not area: the flow is ``converged`` only when the scale-free mean curvature of the
-free vertices is small and the area has stopped changing. Slow creep before a pinch lowers the area
-by little per step but keeps the curvature high, so it is never read as convergence. With
-``alpha = 0`` the flow watches the thinnest neck (distance to the axis over the tube radius) and
-stops, keeping the last good surface, once it falls below ``config.pinch_ratio``: ``pinch``.
+``r`` the tube radius there: a violating vertex is moved radially onto that distance and joins an
+active set held fixed until the flow pulls it outwards again. The stop rule reads curvature, not
+area: the flow is ``converged`` only when the scale-free mean curvature of the free vertices is
+small and the area has stopped changing (or, with vertices on the constraint, when the surface has
+stopped moving). Slow creep before a pinch lowers the area by little per step but keeps the
+curvature high, so it is never read as convergence. With ``alpha = 0`` the flow watches the
+thinnest neck (distance to the axis over the tube radius), faces turning over, and sheets about
+to touch, and stops on the first of them, keeping the last good surface: ``pinch``.
 """
 
 from __future__ import annotations

@@ -192,12 +192,9 @@ def repro_outcome(stage: str, output: str) -> str:
     return "unchanged"
 
 
-LOCK_MARKERS = ("Unable to acquire lock", "is busy")
-
-
 def is_lock_error(output: str) -> bool:
     """True when dvc failed only because another dvc process held the repository lock."""
-    return any(m in output for m in LOCK_MARKERS)
+    return "Unable to acquire lock" in output  # DVC's own message (dvc.lock.FAILED_TO_LOCK_MESSAGE)
 
 
 # --- params overlay ------------------------------------------------------------------------

@@ -56,10 +56,8 @@ class StageRun:
     seconds: float
 
 
-def _dvc(root: str, *args: str, timeout: float | None = None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        dvc_command(*args), cwd=root, env=dvc_env(), capture_output=True, text=True, timeout=timeout
-    )
+def _dvc(root: str, *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(dvc_command(*args), cwd=root, env=dvc_env(), capture_output=True, text=True)
 
 
 def _tail(text: str, n: int = TAIL_LINES) -> str:
@@ -130,13 +128,14 @@ def repro_stage(root: str, stage: str, force: bool = False) -> StageRun:
     out = res.stdout + res.stderr
     if res.returncode != 0:
         if is_lock_error(out):
-            raise DvcLockBusy(f"dvc repro {stage}: another dvc process holds the lock; retrying")
+            raise DvcLockBusy(f"dvc repro {stage}: another dvc process holds the repository lock (retried; "
+                              "wait for it to finish, or remove .dvc/tmp/lock if no dvc is running)")
         log.error("dvc repro %s failed after %.1f s:\n%s", stage, secs, _tail(out))
         # The stage's own one-line error (the stages print "error: ...") says more than DVC's.
         lines = [ln.strip() for ln in out.splitlines() if ln.strip()]
         last = next((ln for ln in reversed(lines) if ln.lower().startswith("error:") and "failed to reproduce" not in ln),
                     None) or next((ln for ln in reversed(lines) if _EXC.match(ln)), lines[-1] if lines else "no output")
-        raise StageFailed(f"stage {stage!r} failed (exit {res.returncode}): {last.strip()} "
+        raise StageFailed(f"stage {stage!r} failed (dvc exit {res.returncode}): {last.strip()} "
                           f"- fix it and run again (dvc repro {stage} shows the full output)")
     outcome = repro_outcome(stage, out)
     log.info("%s: %s in %.1f s", stage, outcome, secs)

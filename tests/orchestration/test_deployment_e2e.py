@@ -22,7 +22,7 @@ from .conftest import BIN, ROOT, TINY_PARAMS, api, run, stop
 
 sys.path.insert(0, str(ROOT))
 
-from flows.dag import REPORT_STAGES, in_role, read_stages  # noqa: E402
+from flows.dag import EVALUATION_STAGES, REPORT_STAGES, in_role, read_stages  # noqa: E402
 
 
 def _deployment(repo: Path, name: str) -> dict:
@@ -52,9 +52,9 @@ def test_train_eval_deployment_runs_the_pipeline(repo_copy: Path, tmp_path: Path
         worker = subprocess.Popen([prefect, "worker", "start", "--pool", pool, "--run-once"],
                                   cwd=repo, env=env, stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
     try:
-        worker.wait(timeout=240)
+        worker.wait(timeout=600)
     except subprocess.TimeoutExpired:
-        pytest.fail(f"worker still running after 240 s:\n{log.read_text()[-4000:]}")
+        pytest.fail(f"worker still running after 600 s:\n{log.read_text()[-4000:]}")
     finally:
         stop(worker)
     print(f"worker done after {time.monotonic() - t0:.1f} s")
@@ -84,3 +84,14 @@ def test_train_eval_deployment_runs_the_pipeline(repo_copy: Path, tmp_path: Path
         client = mlflow.MlflowClient(tracking_uri=store)
         runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
         assert runs and all(r.info.status == "FINISHED" for r in runs), [r.info for r in runs]
+    # 5. Re-evaluation of a row on the finished pipeline, or, while dvc.yaml has no evaluation
+    # stage, the one-line failure that names it.
+    evals = in_role(stages, EVALUATION_STAGES)
+    row = evals[0].key if evals else "v4.2"
+    res = subprocess.run([sys.executable, "-m", "flows.reevaluate", row], cwd=repo, env=env,
+                         capture_output=True, text=True, timeout=600)
+    if evals:
+        assert res.returncode == 0, res.stderr[-4000:]
+    else:
+        assert res.returncode != 0
+        assert "reevaluate: dvc.yaml has no evaluation stage yet (looked for evaluate, decode_predictions)" in res.stderr

@@ -27,14 +27,14 @@ def test_a_held_dvc_lock_is_the_retryable_failure(repo_copy: Path):
     (repo_copy / ".dvc" / "tmp").mkdir(parents=True, exist_ok=True)
     lock = zc.lockfile.LockFile(str(repo_copy / ".dvc" / "tmp" / "lock"))  # what a running dvc holds
     try:
-        with disable_run_logger(), pytest.raises(DvcLockBusy, match="another dvc process holds the lock"):
+        with disable_run_logger(), pytest.raises(DvcLockBusy, match="another dvc process holds the repository lock"):
             repro_stage.fn(str(repo_copy), "subjects")
     finally:
         lock.close()
 
 
 def test_a_failing_stage_is_not_retried(repo_copy: Path):
-    with disable_run_logger(), pytest.raises(StageFailed, match="stage 'nope' failed .exit \\d+.: .*nope"):
+    with disable_run_logger(), pytest.raises(StageFailed, match="stage 'nope' failed .dvc exit \\d+.: .*nope"):
         repro_stage.fn(str(repo_copy), "nope")
 
 

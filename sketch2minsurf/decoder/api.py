@@ -35,7 +35,7 @@ from .pipes import DecodeError, open_ends
 from .relax import mean_curvature, relax
 from .shell import thicken
 
-__all__ = ["DecodeResult", "decode", "write_outputs", "as_skeleton"]
+__all__ = ["DecodeResult", "decode", "write_outputs", "as_skeleton", "parse_formats"]
 
 
 @dataclass
@@ -197,7 +197,8 @@ def _interior(mesh: trimesh.Trimesh) -> np.ndarray:
     return mask
 
 
-def _formats(formats: Iterable[str]) -> list[str]:
+def parse_formats(formats: Iterable[str]) -> list[str]:
+    """Extra output formats from ``--format`` values (repeatable, comma-separated); ``ply`` is implied."""
     out: list[str] = []
     for item in formats:
         for f in str(item).split(","):
@@ -226,7 +227,7 @@ def write_outputs(
     file is written through a temporary file and a rename; the report is written last, so its
     presence means the meshes beside it are complete.
     """
-    fmts = _formats(formats)
+    fmts = parse_formats(formats)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []

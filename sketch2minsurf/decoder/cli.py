@@ -32,10 +32,11 @@ def decode_command(
     ),
 ) -> None:
     """Decode SKELETON into surface.ply, solid.ply and report.json in OUT (SPEC section 6)."""
-    from .api import decode, write_outputs
+    from .api import decode, parse_formats, write_outputs
     from .pipes import DecodeError
 
     try:
+        parse_formats(format)  # reject a bad --format before the slow part
         result = decode(
             skeleton, alpha=alpha, thickness=thickness, resolution=resolution, progress=sys.stderr.isatty()
         )

@@ -129,3 +129,11 @@ def test_skeleton_import_stays_light():
     code = "import sys, sketch2minsurf.skeleton; print('trimesh' in sys.modules, 'torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["False", "False"]
+
+
+def test_cli_bad_format_fails_fast(app, tmp_path):
+    path = tmp_path / "sk.json"
+    Skeleton([(0, 0, 0), (0, 0, 0.5)], [0.5, 0.5], [(0, 1)], ["solid"]).save(path)
+    r = CliRunner().invoke(app, ["decode", str(path), "-o", str(tmp_path / "o"), "--format", "obj,dxf"])
+    assert r.exit_code == 2 and "unknown format 'dxf'" in r.stderr
+    assert not (tmp_path / "o").exists()

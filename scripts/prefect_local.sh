@@ -75,9 +75,16 @@ case "${1:-}" in
     run)
         shift
         running "$PREFECT_HOME/server.pid" || up
-        prefect deployment run train-eval/default "$@"
+        out=$(prefect deployment run train-eval/default "$@") || die "prefect deployment run failed: $out"
+        echo "$out"
+        id=$(printf '%s\n' "$out" | sed -n 's/.*UUID: \([0-9a-f-]\{36\}\).*/\1/p' | head -1)
         # One poll, then the worker waits for the run it picked up and exits.
         prefect worker start --pool "$PROCESS_POOL" --run-once
+        # The worker exits 0 whatever the run did: the run's own state is the answer.
+        state=$(python -c "import json, sys, urllib.request; print(json.load(urllib.request.urlopen(sys.argv[1]))['state_type'])" \
+            "$PREFECT_API_URL/flow_runs/$id")
+        echo "flow run $id: $state"
+        [ "$state" = COMPLETED ] || die "the flow run ended $state; its log is in the worker output above and in the UI"
         ;;
     worker)
         running "$PREFECT_HOME/server.pid" || die "no server; run scripts/prefect_local.sh up first"

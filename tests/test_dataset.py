@@ -119,13 +119,15 @@ def test_test_sets_share_subjects_disjoint_from_training(built):
     assert all(r0[t][0].endswith(f"_{t}.png") for t in TREATMENTS)
 
 
-def test_dataset_stage_is_deterministic(built, tmp_path):
+def test_dataset_stage_is_deterministic(built):
     p = tiny_params()["dataset"]
     v = "v3"
+    # A sibling folder, so the image paths (relative to the dataset folder) come out the same.
+    again = built / "datasets_again" / v
     make_dataset(v, VersionParams.from_dict(v, p["versions"][v]), SheetParams.from_dict(p["common"]),
-                 built / "renders", tmp_path / v)
+                 built / "renders", again)
     for f in sorted((built / "datasets" / v).iterdir()):
-        assert (tmp_path / v / f.name).read_bytes() == f.read_bytes(), f.name
+        assert (again / f.name).read_bytes() == f.read_bytes(), f.name
 
 
 def test_v3_pairs_each_image_with_its_shading(built):

@@ -25,10 +25,12 @@ import numpy as np
 __all__ = ["learning_check", "teacher_forced_loss", "generate_descriptions"]
 
 
-def _model(base_model, adapter, dtype="float32"):
+def _model(base_model, adapter, dtype="auto"):
+    import torch
+
     from sketch2minsurf.models.load import load_vlm
 
-    model, proc = load_vlm(base_model, dtype=dtype)
+    model, proc = load_vlm(base_model, dtype=dtype, device="cuda" if torch.cuda.is_available() else None)
     if adapter:
         from peft import PeftModel
 
@@ -50,7 +52,8 @@ def teacher_forced_loss(model, proc, records, image_override=None, batch_size: i
             b = collate(records[i:i + batch_size])
             labels = b.pop("labels")
             b.pop("s2ms_gt")
-            s, c = per_sample_ce(model(**b).logits, labels)
+            b = {k: v.to(model.device) for k, v in b.items()}
+            s, c = per_sample_ce(model(**b).logits, labels.to(model.device))
             tot, n = tot + float(s.sum()), n + int(c.sum())
     return tot / max(1, n)
 
@@ -67,7 +70,7 @@ def generate_descriptions(model, proc, records, max_new_tokens: int = 1024, samp
     out = []
     for r in tqdm(records, desc="generate", disable=not progress):
         text = proc.apply_chat_template(conversation(len(r.images), r.prompt), tokenize=False, add_generation_prompt=True)
-        enc = proc(text=[text], images=[Image.open(p).convert("RGB") for p in r.images], return_tensors="pt")
+        enc = proc(text=[text], images=[Image.open(p).convert("RGB") for p in r.images], return_tensors="pt").to(model.device)
         kw = dict(do_sample=True, temperature=temperature, top_p=top_p) if sample else dict(do_sample=False)
         with torch.no_grad():
             ids = model.generate(**enc, max_new_tokens=max_new_tokens, **kw)

@@ -195,21 +195,29 @@ def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     return fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
 
 
-def _contacts(x: np.ndarray, nrm: np.ndarray, gap: np.ndarray, free: np.ndarray) -> np.ndarray:
-    """Free vertices with another sheet of the surface closer than ``gap`` behind them.
+def _contacts(
+    x: np.ndarray, nrm: np.ndarray, gap: np.ndarray, free: np.ndarray, inward: np.ndarray
+) -> np.ndarray:
+    """Free vertices moving ``inward`` with another sheet closer than ``gap`` behind them.
 
     "Another sheet" is a nearby vertex whose normal points the opposite way and which lies on
-    the inner side of this vertex; vertices of the same sheet have nearly parallel normals.
+    the inner side of this vertex; vertices of the same sheet have nearly parallel normals. Only
+    vertices that move inwards can run into a sheet behind them, so only they are queried.
     """
     from scipy.spatial import cKDTree
 
-    k = min(12, len(x))
-    dist, idx = cKDTree(x).query(x, k=k, distance_upper_bound=float(gap.max()))
+    out = np.zeros(len(x), bool)
+    ids = np.flatnonzero(free & inward)
+    if ids.size == 0:
+        return out
+    k = min(10, len(x))
+    dist, idx = cKDTree(x).query(x[ids], k=k, distance_upper_bound=float(gap[ids].max()))
     valid = idx < len(x)
     j = np.where(valid, idx, 0)
-    opposed = np.einsum("ij,ikj->ik", nrm, nrm[j]) < -0.5
-    behind = np.einsum("ij,ikj->ik", nrm, x[:, None, :] - x[j]) > 0
-    return free & (valid & opposed & behind & (dist < gap[:, None])).any(axis=1)
+    opposed = np.einsum("ij,ikj->ik", nrm[ids], nrm[j]) < -0.5
+    behind = np.einsum("ij,ikj->ik", nrm[ids], x[ids, None, :] - x[j]) > 0
+    out[ids] = (valid & opposed & behind & (dist < gap[ids, None])).any(axis=1)
+    return out
 
 
 def _block_cg(A: sp.csr_matrix, B: np.ndarray, X: np.ndarray, rtol: float, maxiter: int = 500) -> np.ndarray:
@@ -347,7 +355,9 @@ def relax(
         # than alpha r (pinch_ratio r in a free flow) behind them keep their place this step.
         d, r, foot = near(cand)
         gap = (alpha if alpha > 0 else config.pinch_ratio) * r
-        touching = _contacts(cand, nrm, gap, free)
+        inward = np.zeros(n, bool)
+        inward[fi[step < 0]] = True
+        touching = _contacts(cand, nrm, gap, free, inward)
         if alpha == 0 and touching.any():
             stopped = "pinch"  # two sheets about to meet: the surface would change topology
             break

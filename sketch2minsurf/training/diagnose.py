@@ -11,6 +11,10 @@
 3. **true against shuffled images**: the teacher-forced target loss with each record's own
    image(s), and with the images of another record (a fixed derangement). If the model uses the
    picture, the first is clearly lower.
+
+"Clearly" is explicit: the score must beat the blind answer's by ``score_margin`` (absolute),
+and the shuffled-image loss must exceed the true-image loss by ``loss_margin`` (relative), so a
+difference in the fifth decimal of an untrained model does not count as reading the sketch.
 """
 
 from __future__ import annotations
@@ -80,7 +84,8 @@ def generate_descriptions(model, proc, records, max_new_tokens: int = 1024, samp
 
 def learning_check(base_model: str | Path, dataset_dir: str | Path, renders_dir: str | Path, *, adapter: str | Path | None = None,
                    version: str = "v4", test_file: str = "test_overlay.jsonl", limit: int | None = None,
-                   max_new_tokens: int = 1024, seed: int = 0, num_threads: int = 2, progress: bool = True) -> dict[str, Any]:
+                   max_new_tokens: int = 1024, seed: int = 0, num_threads: int = 2, progress: bool = True,
+                   score_margin: float = 0.02, loss_margin: float = 0.02) -> dict[str, Any]:
     """The three measurements of the module docstring, as a dict (also what the CLI prints)."""
     import torch
 
@@ -122,10 +127,11 @@ def learning_check(base_model: str | Path, dataset_dir: str | Path, renders_dir:
         "blind_score_test": blind_test, "blind_score_train": float(blind_train),
         "loss_true_images": loss_true, "loss_shuffled_images": loss_shuf,
         "distinct_outputs": distinct, "seconds": time.time() - t0,
+        "margins": {"score": score_margin, "loss_relative": loss_margin},
         "passed": {
             "parse_rate>=0.9": parse_ok >= 0.9,
-            "beats_blind": float(np.mean(scores)) > blind_test,
-            "true_below_shuffled": loss_true < loss_shuf,
+            "beats_blind": float(np.mean(scores)) > blind_test + score_margin,
+            "true_below_shuffled": loss_shuf > loss_true * (1.0 + loss_margin),
         },
         "examples": [{"id": r.id, "text": t[:300], "score": s} for r, t, s in list(zip(test, texts, scores))[:3]],
     }

@@ -291,6 +291,7 @@ def relax(
     active = np.zeros(n, bool)
     contact = np.zeros(n, bool)  # vertices ever held apart from another sheet
     snapshots: list[tuple[int, np.ndarray]] = []
+    fadj = np.asarray(mesh.face_adjacency)
     steps = 0
     bar = None
     if progress:
@@ -375,13 +376,20 @@ def relax(
             contact |= touching
             # 7. No folds: where the step turns a face over (a tight fillet moving fast along
             # diverging normals), its vertices keep their place this step; repeat until clean.
+            # A crease sharpening past 110 degrees between neighbouring faces counts as a fold too,
+            # since a face can also turn over gradually, a little each step.
             fn_old = _face_normals(v, f)
-            for _ in range(4):
-                turned = np.einsum("ij,ij->i", _face_normals(cand, f), fn_old) < 0.2
-                if not turned.any():
+            crease_old = np.einsum("ij,ij->i", fn_old[fadj[:, 0]], fn_old[fadj[:, 1]])
+            for _ in range(6):
+                fn_new = _face_normals(cand, f)
+                turned = np.einsum("ij,ij->i", fn_new, fn_old) < 0.2
+                crease = np.einsum("ij,ij->i", fn_new[fadj[:, 0]], fn_new[fadj[:, 1]])
+                sharp = fadj[(crease < -0.35) & (crease < crease_old)].ravel()
+                if not turned.any() and sharp.size == 0:
                     break
                 back = np.zeros(n, bool)
                 back[f[turned].ravel()] = True
+                back[f[sharp].ravel()] = True
                 cand[back] = v[back]
             v = cand
         else:

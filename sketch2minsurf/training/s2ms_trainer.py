@@ -32,19 +32,25 @@ __all__ = ["S2MSTrainer", "s2ms_factors", "target_accuracy", "per_sample_ce"]
 IGNORE = -100
 
 
-def per_sample_ce(logits: torch.Tensor, labels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def per_sample_ce(logits: torch.Tensor, labels: torch.Tensor, return_argmax: bool = False):
     """Summed target-token cross-entropy per sample and target-token count per sample.
 
     logits : (B, T, V); labels : (B, T) with -100 off the target. Position t predicts label t+1.
+    Only the target rows of the logits are upcast and scored (the prompt and image positions are
+    most of the sequence); with ``return_argmax`` the per-sample argmax ids of those rows come too.
     """
-    shift_logits = logits[:, :-1, :].float()
     shift_labels = labels[:, 1:]
     mask = shift_labels.ne(IGNORE)
-    tok = F.cross_entropy(
-        shift_logits.reshape(-1, shift_logits.size(-1)), shift_labels.reshape(-1).clamp_min(0), reduction="none"
-    ).view_as(shift_labels)
-    tok = tok * mask
-    return tok.sum(dim=1), mask.sum(dim=1)
+    b_idx, t_idx = mask.nonzero(as_tuple=True)
+    rows = logits[:, :-1, :][b_idx, t_idx].float()  # (n_target, V)
+    tok = F.cross_entropy(rows, shift_labels[b_idx, t_idx], reduction="none")
+    n_tok = mask.sum(dim=1)
+    ce_sum = torch.zeros(labels.size(0), dtype=tok.dtype, device=tok.device).index_add(0, b_idx, tok)
+    if not return_argmax:
+        return ce_sum, n_tok
+    with torch.no_grad():
+        pred = rows.argmax(dim=-1).split(n_tok.tolist())
+    return ce_sum, n_tok, [p.tolist() for p in pred]
 
 
 def target_accuracy(pred_ids: Sequence[Sequence[int]], gts: Sequence[Any], tokenizer, version: str) -> list[float]:
@@ -69,14 +75,10 @@ class S2MSTrainer(Trainer):
         labels = inputs.pop("labels")
         gts = inputs.pop("s2ms_gt", None) or [None] * labels.size(0)
         outputs = model(**inputs)
-        ce_sum, n_tok = per_sample_ce(outputs.logits, labels)
+        ce_sum, n_tok, pred_ids = per_sample_ce(outputs.logits, labels, return_argmax=True)
 
         # 1. Accuracy of the teacher-forced argmax, target span only; 2. the detached factor.
         beta = float(getattr(self.args, "beta", 0.0))
-        with torch.no_grad():
-            pred = outputs.logits[:, :-1, :].argmax(dim=-1)
-            mask = labels[:, 1:].ne(IGNORE)
-            pred_ids = [pred[i][mask[i]].tolist() for i in range(pred.size(0))]
         tokenizer = getattr(self.processing_class, "tokenizer", self.processing_class)
         acc = target_accuracy(pred_ids, gts, tokenizer, getattr(self.args, "version", "v4"))
         factor = torch.tensor(s2ms_factors(acc, beta), dtype=ce_sum.dtype, device=ce_sum.device)

@@ -49,7 +49,16 @@ def load_vlm(path: str | Path, *, dtype: str = "auto", device: str | None = None
         mod, _, cls = json.loads(info.read_text())["processor_class"].rpartition(".")
         processor = getattr(importlib.import_module(mod), cls).from_pretrained(p, local_files_only=True)
     else:
-        processor = AutoProcessor.from_pretrained(p, local_files_only=True, trust_remote_code=trust_remote_code)
+        try:
+            processor = AutoProcessor.from_pretrained(p, local_files_only=True, trust_remote_code=trust_remote_code)
+        except (ImportError, ValueError, OSError) as e:
+            # Without torchvision the stock Qwen2-VL / Qwen2.5-VL processors cannot build their video
+            # side; the video-less subclass reads the same files.
+            if json.loads((p / "config.json").read_text()).get("model_type") not in ("qwen2_vl", "qwen2_5_vl"):
+                raise ValueError(f"{p}: the processor did not load ({e}); install what it names or check the folder") from e
+            from .processor import S2MSVLProcessor
+
+            processor = S2MSVLProcessor.from_pretrained(p, local_files_only=True)
     if device and not device.startswith("cuda"):
         model.to(device)
     return model, processor

@@ -71,3 +71,20 @@ def test_bad_model_config_names_the_fix():
 def test_saved_info_names_processor(tiny_model_dir):
     info = json.loads((tiny_model_dir / "s2ms_model.json").read_text())
     assert info["processor_class"].endswith("S2MSVLProcessor")
+
+
+def test_plain_hf_folder_loads_through_auto_classes(tiny_model_dir, tmp_path):
+    """A folder as a hub download would have it (stock processor class, no s2ms_model.json)."""
+    plain = tmp_path / "plain"
+    shutil.copytree(tiny_model_dir, plain)
+    (plain / "s2ms_model.json").unlink()
+    for name in ("processor_config.json", "tokenizer_config.json"):
+        f = plain / name
+        if f.is_file():
+            d = json.loads(f.read_text())
+            if "processor_class" in d:
+                d["processor_class"] = "Qwen2VLProcessor"
+            f.write_text(json.dumps(d))
+    model, proc = load_vlm(plain, dtype="float32")
+    assert type(model).__name__ == "Qwen2VLForConditionalGeneration"
+    assert proc.tokenizer.convert_tokens_to_ids("<|image_pad|>") == model.config.image_token_id

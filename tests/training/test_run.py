@@ -109,3 +109,14 @@ def test_bad_train_params_name_the_fix():
         TrainParams.from_dict({"lora": {"rnak": 4}})
     with pytest.raises(ValueError, match="allowed: v1, v2, v3, v4"):
         TrainParams.from_dict({"version": "v9"})
+
+
+def test_dataset_hash_from_dvc_lock(tmp_path):
+    from sketch2minsurf.training.tracking import dataset_hash
+
+    lock = tmp_path / "dvc.lock"
+    lock.write_text("schema: '2.0'\nstages:\n  dataset@v4:\n    cmd: x\n    outs:\n    - path: data/datasets/v4\n"
+                    "      hash: md5\n      md5: abc123.dir\n")
+    assert dataset_hash("data/datasets/v4", lock) == "abc123.dir"
+    assert dataset_hash("data/datasets/v1", lock) == "untracked"
+    assert dataset_hash("data/datasets/v4", tmp_path / "missing.lock") == "untracked"

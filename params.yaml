@@ -75,7 +75,7 @@ dataset:
 # it would a pretrained VLM. Sized for this machine's two CPU cores.
 base_model:
   model:
-    arch: qwen2_vl                # or qwen2_5_vl (architecture comparison)
+    arch: qwen2_vl                # or qwen2_5_vl, llava (architecture comparison)
     image_size: 224               # 8 x 8 = 64 image tokens
     vocab_size: 2048
     hidden_size: 128

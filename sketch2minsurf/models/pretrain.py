@@ -119,7 +119,7 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     from sketch2minsurf.skeleton import atomic_write_text
     from sketch2minsurf.training.data import S2MSCollator
 
-    from .tiny import build_tiny, make_processor, save_tiny
+    from .tiny import build_tiny, make_processor, save_tiny, vision_tokens_module
     from .tokenizer import train_tokenizer
 
     p = params.pretrain
@@ -131,12 +131,13 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     # 1-2. Tokenizer, model, processor.
     tok = train_tokenizer(_texts(records), params.model.vocab_size)
     model = build_tiny(params.model, tok, seed=p.seed)
-    processor = make_processor(tok, params.model.image_size)
+    processor = make_processor(tok, params.model.image_size, params.model.arch)
     collate = S2MSCollator(processor, p.max_length, cache=True)
     grid = params.model.image_size // 28
     head = torch.nn.Linear(params.model.hidden_size, DENSE_CHANNELS)
     captured: list[torch.Tensor] = []
-    hook = model.model.visual.register_forward_hook(lambda m, i, o: captured.append(o.pooler_output))
+    vis_module, vis_rows = vision_tokens_module(model)
+    hook = vis_module.register_forward_hook(lambda m, i, o: captured.append(vis_rows(o)))
     opt = torch.optim.AdamW(list(model.parameters()) + list(head.parameters()), lr=p.learning_rate, weight_decay=p.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: min(1.0, (s + 1) / max(1, p.warmup_steps)) * 0.5 * (1 + math.cos(math.pi * min(1.0, s / p.steps)))

@@ -3,11 +3,13 @@
 Two architectures are offered, so that the architecture comparison runs on a CPU:
 
 - ``qwen2_vl``: Qwen2-VL (ViT with 2-D rotary patches, 2 x 2 patch merger, M-RoPE language model);
-- ``qwen2_5_vl``: Qwen2.5-VL (window attention in the vision tower, SwiGLU, RMSNorm).
+- ``qwen2_5_vl``: Qwen2.5-VL (window attention in the vision tower, SwiGLU, RMSNorm);
+- ``llava``: LLaVA, a non-Qwen family (CLIP vision tower, MLP projector, a plain-RoPE Qwen2
+  language model), with 28-pixel patches so that it sees as many image tokens as the others.
 
-Both read images through :class:`~sketch2minsurf.models.processor.S2MSVLProcessor`, with the
-image resized to exactly ``image_size`` square (``image_size`` a multiple of 28), so a picture
-is ``(image_size / 28) ** 2`` tokens. :func:`save_tiny` writes a folder that :func:`load_vlm`
+The Qwen models read images through :class:`~sketch2minsurf.models.processor.S2MSVLProcessor`,
+LLaVA through the stock ``LlavaProcessor``; the image is resized to ``image_size`` square
+(``image_size`` a multiple of 28), so a picture is ``(image_size / 28) ** 2`` tokens. :func:`save_tiny` writes a folder that :func:`load_vlm`
 reads like any local Hugging Face model folder, plus ``s2ms_model.json`` naming the processor
 class (``AutoProcessor`` cannot find a video-less processor by itself).
 """
@@ -21,7 +23,7 @@ from typing import Any, Mapping
 
 __all__ = ["ARCHITECTURES", "TinyModelConfig", "build_tiny", "make_processor", "save_tiny", "MODEL_INFO"]
 
-ARCHITECTURES = ("qwen2_vl", "qwen2_5_vl")
+ARCHITECTURES = ("qwen2_vl", "qwen2_5_vl", "llava")
 #: Written beside the weights: which processor class to load, and how the model was made.
 MODEL_INFO = "s2ms_model.json"
 
@@ -117,6 +119,19 @@ def build_tiny(cfg: TinyModelConfig, tokenizer, seed: int = 0):
         )
         config = Qwen2VLConfig(text_config=text, vision_config=vision, **common)
         model = Qwen2VLForConditionalGeneration(config)
+    elif cfg.arch == "llava":
+        from transformers import CLIPVisionConfig, LlavaConfig, LlavaForConditionalGeneration, Qwen2Config
+
+        vision = CLIPVisionConfig(
+            hidden_size=cfg.vision_width, intermediate_size=4 * cfg.vision_width, num_hidden_layers=cfg.vision_layers,
+            num_attention_heads=cfg.vision_heads, image_size=cfg.image_size, patch_size=28, projection_dim=cfg.vision_width,
+        )
+        plain_rope = {**text, "rope_parameters": {"rope_type": "default", "rope_theta": 10000.0}}
+        config = LlavaConfig(
+            vision_config=vision, text_config=Qwen2Config(**plain_rope), image_token_id=ids["<|image_pad|>"],
+            vision_feature_select_strategy="default", vision_feature_layer=-1, tie_word_embeddings=False,
+        )
+        model = LlavaForConditionalGeneration(config)
     else:
         vision = dict(
             depth=cfg.vision_layers, hidden_size=cfg.vision_width, intermediate_size=4 * cfg.vision_width,
@@ -130,8 +145,16 @@ def build_tiny(cfg: TinyModelConfig, tokenizer, seed: int = 0):
     return model
 
 
-def make_processor(tokenizer, image_size: int):
-    """The video-less processor, resizing every image to ``image_size`` square."""
+def make_processor(tokenizer, image_size: int, arch: str = "qwen2_vl"):
+    """The architecture's processor, resizing every image to ``image_size`` square."""
+    if arch == "llava":
+        from transformers import LlavaProcessor
+        from transformers.models.clip.image_processing_pil_clip import CLIPImageProcessorPil
+
+        ip = CLIPImageProcessorPil(size={"height": image_size, "width": image_size}, do_center_crop=False)
+        # "default" drops CLIP's class token, which the processor counts as the one extra token.
+        return LlavaProcessor(image_processor=ip, tokenizer=tokenizer, patch_size=28, vision_feature_select_strategy="default",
+                              num_additional_image_tokens=1, chat_template=tokenizer.chat_template)
     from transformers.models.qwen2_vl.image_processing_pil_qwen2_vl import Qwen2VLImageProcessorPil
 
     from .processor import S2MSVLProcessor
@@ -149,8 +172,16 @@ def save_tiny(model, processor, out_dir: str | Path, info: Mapping[str, Any]) ->
     processor.save_pretrained(out)
     from sketch2minsurf.skeleton import atomic_write_text
 
-    meta = {"processor_class": "sketch2minsurf.models.processor.S2MSVLProcessor", **dict(info)}
+    meta = {"processor_class": f"{type(processor).__module__}.{type(processor).__name__}", **dict(info)}
     atomic_write_text(out / MODEL_INFO, json.dumps(meta, indent=2, default=str) + "\n")
+
+
+def vision_tokens_module(model):
+    """The module whose output is one feature row per image token (for the dense pretraining head)."""
+    inner = model.model
+    if hasattr(inner, "visual"):  # Qwen: the patch merger's output, as pooler_output
+        return inner.visual, lambda out: out.pooler_output
+    return inner.multi_modal_projector, lambda out: out.reshape(-1, out.shape[-1])  # LLaVA: (images, tokens, hidden)
 
 
 def config_dict(cfg: TinyModelConfig) -> dict[str, Any]:

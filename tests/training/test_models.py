@@ -33,12 +33,12 @@ def test_build_save_load_same_logits(arch, tiny_data, tmp_path):
     tok = train_tokenizer([r.target for r in recs] + [recs[0].prompt], 300)
     cfg = TinyModelConfig(**{**TINY_MODEL, "arch": arch})
     model = build_tiny(cfg, tok).eval()
-    proc = make_processor(tok, cfg.image_size)
+    proc = make_processor(tok, cfg.image_size, arch)
     assert not hasattr(proc, "video_processor") or proc.video_processor is None
     save_tiny(model, proc, tmp_path / "m", {"kind": "test"})
     assert list((tmp_path / "m").glob("*.safetensors"))
     loaded, proc2 = load_vlm(tmp_path / "m", dtype="float32")
-    assert type(proc2).__name__ == "S2MSVLProcessor"
+    assert type(proc2).__name__ == ("LlavaProcessor" if arch == "llava" else "S2MSVLProcessor")
     batch = S2MSCollator(proc2, 512)(recs[:2])
     batch.pop("labels"), batch.pop("s2ms_gt")
     with torch.no_grad():
@@ -60,7 +60,7 @@ def test_load_refuses_pickled_weights_and_non_folders(tiny_model_dir, tmp_path):
 
 
 def test_bad_model_config_names_the_fix():
-    with pytest.raises(ValueError, match="allowed: qwen2_vl, qwen2_5_vl"):
+    with pytest.raises(ValueError, match="allowed: qwen2_vl, qwen2_5_vl, llava"):
         TinyModelConfig(arch="llama")
     with pytest.raises(ValueError, match="multiple of 28"):
         TinyModelConfig(image_size=100)

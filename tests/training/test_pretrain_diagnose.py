@@ -48,3 +48,20 @@ def test_bad_pretrain_params_name_the_fix():
         BaseModelParams.from_dict({"pretrain": {"stepz": 3}})
     with pytest.raises(ValueError, match="allowed: model, pretrain"):
         BaseModelParams.from_dict({"tokenizer": {}})
+
+
+@pytest.mark.parametrize("arch", ["qwen2_5_vl", "llava"])
+def test_other_architectures_pretrain_and_fine_tune(arch, tiny_data, tracking, tmp_path):
+    from sketch2minsurf.models.pretrain import pretrain_tiny
+    from sketch2minsurf.training.params import TrainParams
+    from sketch2minsurf.training.run import run_stage
+
+    ds, renders = tiny_data
+    recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
+    params = BaseModelParams.from_dict({"model": {**TINY_MODEL, "arch": arch}, "pretrain": {"steps": 2, "batch_size": 2}})
+    summary = pretrain_tiny(params, recs, tmp_path / arch, progress=False)
+    assert all(x["dense_loss"] > 0 for x in summary["log"])  # the dense head found the vision tokens
+    p = TrainParams.from_dict({"recipe": "single", "single": {"beta": 0.5, "steps": 1}, "batch_size": 2, "grad_accum": 1,
+                               "tracking": tracking.__dict__, "lora": {"rank": 2, "alpha": 4}})
+    info = run_stage("single", p.single, p, base_model=tmp_path / arch, records=recs, out_dir=tmp_path / f"{arch}_train")
+    assert info["global_step"] == 1 and np.isfinite(info["train_loss"])

@@ -342,6 +342,7 @@ def relax(
         new = _block_cg(Aff, rhs, v[fi], rtol=1e-7)
         # 4. Keep the normal part of the move, each vertex's step capped in length.
         step = np.clip(np.einsum("ij,ij->i", new - v[fi], nrm[fi]), -max_step, max_step)
+        v_prev = v
         cand = v.copy()
         cand[fi] += nrm[fi] * step[:, None]
         # Tangential smoothing towards the neighbours' centroid keeps triangles even where the
@@ -400,7 +401,9 @@ def relax(
                 stopped = "pinch"  # keep the last surface before the neck gets too thin
                 break
             v, neck = cand, cand_neck
-        last_step = float(np.abs(step).max()) if step.size else 0.0
+        # The normal move actually taken: held, frozen and re-projected vertices count as
+        # what they did, not what the solve asked of them.
+        last_step = float(np.abs(np.einsum("ij,ij->i", v - v_prev, nrm)).max()) if n else 0.0
         steps += 1
         if steps & (steps - 1) == 0:  # a power of two
             snapshots.append((steps, v.copy()))

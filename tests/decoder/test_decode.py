@@ -125,3 +125,15 @@ def test_rollback_to_latest_clean_iterate(monkeypatch):
     assert used & (used - 1) == 0  # snapshots are kept at powers of two
     assert rep["self_intersecting_faces"] == 0 and real_si(res.surface) == 0
     assert rep["genus"] == 1
+
+
+def test_benchmark_skeleton_converges():
+    # Regression: vertices held back by the fold and contact guards used to keep the stop
+    # rule from ever seeing a settled surface, so the flow ran to max_iterations.
+    from sketch2minsurf.decoder import decode
+    from sketch2minsurf.decoder.examples import grid16
+
+    rep = decode(grid16(0)).report
+    assert rep["relaxation"]["stopped"] == "converged"
+    assert rep["relaxation"]["iterations"] < 60
+    assert rep["genus"] == rep["expected"]["genus"] and rep["self_intersecting_faces"] == 0

@@ -26,11 +26,11 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 import trimesh
 
-from ..skeleton import Skeleton, SkeletonError, atomic_write_text
+from ..skeleton import Skeleton, SkeletonError
 from .build import build_surface, expected_topology
 from .checks import boundary_vertices, self_intersecting_faces, solid_checks, surface_checks
 from .config import DEFAULT_CONFIG, DecodeConfig
-from .export import FORMATS, write_3dm, write_mesh
+from .export import FORMATS, atomic_write_bytes, write_3dm, write_mesh
 from .pipes import DecodeError, open_ends
 from .relax import mean_curvature, relax
 from .shell import thicken
@@ -246,7 +246,7 @@ def write_outputs(
         write_preview(result.surface, preview)
         written.append(Path(preview))
     p = out / "report.json"
-    atomic_write_text(p, json.dumps(_jsonable(result.report), indent=2) + "\n")
+    atomic_write_bytes(p, (json.dumps(_jsonable(result.report), indent=2) + "\n").encode("utf-8"))
     written.append(p)
     return written
 

@@ -137,3 +137,15 @@ def test_cli_bad_format_fails_fast(app, tmp_path):
     r = CliRunner().invoke(app, ["decode", str(path), "-o", str(tmp_path / "o"), "--format", "obj,dxf"])
     assert r.exit_code == 2 and "unknown format 'dxf'" in r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_files_get_ordinary_permissions(decoded, tmp_path):
+    import os
+    import stat
+
+    write_outputs(decoded("pipe"), tmp_path, formats=["stl"])
+    umask = os.umask(0)
+    os.umask(umask)
+    for name in ("surface.ply", "solid.ply", "report.json", "surface.stl"):
+        mode = stat.S_IMODE((tmp_path / name).stat().st_mode)
+        assert mode == 0o666 & ~umask, (name, oct(mode))

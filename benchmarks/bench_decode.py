@@ -12,6 +12,12 @@ median seconds of
 
 together with the per-stage medians from the reports. Issue 3's targets are 0.5 s for the full
 decode and 0.05 s for the build at render resolution; the script prints both next to the medians.
+
+Figures of 2026-12-14 on the shared two-core development machine (3 skeletons x 3 runs, median
+17 249 faces, load average 4.0 from other work, so CPU time is the fairer figure): full decode
+2.18 s wall / 2.08 s CPU (build 0.54, relax 1.29, checks 0.07, shell 0.27 s), so the 0.5 s
+target is NOT met; build alone at the default grid 0.55 s; build at render resolution 64 without
+remeshing 0.042 s wall / 0.040 s CPU, within the 0.05 s target.
 """
 
 from __future__ import annotations

@@ -52,14 +52,15 @@ class VersionSpec:
     frame: str  # "relative" or "camera"
     node_count: bool  # description starts with node_count
     sizes: bool  # description ends with size
-    images: tuple[str, ...]  # render modes shown per sample, in order
+    # Which images a version shows is a dataset setting (params.yaml, dataset.versions), not a
+    # property of the description, so it is not repeated here.
 
 
 VERSIONS: dict[str, VersionSpec] = {
-    "v1": VersionSpec("v1", "TextSimple", "relative", False, False, ("line",)),
-    "v2": VersionSpec("v2", "TextExact", "relative", True, False, ("line",)),
-    "v3": VersionSpec("v3", "TextDetailed", "camera", True, True, ("line", "shaded")),
-    "v4": VersionSpec("v4", "TextDetailed", "camera", True, True, ("overlay",)),
+    "v1": VersionSpec("v1", "TextSimple", "relative", False, False),
+    "v2": VersionSpec("v2", "TextExact", "relative", True, False),
+    "v3": VersionSpec("v3", "TextDetailed", "camera", True, True),
+    "v4": VersionSpec("v4", "TextDetailed", "camera", True, True),
 }
 
 #: Descriptions with more nodes than this are refused (the domain has 3 to 16).

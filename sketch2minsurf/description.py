@@ -15,6 +15,7 @@ one-line reason. It never raises.
 from __future__ import annotations
 
 import json
+import math
 from functools import lru_cache
 from itertools import chain
 from dataclasses import dataclass
@@ -71,6 +72,8 @@ MAX_TEXT = 2_000_000
 _MAX_CANDIDATES = 32
 _chain = chain.from_iterable
 _KEYS = ("node_count", "adjacency", "x", "y", "z", "size")
+_KEY_SET = frozenset(_KEYS)
+_XYZ = frozenset(("x", "y", "z"))
 
 
 def get_version(version: str) -> VersionSpec:
@@ -259,12 +262,13 @@ def _sizes(obj: dict[str, Any], n: int) -> np.ndarray | None:
 
 
 def _from_object(obj: dict[str, Any], frame: str) -> ParseResult:
-    unknown = [k for k in obj if k not in _KEYS]
-    if unknown:
+    keys = obj.keys()
+    if not keys <= _KEY_SET:
+        unknown = [k for k in obj if k not in _KEY_SET]
         raise _Reject(f"unknown key {unknown[0]!r} (allowed: {', '.join(_KEYS)})")
-    for k in ("x", "y", "z"):
-        if k not in obj:
-            raise _Reject(f"missing key {k!r}")
+    if not _XYZ <= keys:
+        missing = [k for k in ("x", "y", "z") if k not in obj]
+        raise _Reject(f"missing key {missing[0]!r}")
     adj_in = obj["adjacency"]
     if not isinstance(adj_in, list) or not adj_in:
         raise _Reject("adjacency must be a non-empty N x N matrix")
@@ -273,13 +277,13 @@ def _from_object(obj: dict[str, Any], frame: str) -> ParseResult:
         raise _Reject(f"too many nodes ({n}; at most {MAX_NODES})")
     iu, ju, pairs = _upper_indices(n)
     # Fast path: ``bytes`` accepts only ints in 0..255 and is several times quicker than
-    # np.array on nested lists; when its largest byte is <= 2 (diagonal included) every entry
+    # np.array on nested lists; when every byte is 0, 1 or 2 (diagonal included) every entry
     # is valid. Anything else takes the general path below, which also words the reason.
     upper = None
     try:
         if set(map(len, adj_in)) == {n}:  # a row that is no list fails in bytes() below
             flat = bytes(_chain(adj_in))
-            if max(flat) <= 2:
+            if not flat.translate(None, b"\x00\x01\x02"):  # nothing left once 0, 1, 2 go
                 upper = np.frombuffer(flat, dtype=np.uint8)[iu * n + ju]
     except (TypeError, ValueError):
         upper = None
@@ -317,14 +321,15 @@ def _from_object(obj: dict[str, Any], frame: str) -> ParseResult:
         pos = np.ascontiguousarray(table[:3].T)
         sizes = table[3].copy() if has_size else None
         # the node rules in one go; a failure is worded by the skeleton's own checks
-        checked = bool(np.isfinite(table).all()) and (sizes is None or sizes.min() >= 0)
+        # (a finite sum means finite entries; an overflowing sum only sends us the slow way)
+        checked = math.isfinite(float(table.sum())) and (sizes is None or sizes.min() >= 0)
     else:
         pos = np.stack([_vector(obj, "x", n), _vector(obj, "y", n), _vector(obj, "z", n)], axis=1)
         sizes = _sizes(obj, n) if has_size else None
     nz = upper != 0  # the upper triangle is authoritative
     edges = pairs[nz]
     try:
-        skel = Skeleton._from_matrix_parts(pos, sizes, edges, upper[nz], nodes_checked=checked)
+        skel = Skeleton._from_matrix_parts(pos, sizes, edges, upper[nz].view(np.int8) if upper.dtype == np.uint8 else upper[nz], nodes_checked=checked)
     except SkeletonError as e:
         return ParseResult("invalid", None, str(e), frame)
     return ParseResult("ok", skel, None, frame)

@@ -43,6 +43,7 @@ TYPE_NAMES: dict[int, str] = {v: k for k, v in EDGE_TYPES.items()}
 _NODE_KEYS = frozenset({"x", "y", "z", "size"})
 _EDGE_KEYS = frozenset({"source", "target", "type", "operator"})
 #: Operators of virtual edges; ``link`` is the default.
+_DEFAULT_OPERATOR: dict[int, str | None] = {1: None, 2: "link"}
 OPERATORS: tuple[str, ...] = ("link", "merge", "offlink")
 
 
@@ -214,9 +215,9 @@ class Skeleton:
         sz = np.full(n, np.nan) if sz is None else sz
         if not nodes_checked:
             _check_nodes(pos, sz)
-        types8 = types.astype(np.int8)
+        types8 = types.astype(np.int8, copy=False)
         self = object.__new__(cls)
-        self._set(pos, sz, edges, types8, tuple("link" if t == VIRTUAL else None for t in types8.tolist()))
+        self._set(pos, sz, edges, types8, tuple(map(_DEFAULT_OPERATOR.__getitem__, types8.tolist())))
         return self
 
     # ----------------------------------------------------------------- construction / export

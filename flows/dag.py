@@ -16,12 +16,13 @@ from __future__ import annotations
 
 import os
 import sys
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 import yaml
+
+from sketch2minsurf.io import atomic_write_text
 
 # Roles, by stage name or foreach group. Evaluation stages are re-run per ablation row by the
 # `reevaluate` flow (`<group>@<row>`); report stages are re-run after them, and the Markdown
@@ -229,13 +230,7 @@ def apply_params_overlay(root: str | os.PathLike[str], overlay: str | os.PathLik
         raise DagError(f"{ov} and {target} must each hold a YAML mapping of sections")
     merged = merge_params(base, extra)
     if merged != base:
-        fd, tmp = tempfile.mkstemp(dir=root, prefix=".params.", suffix=".yaml")
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(f"# params.yaml with {ov.name} merged in by the Prefect flow (flows/dag.py)\n")
-                yaml.safe_dump(merged, f, sort_keys=False)
-            os.replace(tmp, target)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)  # never leave a half-written params file behind
-            raise
+        header = f"# params.yaml with {ov.name} merged in by the Prefect flow (flows/dag.py)\n"
+        # never leave a half-written params file behind
+        atomic_write_text(target, header + yaml.safe_dump(merged, sort_keys=False))
     return merged

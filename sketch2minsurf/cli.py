@@ -16,7 +16,8 @@ import typer
 
 from .description import VERSIONS, describe, parse
 from .scoring import score_batch
-from .skeleton import Skeleton, SkeletonError, atomic_write_text
+from .io import atomic_write_text
+from .skeleton import Skeleton, SkeletonError
 
 app = typer.Typer(
     name="s2ms",

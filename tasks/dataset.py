@@ -36,7 +36,8 @@ from typing import Any, Mapping
 
 from sketch2minsurf.description import VERSIONS, describe
 from sketch2minsurf.prompts import get_prompt
-from sketch2minsurf.skeleton import SOLID, Skeleton, atomic_write_text
+from sketch2minsurf.io import atomic_write, atomic_write_text
+from sketch2minsurf.skeleton import SOLID, Skeleton
 
 TREATMENTS = ("line", "overlay", "sketch", "sketch_overlay", "scan")
 
@@ -210,20 +211,7 @@ def make_dataset(
 
 def save_png_rgb(path: Path, image) -> None:
     """Write a PIL image atomically (temporary file, then rename)."""
-    import tempfile
-
-    from sketch2minsurf.render import _umask_mode
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        image.save(tmp, format="PNG")
-        _umask_mode(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, lambda tmp: image.save(tmp, format="PNG"))
 
 
 def _hist(d: Mapping[str, int]) -> str:

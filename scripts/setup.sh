@@ -24,7 +24,14 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
     touch "$stamp"
 fi
 # Off-screen rendering: the vtk wheel draws through the system's EGL, and Mesa's software
-# rasteriser needs neither a GPU nor a display. Warn (not fail) so non-rendering work still runs.
+# rasteriser needs neither a GPU nor a display. Install it when it is missing and we may.
 if ! ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1'; then
-    echo "warning: libEGL not found; rendering needs it: apt-get install -y libegl1 libegl-mesa0 libgl1-mesa-dri" >&2
+    egl_pkgs="libegl1 libegl-mesa0 libgl1-mesa-dri"
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+        echo "installing the EGL/Mesa libraries off-screen rendering needs ($egl_pkgs)" >&2
+        { apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q $egl_pkgs; } \
+            >.venv/apt.log 2>&1 || echo "warning: apt-get could not install $egl_pkgs (see .venv/apt.log); rendering will fail" >&2
+    else
+        echo "warning: libEGL not found; rendering needs it: apt-get install -y $egl_pkgs" >&2
+    fi
 fi

@@ -81,6 +81,10 @@ def axis_distance(points: np.ndarray, tubes: Tubes) -> tuple[np.ndarray, np.ndar
     return _Constraint(tubes, keep=len(tubes.edge))(np.asarray(points, float))
 
 
+#: Conjugate-gradient tolerance of each flow step, relative to the step's right-hand side.
+CG_RTOL = 1e-4
+
+
 class _MeshOps:
     """Per-mesh operators whose sparsity never changes during the flow, assembled once.
 
@@ -100,6 +104,7 @@ class _MeshOps:
         self.indices = (keys % n).astype(np.int32)
         self.indptr = np.concatenate([[0], np.cumsum(np.bincount(keys // n, minlength=n))]).astype(np.int32)
         self.nnz = len(keys)
+        self.diag = np.flatnonzero(keys // n == keys % n)  # CSR slots of the diagonal, row order
         fcount = len(f)
         self.incidence = sp.csr_matrix(
             (np.ones(3 * fcount), (f.T.ravel(), np.tile(np.arange(fcount), 3))), shape=(n, fcount)
@@ -148,22 +153,32 @@ class _Constraint:
         self.cand: np.ndarray | None = None
         self.ref: np.ndarray | None = None
 
-    def _refresh(self, v: np.ndarray) -> None:
+    def _refresh(self, v: np.ndarray, ids: np.ndarray | None = None) -> None:
+        """Recompute the candidate tubes of ``v[ids]`` (every vertex by default)."""
         t = self.tubes
-        ratios = np.empty((len(v), len(t.edge)))
+        pts = v if ids is None else v[ids]
+        ratios = np.empty((len(pts), len(t.edge)))
         for k in range(len(t.edge)):
-            d, r, _ = _tube_distance(v, t, np.full(len(v), k))
+            d, r, _ = _tube_distance(pts, t, np.full(len(pts), k))
             ratios[:, k] = d / r
         if self.keep < len(t.edge):
-            self.cand = np.argpartition(ratios, self.keep - 1, axis=1)[:, : self.keep]
+            cand = np.argpartition(ratios, self.keep - 1, axis=1)[:, : self.keep]
         else:
-            self.cand = np.broadcast_to(np.arange(len(t.edge)), ratios.shape).copy()
-        self.ref = v.copy()
+            cand = np.broadcast_to(np.arange(len(t.edge)), ratios.shape).copy()
+        if ids is None:
+            self.cand, self.ref = cand, v.copy()
+        else:
+            self.cand[ids], self.ref[ids] = cand, pts
 
     def __call__(self, v: np.ndarray, idx: np.ndarray | None = None):
         """Distance to the axis, radius there and foot point, for ``v[idx]`` (all by default)."""
-        if self.cand is None or len(v) != len(self.ref) or np.abs(v - self.ref).max() > self.slack:
+        if self.cand is None or len(v) != len(self.ref):
             self._refresh(v)  # candidates are kept for every vertex, whatever ``idx`` asks
+        else:
+            # Only the vertices that moved more than the slack since their last refresh.
+            moved = np.flatnonzero(np.abs(v - self.ref).max(axis=1) > self.slack)
+            if moved.size:
+                self._refresh(v, moved)
         pts = v if idx is None else v[idx]
         cand = self.cand if idx is None else self.cand[idx]
         m, c = cand.shape
@@ -220,32 +235,56 @@ def _contacts(
     return out
 
 
-def _block_cg(A: sp.csr_matrix, B: np.ndarray, X: np.ndarray, rtol: float, maxiter: int = 500) -> np.ndarray:
-    """Jacobi-preconditioned conjugate gradients for the columns of ``B`` at once.
+def _block_cg(
+    A: sp.csr_matrix, R: np.ndarray, mask: np.ndarray, rtol: float, maxiter: int = 500, precond=None,
+    guess: np.ndarray | None = None,
+) -> tuple[np.ndarray, int]:
+    """Solve ``A_mm D = R_m`` by preconditioned conjugate gradients, columns at once.
 
-    The three coordinates are independent systems with one matrix; iterating them together makes
-    each step one sparse-times-dense product instead of three calls through scipy's solver.
+    ``m`` are the rows in ``mask``: the system is ``A`` restricted to those rows and columns,
+    applied by zeroing the other rows instead of slicing the matrix. ``R`` and the returned ``D``
+    are full-length, zero outside ``mask``. The three coordinates are independent systems with
+    one matrix; iterating them together makes each step one sparse-times-dense product. The
+    iteration stops once every column's residual is below ``rtol`` times the norm of ``R``;
+    ``guess`` (full-length) is the starting point, zero by default.
+    ``precond`` maps a residual to an approximate solution (any symmetric positive definite
+    approximation of ``A``'s inverse); Jacobi by default. Returns ``D`` and the iterations used.
     """
-    dinv = 1.0 / A.diagonal()
-    X = X.copy()
-    R = B - A @ X
-    Z = R * dinv[:, None]
+    m = mask[:, None].astype(float)
+    if precond is None:
+        dinv = m / A.diagonal()[:, None]
+
+        def apply(r):
+            return r * dinv
+    else:
+
+        def apply(r):
+            return precond(r) * m
+
+    R = R * m
+    stop = (rtol * np.linalg.norm(R, axis=0)) ** 2
+    if guess is None:
+        D = np.zeros_like(R)
+    else:
+        D = guess * m
+        R = R - (A @ D) * m
+    Z = apply(R)
     P = Z.copy()
     rz = np.einsum("ij,ij->j", R, Z)
-    stop = (rtol * np.linalg.norm(B, axis=0)) ** 2
-    for _ in range(maxiter):
+    it = 0
+    for it in range(maxiter):
         if (np.einsum("ij,ij->j", R, R) <= stop).all():
             break
-        AP = A @ P
+        AP = (A @ P) * m
         pap = np.einsum("ij,ij->j", P, AP)
         a = rz / np.where(pap > 0, pap, 1.0)
-        X += P * a
+        D += P * a
         R -= AP * a
-        Z = R * dinv[:, None]
+        Z = apply(R)
         rz_new = np.einsum("ij,ij->j", R, Z)
         P = Z + P * (rz_new / np.where(rz > 0, rz, 1.0))
         rz = rz_new
-    return X
+    return D, it
 
 
 def relax(
@@ -299,6 +338,7 @@ def relax(
 
         bar = tqdm(total=config.max_iterations, desc="relax", leave=False)
     neck = float("inf")
+    move = None
     for _ in range(config.max_iterations + 1):
         L, area, nrm = ops.laplacian(v)
         Lv = L @ v
@@ -332,14 +372,17 @@ def relax(
             stopped = "converged"
             break
         # 3. Semi-implicit step on the moving vertices, held vertices as Dirichlet values.
-        A = (sp.diags(area) - dt * L).tocsr()
-        rows = A[fi]
-        Aff = rows[:, fi]
-        rhs = area[fi, None] * v[fi] - rows[:, np.flatnonzero(held)] @ v[held]
-        # The system is symmetric positive definite and the surface moves little per step, so
-        # Jacobi-preconditioned conjugate gradients from the current positions beat a fresh
-        # sparse factorisation every step.
-        new = _block_cg(Aff, rhs, v[fi], rtol=1e-7)
+        data = -dt * L.data
+        data[ops.diag] += area
+        A = sp.csr_matrix((data, L.indices, L.indptr), shape=L.shape)
+        # Solved for the move D = x' - x: (M - dt L) D = dt L x on the moving rows (held
+        # vertices do not move, so they add nothing). The right-hand side vanishes with the
+        # curvature, so a tolerance relative to it loses nothing near the fixed point.
+        # The system is symmetric positive definite and well conditioned at this step size, so
+        # Jacobi-preconditioned conjugate gradients beat a fresh sparse factorisation every step.
+        # The previous step's move is the starting guess: the flow changes slowly.
+        move, _ = _block_cg(A, dt * Lv, ~held, rtol=CG_RTOL, guess=move)
+        new = v[fi] + move[fi]
         # 4. Keep the normal part of the move, each vertex's step capped in length.
         step = np.clip(np.einsum("ij,ij->i", new - v[fi], nrm[fi]), -max_step, max_step)
         v_prev = v

@@ -30,6 +30,7 @@ import scipy.sparse as sp
 import trimesh
 
 from ..skeleton import Skeleton
+from .checks import boundary_vertices
 from .config import DEFAULT_CONFIG, DecodeConfig
 from .pipes import Tubes, make_tubes
 
@@ -82,7 +83,7 @@ def axis_distance(points: np.ndarray, tubes: Tubes) -> tuple[np.ndarray, np.ndar
 
 
 #: Conjugate-gradient tolerance of each flow step, relative to the step's right-hand side.
-CG_RTOL = 1e-4
+CG_RTOL = 1e-3
 
 
 class _MeshOps:
@@ -148,6 +149,7 @@ class _Constraint:
 
     def __init__(self, tubes: Tubes, keep: int = 3) -> None:
         self.tubes = tubes
+        self.table = _tube_table(tubes)
         self.keep = min(keep, len(tubes.edge))
         self.slack = 0.25 * float(tubes.radii.min())
         self.cand: np.ndarray | None = None
@@ -159,7 +161,7 @@ class _Constraint:
         pts = v if ids is None else v[ids]
         ratios = np.empty((len(pts), len(t.edge)))
         for k in range(len(t.edge)):
-            d, r, _ = _tube_distance(pts, t, np.full(len(pts), k))
+            d, r, _ = _tube_distance(pts, self.table, np.full(len(pts), k))
             ratios[:, k] = d / r
         if self.keep < len(t.edge):
             cand = np.argpartition(ratios, self.keep - 1, axis=1)[:, : self.keep]
@@ -183,24 +185,36 @@ class _Constraint:
         cand = self.cand if idx is None else self.cand[idx]
         m, c = cand.shape
         # All candidates in one vectorised pass, then the best (smallest d / r) per point.
-        d, r, foot = _tube_distance(np.repeat(pts, c, axis=0), self.tubes, cand.ravel())
+        d, r, foot = _tube_distance(np.repeat(pts, c, axis=0), self.table, cand.ravel())
         best = np.argmin((d / r).reshape(m, c), axis=1)
         pick = np.arange(m) * c + best
         return d[pick], r[pick], foot[pick]
 
 
-def _tube_distance(points: np.ndarray, tubes: Tubes, k: np.ndarray):
-    """Distance of ``points[i]`` to the axis of tube ``k[i]``, the radius there and the foot."""
-    p0 = tubes.start[k]
-    d = tubes.end[k] - p0
+def _tube_table(tubes: Tubes) -> np.ndarray:
+    """Per-tube constants of :func:`_tube_distance`, one row each: p0, u, L, kn1, dkn, r1, dr."""
+    p0 = tubes.start
+    d = tubes.end - p0
     L = np.sqrt(np.einsum("ij,ij->i", d, d))
     u = d / np.maximum(L, 1e-300)[:, None]
-    s = np.clip(np.einsum("ij,ij->i", points - p0, u), 0.0, L)
+    kn, rr = tubes.knots, tubes.radii
+    return np.column_stack(
+        [p0, u, L, kn[:, 1], np.maximum(kn[:, 2] - kn[:, 1], 1e-300), rr[:, 1], rr[:, 2] - rr[:, 1]]
+    )
+
+
+def _tube_distance(points: np.ndarray, tubes: Tubes | np.ndarray, k: np.ndarray):
+    """Distance of ``points[i]`` to the axis of tube ``k[i]``, the radius there and the foot.
+
+    ``tubes`` may also be its :func:`_tube_table`, which saves recomputing the constants.
+    """
+    tab = (_tube_table(tubes) if isinstance(tubes, Tubes) else tubes)[k]
+    p0, u = tab[:, 0:3], tab[:, 3:6]
+    s = np.clip(np.einsum("ij,ij->i", points - p0, u), 0.0, tab[:, 6])
     foot = p0 + u * s[:, None]
     # The profile is flat over the open-end prolongations and linear in between.
-    kn, rr = tubes.knots[k], tubes.radii[k]
-    w = np.clip((s - kn[:, 1]) / np.maximum(kn[:, 2] - kn[:, 1], 1e-300), 0.0, 1.0)
-    r = rr[:, 1] + (rr[:, 2] - rr[:, 1]) * w
+    w = np.clip((s - tab[:, 7]) / tab[:, 8], 0.0, 1.0)
+    r = tab[:, 9] + tab[:, 10] * w
     diff = points - foot
     return np.sqrt(np.einsum("ij,ij->i", diff, diff)), r, foot
 
@@ -316,9 +330,8 @@ def relax(
     dt = config.time_step * s_min**2 * 50.0
     max_step = 0.2 * s_min
 
-    uniq, counts = np.unique(mesh.edges_sorted, axis=0, return_counts=True)
     boundary = np.zeros(n, bool)
-    boundary[np.unique(uniq[counts == 1])] = True
+    boundary[boundary_vertices(f, n)] = True
     free = ~boundary
 
     h0, _ = mean_curvature(v, f, free)
@@ -339,6 +352,7 @@ def relax(
         bar = tqdm(total=config.max_iterations, desc="relax", leave=False)
     neck = float("inf")
     move = None
+    fn_next = None  # face normals of ``v`` when the last step already computed them
     for _ in range(config.max_iterations + 1):
         L, area, nrm = ops.laplacian(v)
         Lv = L @ v
@@ -422,14 +436,19 @@ def relax(
             # diverging normals), its vertices keep their place this step; repeat until clean.
             # A crease sharpening past 110 degrees between neighbouring faces counts as a fold too,
             # since a face can also turn over gradually, a little each step.
-            fn_old = _face_normals(v, f)
-            crease_old = np.einsum("ij,ij->i", fn_old[fadj[:, 0]], fn_old[fadj[:, 1]])
+            if fn_next is None:
+                fn_old = _face_normals(v, f)
+                crease_old = np.einsum("ij,ij->i", fn_old[fadj[:, 0]], fn_old[fadj[:, 1]])
+            else:
+                fn_old, crease_old = fn_next
+            fn_next = None
             for _ in range(6):
                 fn_new = _face_normals(cand, f)
                 turned = np.einsum("ij,ij->i", fn_new, fn_old) < 0.2
                 crease = np.einsum("ij,ij->i", fn_new[fadj[:, 0]], fn_new[fadj[:, 1]])
                 sharp = fadj[(crease < -0.35) & (crease < crease_old)].ravel()
                 if not turned.any() and sharp.size == 0:
+                    fn_next = fn_new, crease  # what the next step reads of the surface it starts from
                     break
                 back = np.zeros(n, bool)
                 back[f[turned].ravel()] = True

@@ -27,8 +27,10 @@ __all__ = ["thicken", "offset_shell", "volumetric_shell"]
 def _boundary_edges_oriented(faces: np.ndarray) -> np.ndarray:
     """Directed boundary edges (in their face's winding order)."""
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    key = np.sort(e, axis=1)
-    _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    key = np.sort(e, axis=1).astype(np.int64)
+    n = int(key.max()) + 1 if len(key) else 1
+    # Integer keys: a 1-d unique is several times faster than numpy's row-wise unique.
+    _, inv, counts = np.unique(key[:, 0] * n + key[:, 1], return_inverse=True, return_counts=True)
     return e[counts[inv.ravel()] == 1]
 
 

@@ -63,7 +63,11 @@ def mean_curvature(v: np.ndarray, f: np.ndarray, free: np.ndarray | None = None)
     Also returns the per-vertex |H|: the normal part of the cotangent formula ``L x / (2 A)``;
     its tangential part measures how uneven the triangles are, not how curved the surface is.
     """
-    L, area, nrm = _MeshOps(f, len(v)).laplacian(v)
+    return _mean_curvature(_MeshOps(f, len(v)), v, free)
+
+
+def _mean_curvature(ops: "_MeshOps", v: np.ndarray, free: np.ndarray | None) -> tuple[float, np.ndarray]:
+    L, area, nrm = ops.laplacian(v)
     hn = np.abs(np.einsum("ij,ij->i", L @ v, nrm)) / (2.0 * np.maximum(area, 1e-300))
     sel = np.ones(len(v), bool) if free is None else free
     total = float(area.sum())
@@ -240,7 +244,8 @@ def _contacts(
     if ids.size == 0:
         return out
     k = min(10, len(x))
-    dist, idx = cKDTree(x).query(x[ids], k=k, distance_upper_bound=float(gap[ids].max()))
+    tree = cKDTree(x, balanced_tree=False, compact_nodes=False)  # faster to build, same answers
+    dist, idx = tree.query(x[ids], k=k, distance_upper_bound=float(gap[ids].max()))
     valid = idx < len(x)
     j = np.where(valid, idx, 0)
     opposed = np.einsum("ij,ikj->ik", nrm[ids], nrm[j]) < -0.5
@@ -334,7 +339,7 @@ def relax(
     boundary[boundary_vertices(f, n)] = True
     free = ~boundary
 
-    h0, _ = mean_curvature(v, f, free)
+    h0, _ = _mean_curvature(ops, v, free)
     area_prev = None
     last_step = np.inf
     stopped = "max_iterations"
@@ -474,7 +479,7 @@ def relax(
     if bar is not None:
         bar.close()
     out = trimesh.Trimesh(v, f, process=False)
-    h1, _ = mean_curvature(v, f, free)
+    h1, _ = _mean_curvature(ops, v, free)
     d, r, _ = near(v)
     if alpha > 0:
         neck = float((d[free] / r[free]).min()) if free.any() else float("inf")

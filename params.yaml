@@ -88,13 +88,15 @@ base_model:
     vision_heads: 4
     max_position_embeddings: 4096
   pretrain:
-    steps: 1500
-    max_minutes: 30.0
+    # The learning check's budget: ten minutes of this machine (the cap stops it; 449 of 550
+    # steps ran in the recorded check).
+    steps: 550
+    max_minutes: 10.0
     batch_size: 8
-    learning_rate: 1.0e-3
-    warmup_steps: 50
+    learning_rate: 2.0e-3
+    warmup_steps: 20
     weight_decay: 0.01
-    dense_weight: 1.0             # the vision tower's dense node/edge targets; 0 turns them off
+    dense_weight: 2.0             # the vision tower's dense node/edge targets; 0 turns them off
     max_length: 1024
     seed: 0
     num_threads: 2
@@ -105,20 +107,20 @@ base_model:
 train:
   version: v4
   recipe: two_stage               # or single (beta 0 throughout)
-  single: {beta: 0.0, steps: 120}
-  stage1: {beta: 0.5, steps: 60}
-  stage2: {beta: 1.6, steps: 60}
+  single: {beta: 0.0, steps: 30}
+  stage1: {beta: 0.5, steps: 15}
+  stage2: {beta: 1.6, steps: 15}
   lora: {rank: 16, alpha: 32, dropout: 0.0, target_modules: all-linear}
   tracking: {uri: "sqlite:///mlruns/mlflow.db", artifacts: mlruns/artifacts, experiment: s2ms-train}
-  learning_rate: 1.0e-3
+  learning_rate: 5.0e-4
   scheduler: cosine
   warmup_ratio: 0.0
   batch_size: 4
-  grad_accum: 2
+  grad_accum: 1
   max_length: 1024
   dtype: auto
   gradient_checkpointing: false
-  save_steps: 20
+  save_steps: 10
   save_total_limit: 2
   logging_steps: 5
   seed: 0

@@ -45,13 +45,13 @@ DENSE_CHANNELS = 5
 class PretrainParams:
     """``base_model.pretrain``: the from-scratch training of the tiny model."""
 
-    steps: int = field(default=1500, metadata={"help": "optimiser steps"})
-    max_minutes: float = field(default=30.0, metadata={"help": "stop early after this wall time"})
+    steps: int = field(default=550, metadata={"help": "optimiser steps (the cosine schedule's length)"})
+    max_minutes: float = field(default=10.0, metadata={"help": "stop early after this wall time"})
     batch_size: int = field(default=8, metadata={"help": "records per step"})
-    learning_rate: float = field(default=1e-3, metadata={"help": "peak learning rate (from scratch)"})
-    warmup_steps: int = field(default=50, metadata={"help": "linear warm-up"})
+    learning_rate: float = field(default=2e-3, metadata={"help": "peak learning rate (from scratch)"})
+    warmup_steps: int = field(default=20, metadata={"help": "linear warm-up"})
     weight_decay: float = field(default=0.01, metadata={"help": "AdamW weight decay"})
-    dense_weight: float = field(default=1.0, metadata={"help": "weight of the vision tower's dense loss; 0 turns it off"})
+    dense_weight: float = field(default=2.0, metadata={"help": "weight of the vision tower's dense loss; 0 turns it off"})
     max_length: int = field(default=1024, metadata={"help": "longest sequence"})
     seed: int = field(default=0, metadata={"help": "init and data order"})
     num_threads: int = field(default=2, metadata={"help": "torch CPU threads"})

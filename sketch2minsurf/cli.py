@@ -147,12 +147,15 @@ def describe_command(
 
 
 def _register_heavy_commands() -> None:
-    # The decoder and the renderer keep their options beside their code.
+    # The decoder, the renderer and the training diagnostic keep their options beside their code;
+    # their modules import the heavy libraries only when a command runs.
     from .decoder.cli import decode_command
     from .render.cli import render_command
+    from .training.cli import learning_check_command
 
     app.command("decode")(decode_command)
     app.command("render")(render_command)
+    app.command("learning-check")(learning_check_command)
 
 
 _register_heavy_commands()

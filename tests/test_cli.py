@@ -120,5 +120,5 @@ def test_console_script_is_installed(ring_json):
 def test_every_command_of_the_spec_that_exists_is_registered():
     r = run("--help")
     assert r.exit_code == 0
-    for name in ("score", "parse", "describe", "decode", "render"):
+    for name in ("score", "parse", "describe", "decode", "render", "learning-check"):
         assert name in r.stdout

@@ -13,11 +13,20 @@ median seconds of
 together with the per-stage medians from the reports. Issue 3's targets are 0.5 s for the full
 decode and 0.05 s for the build at render resolution; the script prints both next to the medians.
 
-Figures of 2026-12-14 on the shared two-core development machine (3 skeletons x 3 runs, median
-17 249 faces, load average 4.0 from other work, so CPU time is the fairer figure): full decode
-2.18 s wall / 2.08 s CPU (build 0.54, relax 1.29, checks 0.07, shell 0.27 s), so the 0.5 s
-target is NOT met; build alone at the default grid 0.55 s; build at render resolution 64 without
-remeshing 0.042 s wall / 0.040 s CPU, within the 0.05 s target.
+Figures of 2026-12-14 on the shared two-core development machine (3 skeletons x 3 runs, load
+average 4.5 from other work, so CPU time is the fairer figure; wall time here is mostly waiting
+for the shared core). Before and after the speed-ups of issue 3, measured side by side in one
+sitting (the old tree from a copy on ``PYTHONPATH``, each run pinned to its own core):
+
+* before (commit 7593109): median 17 249 faces; full decode 7.06 s wall / 2.28 s CPU; build
+  alone at the default grid 0.63 s CPU; build at render resolution 64 without remeshing
+  0.047 s CPU.
+* after: median 16 478 faces; full decode 5.36 s wall / 1.56 s CPU; build alone at the default
+  grid 0.33 s CPU; build at render resolution 64 0.043 s CPU, within the 0.05 s target.
+
+The 0.5 s full-decode target is NOT met (1.56 s CPU); relaxation is still about 60 % of it,
+the remaining build time is mostly pymeshlab's single remeshing pass, and the shell's time is
+mostly pymeshlab's self-intersection count. See ``benchmarks/RESULTS-decoder.md``.
 """
 
 from __future__ import annotations

@@ -31,7 +31,7 @@ class DecodeConfig:
         metadata={"help": "width of the smooth union, relative to each tube's radius"},
     )
     remesh: bool = field(default=True, metadata={"help": "isotropic remeshing after marching cubes"})
-    remesh_iterations: int = field(default=1, metadata={"help": "pymeshlab remeshing passes"})
+    remesh_iterations: int = field(default=2, metadata={"help": "pymeshlab remeshing passes"})
     edge_factor: float = field(
         default=1.35, metadata={"help": "target edge length of the remeshed surface, in grid cells"}
     )

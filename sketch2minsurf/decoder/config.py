@@ -31,9 +31,9 @@ class DecodeConfig:
         metadata={"help": "width of the smooth union, relative to each tube's radius"},
     )
     remesh: bool = field(default=True, metadata={"help": "isotropic remeshing after marching cubes"})
-    remesh_iterations: int = field(default=2, metadata={"help": "pymeshlab remeshing passes"})
+    remesh_iterations: int = field(default=3, metadata={"help": "pymeshlab remeshing passes"})
     edge_factor: float = field(
-        default=1.35, metadata={"help": "target edge length of the remeshed surface, in grid cells"}
+        default=1.25, metadata={"help": "target edge length of the remeshed surface, in grid cells"}
     )
     clearance: float = field(
         default=0.25,

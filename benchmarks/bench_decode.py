@@ -13,20 +13,21 @@ median seconds of
 together with the per-stage medians from the reports. Issue 3's targets are 0.5 s for the full
 decode and 0.05 s for the build at render resolution; the script prints both next to the medians.
 
-Figures of 2026-12-14 on the shared two-core development machine (3 skeletons x 3 runs, load
-average 4.5 from other work, so CPU time is the fairer figure; wall time here is mostly waiting
-for the shared core). Before and after the speed-ups of issue 3, measured side by side in one
-sitting (the old tree from a copy on ``PYTHONPATH``, each run pinned to its own core):
+Figures of 2026-12-14 on the shared two-core development machine (3 skeletons x 3 runs, median
+17 249 faces; load average 1.4, i.e. mostly the two benchmark runs themselves, so CPU time is
+the fairer figure). Before and after the speed-ups of issue 3, measured side by side (the old
+decoder from a copy on ``PYTHONPATH``, each run pinned to its own core):
 
-* before (commit 7593109): median 17 249 faces; full decode 7.06 s wall / 2.28 s CPU; build
-  alone at the default grid 0.63 s CPU; build at render resolution 64 without remeshing
-  0.047 s CPU.
-* after: median 16 478 faces; full decode 5.36 s wall / 1.56 s CPU; build alone at the default
-  grid 0.33 s CPU; build at render resolution 64 0.043 s CPU, within the 0.05 s target.
+* before (decoder of commit 7593109): full decode 2.93 s wall / 2.44 s CPU; build alone at the
+  default grid 0.60 s CPU; build at render resolution 64 without remeshing 0.047 s CPU.
+* after: full decode 2.58 s wall / 2.10 s CPU (relax 1.46 s, build 0.73, shell 0.30, checks
+  0.10 s wall); build alone at the default grid 0.60 s CPU; build at render resolution 64
+  0.047 s CPU, within the 0.05 s target.
 
-The 0.5 s full-decode target is NOT met (1.56 s CPU); relaxation is still about 60 % of it,
-the remaining build time is mostly pymeshlab's single remeshing pass, and the shell's time is
-mostly pymeshlab's self-intersection count. See ``benchmarks/RESULTS-decoder.md``.
+The 0.5 s full-decode target is NOT met (2.10 s CPU). Relaxation is still more than half of it,
+the build is mostly pymeshlab's isotropic remeshing (three passes; fewer or coarser passes
+change the rendered images that ``tests/test_baselines.py`` reads, so they were not kept), and
+the shell is mostly pymeshlab's self-intersection count. See ``benchmarks/RESULTS-decoder.md``.
 """
 
 from __future__ import annotations

@@ -87,7 +87,7 @@ def axis_distance(points: np.ndarray, tubes: Tubes) -> tuple[np.ndarray, np.ndar
 
 
 #: Conjugate-gradient tolerance of each flow step, relative to the step's right-hand side.
-CG_RTOL = 1e-3
+CG_RTOL = 1e-2
 
 
 class _MeshOps:

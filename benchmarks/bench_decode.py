@@ -14,17 +14,18 @@ together with the per-stage medians from the reports. Issue 3's targets are 0.5 
 decode and 0.05 s for the build at render resolution; the script prints both next to the medians.
 
 Figures of 2026-12-14 on the shared two-core development machine (3 skeletons x 3 runs, median
-17 249 faces; load average 1.4, i.e. mostly the two benchmark runs themselves, so CPU time is
-the fairer figure). Before and after the speed-ups of issue 3, measured side by side (the old
+17 249 faces; load average 1.2-1.3, mostly the two benchmark runs themselves, so CPU time is the
+fairer figure). Before and after the speed-ups of issue 3, measured side by side (the old
 decoder from a copy on ``PYTHONPATH``, each run pinned to its own core):
 
-* before (decoder of commit 7593109): full decode 2.93 s wall / 2.44 s CPU; build alone at the
-  default grid 0.60 s CPU; build at render resolution 64 without remeshing 0.047 s CPU.
-* after: full decode 2.58 s wall / 2.10 s CPU (relax 1.46 s, build 0.73, shell 0.30, checks
-  0.10 s wall); build alone at the default grid 0.60 s CPU; build at render resolution 64
+* before (decoder of commit 7593109): full decode 3.27 s wall / 2.42 s CPU (relax 1.98 s,
+  build 0.84, shell 0.38, checks 0.10 s wall); build alone at the default grid 0.61 s CPU;
+  build at render resolution 64 without remeshing 0.046 s CPU.
+* after: full decode 2.81 s wall / 1.98 s CPU (relax 1.48 s, build 0.81, shell 0.34, checks
+  0.11 s wall); build alone at the default grid 0.61 s CPU; build at render resolution 64
   0.047 s CPU, within the 0.05 s target.
 
-The 0.5 s full-decode target is NOT met (2.10 s CPU). Relaxation is still more than half of it,
+The 0.5 s full-decode target is NOT met (1.98 s CPU). Relaxation is still more than half of it,
 the build is mostly pymeshlab's isotropic remeshing (three passes; fewer or coarser passes
 change the rendered images that ``tests/test_baselines.py`` reads, so they were not kept), and
 the shell is mostly pymeshlab's self-intersection count. See ``benchmarks/RESULTS-decoder.md``.

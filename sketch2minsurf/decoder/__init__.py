@@ -6,11 +6,27 @@ curvature relaxation, the thickened shell and the checks of the report; ``write_
 raises :class:`DecodeError` (a ``ValueError``) with a message naming the nodes or edges.
 """
 
-from .api import DecodeResult, decode, write_outputs
-from .build import build_surface
-from .config import DEFAULT_CONFIG, DecodeConfig
-from .export import FORMATS
-from .pipes import DecodeError
+from importlib import import_module
+from typing import Any
+
+# Names load on first use (PEP 562): `s2ms score` registers the decode command without paying
+# for trimesh, pymeshlab and scikit-image until a decode really runs.
+_LAZY = {
+    "decode": "api", "write_outputs": "api", "DecodeResult": "api",
+    "build_surface": "build",
+    "DEFAULT_CONFIG": "config", "DecodeConfig": "config",
+    "FORMATS": "export",
+    "DecodeError": "pipes",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        value = getattr(import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "build_surface",

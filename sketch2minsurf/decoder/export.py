@@ -12,43 +12,18 @@ Grasshopper definition can read the skeleton back.
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import trimesh
 
+from ..io import atomic_write, atomic_write_bytes
 from ..skeleton import SOLID, Skeleton
 
 __all__ = ["FORMATS", "atomic_write_bytes", "write_mesh", "write_3dm"]
 
 #: Optional output formats (``surface.ply``, ``solid.ply`` and ``report.json`` are always written).
 FORMATS: tuple[str, ...] = ("obj", "glb", "stl", "3dm")
-
-
-def _atomic(path: Path, write: Callable[[Path], None]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        # mkstemp creates the file 0600; give the result the permissions a plain open() would.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename."""
-    _atomic(Path(path), lambda p: p.write_bytes(data))
 
 
 def write_mesh(mesh: trimesh.Trimesh, path: str | os.PathLike[str]) -> None:
@@ -136,4 +111,4 @@ def write_3dm(
         if not model.Write(str(tmp), 7):
             raise OSError(f"rhino3dm could not write {tmp}")
 
-    _atomic(Path(path), write)
+    atomic_write(Path(path), write)

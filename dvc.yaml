@@ -6,6 +6,8 @@ stages:
     cmd: python -m tasks.subjects --params params.yaml --out data/subjects
     deps:
       - tasks/subjects.py
+      - sketch2minsurf/settings.py
+      - sketch2minsurf/io.py
       - sketch2minsurf/subjects.py
       - sketch2minsurf/skeleton.py
       - sketch2minsurf/decoder/pipes.py
@@ -20,6 +22,8 @@ stages:
     cmd: python -m tasks.renders --params params.yaml --subjects data/subjects --out data/renders
     deps:
       - tasks/renders.py
+      - sketch2minsurf/settings.py
+      - sketch2minsurf/io.py
       - sketch2minsurf/skeleton.py
       - sketch2minsurf/render
       - sketch2minsurf/decoder
@@ -38,6 +42,9 @@ stages:
         --renders data/renders --out data/datasets/${key}
       deps:
         - tasks/dataset.py
+        - tasks/_cli.py
+        - sketch2minsurf/settings.py
+        - sketch2minsurf/io.py
         - sketch2minsurf/skeleton.py
         - sketch2minsurf/description.py
         - sketch2minsurf/frames.py
@@ -58,6 +65,8 @@ stages:
       --renders data/renders --out data/models/tiny
     deps:
       - tasks/pretrain.py
+      - tasks/_cli.py
+      - sketch2minsurf/settings.py
       - sketch2minsurf/models
       - sketch2minsurf/training/data.py
       - data/datasets/v1
@@ -78,6 +87,7 @@ stages:
       --dataset data/datasets/${train.version} --renders data/renders --out data/train/default
     deps:
       - tasks/train.py
+      - tasks/_cli.py
       - sketch2minsurf/training
       - sketch2minsurf/models
       - sketch2minsurf/scoring.py

@@ -28,6 +28,7 @@ from typing import Any, Callable, Iterator, Mapping, Sequence
 import numpy as np
 
 from .skeleton import SOLID, VIRTUAL, OPERATORS, Skeleton, SkeletonError
+from .settings import reject_unknown_keys
 
 __all__ = [
     "FAMILIES",
@@ -109,10 +110,7 @@ class SubjectConfig:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "SubjectConfig":
-        known = set(cls.__dataclass_fields__)
-        extra = set(d) - known
-        if extra:
-            raise SubjectError(f"unknown subjects setting(s) {sorted(extra)}; allowed: {', '.join(sorted(known))}")
+        reject_unknown_keys(cls, d, "unknown subjects setting(s)", SubjectError)
         kw = dict(d)
         for k in ("families", "family_weights", "size_range"):
             if kw.get(k) is not None:

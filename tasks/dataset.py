@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +37,8 @@ from sketch2minsurf.description import VERSIONS, describe
 from sketch2minsurf.prompts import get_prompt
 from sketch2minsurf.io import atomic_write, atomic_write_text
 from sketch2minsurf.skeleton import SOLID, Skeleton
+from sketch2minsurf.settings import reject_unknown_keys
+from tasks._cli import run_stage
 
 TREATMENTS = ("line", "overlay", "sketch", "sketch_overlay", "scan")
 
@@ -55,10 +56,7 @@ class VersionParams:
 
     @classmethod
     def from_dict(cls, version: str, d: Mapping[str, Any]) -> "VersionParams":
-        allowed = set(cls.__dataclass_fields__)
-        extra = set(d) - allowed
-        if extra:
-            raise ValueError(f"params dataset.versions.{version}: unknown key(s) {sorted(extra)}; allowed: {', '.join(sorted(allowed))}")
+        reject_unknown_keys(cls, d, f"params dataset.versions.{version}: unknown key(s)")
         if "prompt" not in d or "images" not in d:
             raise ValueError(f"params dataset.versions.{version}: needs 'prompt' and 'images'")
         get_prompt(d["prompt"])  # raises with the known names
@@ -78,9 +76,7 @@ class SheetParams:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "SheetParams":
-        extra = set(d) - set(cls.__dataclass_fields__)
-        if extra:
-            raise ValueError(f"params dataset.common: unknown key(s) {sorted(extra)}; allowed: {', '.join(cls.__dataclass_fields__)}")
+        reject_unknown_keys(cls, d, "params dataset.common: unknown key(s)")
         return cls(**d)
 
 
@@ -248,7 +244,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--renders", required=True, help="folder written by the renders stage")
     ap.add_argument("--out", required=True, help="output folder of this version")
     a = ap.parse_args(argv)
-    try:
+
+    def body() -> None:
         section = load_section(a.params, "dataset")
         versions = section.get("versions") or {}
         if a.version not in versions:
@@ -256,10 +253,8 @@ def main(argv: list[str] | None = None) -> int:
         vp = VersionParams.from_dict(a.version, versions[a.version])
         sheet = SheetParams.from_dict(section.get("common") or {})
         make_dataset(a.version, vp, sheet, a.renders, a.out)
-    except ValueError as e:
-        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
-        return 2
-    return 0
+
+    return run_stage(body)
 
 
 if __name__ == "__main__":

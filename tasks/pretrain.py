@@ -14,9 +14,10 @@ Run by ``dvc.yaml``::
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import Any, Sequence
+
+from tasks._cli import run_stage
 
 
 def make_base_model(params, dataset_dirs: Sequence[str | Path], renders_dir: str | Path, out_dir: str | Path,
@@ -40,13 +41,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--renders", required=True, help="renders folder (ground truth for the dense targets)")
     ap.add_argument("--out", required=True, help="model folder to write")
     a = ap.parse_args(argv)
-    try:
+
+    def body() -> None:
         params = BaseModelParams.from_dict(load_section(a.params, "base_model"))
         make_base_model(params, a.datasets, a.renders, a.out)
-    except ValueError as e:
-        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
-        return 2
-    return 0
+
+    return run_stage(body)
 
 
 if __name__ == "__main__":

@@ -38,6 +38,7 @@ import numpy as np
 from sketch2minsurf.render.camera import CameraRanges
 from sketch2minsurf.render.styles import MODES, RenderStyle
 from sketch2minsurf.skeleton import atomic_write_text
+from sketch2minsurf.settings import reject_unknown_keys
 
 SPLITS = ("train", "val", "test")
 
@@ -72,10 +73,7 @@ class RendersParams:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "RendersParams":
-        allowed = set(cls.__dataclass_fields__)
-        extra = set(d) - allowed
-        if extra:
-            raise ValueError(f"params renders: unknown key(s) {sorted(extra)}; allowed: {', '.join(sorted(allowed))}")
+        reject_unknown_keys(cls, d, "params renders: unknown key(s)")
         kw = dict(d)
         kw["camera"] = CameraRanges.from_dict(kw.get("camera") or {})
         kw["style"] = RenderStyle.from_dict(kw.get("style") or {})

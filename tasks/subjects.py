@@ -26,6 +26,7 @@ import yaml
 
 from sketch2minsurf.skeleton import atomic_write_text
 from sketch2minsurf.subjects import SubjectConfig, SubjectError, generate_subjects
+from sketch2minsurf.settings import reject_unknown_keys
 
 SPLITS = ("test", "val", "train")  # drawing order: test first, so it never depends on the rest
 
@@ -42,10 +43,7 @@ class SubjectsParams:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "SubjectsParams":
-        allowed = set(cls.__dataclass_fields__)
-        extra = set(d) - allowed
-        if extra:
-            raise ValueError(f"params subjects: unknown key(s) {sorted(extra)}; allowed: {', '.join(sorted(allowed))}")
+        reject_unknown_keys(cls, d, "params subjects: unknown key(s)")
         kw = dict(d)
         kw["generator"] = SubjectConfig.from_dict(kw.get("generator") or {})
         p = cls(**kw)

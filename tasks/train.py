@@ -15,9 +15,10 @@ Run by ``dvc.yaml``::
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 from typing import Any, Mapping
+
+from tasks._cli import run_stage
 
 
 def row_params(section: Mapping[str, Any], rows: Mapping[str, Any] | None, row: str | None):
@@ -53,16 +54,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--row", default=None, help="name of a train_rows entry to overlay")
     ap.add_argument("--lock", default="dvc.lock", help="dvc.lock to read the dataset hash from")
     a = ap.parse_args(argv)
-    try:
+
+    def body() -> None:
         data = yaml.safe_load(Path(a.params).read_text()) or {}
         if "train" not in data:
             raise ValueError(f"{a.params}: no 'train' section; add one (see the project's params.yaml)")
         params = row_params(data["train"], data.get("train_rows"), a.row)
         train_row(params, a.base_model, a.dataset, a.renders, a.out, a.lock, a.row)
-    except ValueError as e:
-        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
-        return 2
-    return 0
+
+    return run_stage(body)
 
 
 if __name__ == "__main__":

@@ -21,6 +21,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+from ..settings import reject_unknown_keys
+
 __all__ = ["ARCHITECTURES", "TinyModelConfig", "build_tiny", "make_processor", "save_tiny", "MODEL_INFO"]
 
 ARCHITECTURES = ("qwen2_vl", "qwen2_5_vl", "llava")
@@ -62,9 +64,7 @@ class TinyModelConfig:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | None) -> "TinyModelConfig":
         d = dict(d or {})
-        extra = set(d) - set(cls.__dataclass_fields__)
-        if extra:
-            raise ValueError(f"base_model.model: unknown key(s) {sorted(extra)}; allowed: {', '.join(cls.__dataclass_fields__)}")
+        reject_unknown_keys(cls, d, "base_model.model: unknown key(s)")
         return cls(**d)
 
 

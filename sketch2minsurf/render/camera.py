@@ -18,6 +18,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..skeleton import SOLID, Skeleton
+from ..settings import reject_unknown_keys
 
 __all__ = ["Camera", "CameraRanges", "sample_camera", "fit_to_view", "surface_extent_points", "view_rotation"]
 
@@ -63,9 +64,7 @@ class CameraRanges:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "CameraRanges":
-        extra = set(d) - set(cls.__dataclass_fields__)
-        if extra:
-            raise ValueError(f"unknown camera setting(s) {sorted(extra)}; allowed: {', '.join(cls.__dataclass_fields__)}")
+        reject_unknown_keys(cls, d, "unknown camera setting(s)")
         kw = {k: (tuple(v) if isinstance(v, (list, tuple)) else v) for k, v in d.items()}
         return cls(**kw)
 

@@ -22,6 +22,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ..settings import reject_unknown_keys
+
 __all__ = ["MODES", "RenderStyle", "compose"]
 
 MODES: tuple[str, ...] = ("line", "shaded", "overlay", "sketch", "sketch_overlay", "scan")
@@ -50,9 +52,7 @@ class RenderStyle:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "RenderStyle":
-        extra = set(d) - set(cls.__dataclass_fields__)
-        if extra:
-            raise ValueError(f"unknown style setting(s) {sorted(extra)}; allowed: {', '.join(cls.__dataclass_fields__)}")
+        reject_unknown_keys(cls, d, "unknown style setting(s)")
         return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
 
     def to_dict(self) -> dict[str, Any]:

@@ -1,0 +1,19 @@
+"""What every stage's command line does with bad input: one ``error: ...`` line on stderr and
+exit status 2 (SPEC section 7), instead of a traceback."""
+
+from __future__ import annotations
+
+import sys
+from typing import Callable
+
+__all__ = ["run_stage"]
+
+
+def run_stage(body: Callable[[], object]) -> int:
+    """Run a stage's body; a ``ValueError`` (bad params or data) becomes one line and status 2."""
+    try:
+        body()
+    except ValueError as e:
+        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
+    return 0

@@ -6,6 +6,7 @@ stages:
     cmd: python -m tasks.subjects --params params.yaml --out data/subjects
     deps:
       - tasks/subjects.py
+      - tasks/_cli.py
       - sketch2minsurf/settings.py
       - sketch2minsurf/io.py
       - sketch2minsurf/subjects.py
@@ -22,6 +23,8 @@ stages:
     cmd: python -m tasks.renders --params params.yaml --subjects data/subjects --out data/renders
     deps:
       - tasks/renders.py
+      - tasks/subjects.py
+      - tasks/_cli.py
       - sketch2minsurf/settings.py
       - sketch2minsurf/io.py
       - sketch2minsurf/skeleton.py
@@ -42,6 +45,7 @@ stages:
         --renders data/renders --out data/datasets/${key}
       deps:
         - tasks/dataset.py
+        - tasks/subjects.py
         - tasks/_cli.py
         - sketch2minsurf/settings.py
         - sketch2minsurf/io.py
@@ -65,6 +69,7 @@ stages:
       --renders data/renders --out data/models/tiny
     deps:
       - tasks/pretrain.py
+      - tasks/subjects.py
       - tasks/_cli.py
       - sketch2minsurf/settings.py
       - sketch2minsurf/models

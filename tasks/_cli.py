@@ -9,11 +9,11 @@ from typing import Callable
 __all__ = ["run_stage"]
 
 
-def run_stage(body: Callable[[], object]) -> int:
-    """Run a stage's body; a ``ValueError`` (bad params or data) becomes one line and status 2."""
+def run_stage(body: Callable[[], object], errors: tuple[type[BaseException], ...] = (ValueError,)) -> int:
+    """Run a stage's body; ``errors`` (bad params or data) become one line and status 2."""
     try:
         body()
-    except ValueError as e:
+    except errors as e:
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
     return 0

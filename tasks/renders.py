@@ -39,6 +39,7 @@ from sketch2minsurf.render.camera import CameraRanges
 from sketch2minsurf.render.styles import MODES, RenderStyle
 from sketch2minsurf.skeleton import atomic_write_text
 from sketch2minsurf.settings import reject_unknown_keys
+from tasks._cli import run_stage
 
 SPLITS = ("train", "val", "test")
 
@@ -237,13 +238,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, help="output folder")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
-    try:
+
+    def body() -> None:
         params = RendersParams.from_dict(load_section(a.params, "renders"))
         make_renders(params, a.subjects, a.out, progress=not a.no_progress)
-    except (ValueError, RuntimeError) as e:
-        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
-        return 2
-    return 0
+
+    # RuntimeError: too many subjects failed to render (the stage lists them)
+    return run_stage(body, errors=(ValueError, RuntimeError))
 
 
 if __name__ == "__main__":

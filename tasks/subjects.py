@@ -27,6 +27,7 @@ import yaml
 from sketch2minsurf.skeleton import atomic_write_text
 from sketch2minsurf.subjects import SubjectConfig, SubjectError, generate_subjects
 from sketch2minsurf.settings import reject_unknown_keys
+from tasks._cli import run_stage
 
 SPLITS = ("test", "val", "train")  # drawing order: test first, so it never depends on the rest
 
@@ -63,9 +64,9 @@ def load_section(params_path: str | Path, section: str) -> dict[str, Any]:
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
     except FileNotFoundError:
-        raise SystemExit(f"error: {path}: no such params file; pass --params PATH") from None
+        raise ValueError(f"{path}: no such params file; pass --params PATH") from None
     if section not in data:
-        raise SystemExit(f"error: {path}: no '{section}' section; add one (see the project's params.yaml)")
+        raise ValueError(f"{path}: no '{section}' section; add one (see the project's params.yaml)")
     return data[section] or {}
 
 
@@ -103,13 +104,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, help="output folder (train/val/test .jsonl)")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
-    try:
+
+    def body() -> None:
         params = SubjectsParams.from_dict(load_section(a.params, "subjects"))
         make_subjects(params, a.out, progress=not a.no_progress)
-    except (ValueError, SubjectError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    return 0
+
+    return run_stage(body)
 
 
 if __name__ == "__main__":

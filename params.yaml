@@ -129,18 +129,87 @@ train:
   max_samples: null
   cache_images: true
 
-# Overlays on `train` for `python -m tasks.train --row NAME` (one level deep for sub-sections).
+# The trainings of the ablation rows: overlays on `train` (one level deep for sub-sections), one
+# `train@<key>` DVC stage each (`python -m tasks.train --row <key>`). Steps are at CPU scale, 1/50
+# of the paper's (600 -> 12, 900 -> 18, 300 -> 6); params.gpu.yaml restores the paper's recipe.
+# `base_model` names an entry of `base_models`; `prompt` replaces the dataset's prompt (v2.1, v3.0);
+# `data_fraction` keeps that share of the training records (v2.2, v3.0).
 train_rows:
-  single: {recipe: single}
-  two_stage: {recipe: two_stage}
-  paper_gpu:
-    lora: {rank: 64, alpha: 128}
-    learning_rate: 2.0e-5
-    batch_size: 1
-    grad_accum: 8
-    max_length: 4096
-    dtype: bfloat16
-    gradient_checkpointing: true
-    single: {steps: 600}
-    stage1: {steps: 300}
-    stage2: {steps: 300}
+  v1_0: {version: v1, recipe: single, single: {steps: 12}}
+  v1_2: {version: v1, recipe: single, single: {steps: 18}}
+  v2_0: {version: v2, recipe: single, single: {steps: 6}}
+  v2_1: {version: v2, recipe: single, single: {steps: 12}, prompt: TextDetailed}
+  v2_2: {version: v2, recipe: single, single: {steps: 12}, data_fraction: 0.5}
+  v3_0: {version: v2, recipe: single, single: {steps: 12}, prompt: TextDetailed, data_fraction: 0.5}
+  v3_1: {version: v3, recipe: single, single: {steps: 12}}
+  v3_2: {version: v4, recipe: single, single: {steps: 12}}
+  v4_0: {version: v3, recipe: two_stage, stage1: {beta: 0.5, steps: 6}, stage2: {beta: 1.0, steps: 6}}
+  v4_1: {version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 6}, stage2: {beta: 1.0, steps: 6}}
+  v4_2: {version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 6}, stage2: {beta: 1.6, steps: 6}}
+  # The architecture comparison (the paper's second table): single-stage against two-stage on v4,
+  # per tiny architecture; qwen2_vl (the default model) is rows v3.2 and v4.2.
+  qwen2_5_vl_single: {base_model: tiny_qwen2_5_vl, version: v4, recipe: single, single: {steps: 12}}
+  qwen2_5_vl_two_stage: {base_model: tiny_qwen2_5_vl, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 6}, stage2: {beta: 1.6, steps: 6}}
+  llava_single: {base_model: tiny_llava, version: v4, recipe: single, single: {steps: 12}}
+  llava_two_stage: {base_model: tiny_llava, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 6}, stage2: {beta: 1.6, steps: 6}}
+
+# The base models the trainings fine-tune, one `base_model@<key>` stage each: overlays on
+# `base_model` (a tiny architecture pretrained here), or `path:` a local Hugging Face VLM folder
+# (a real VLM on a GPU node; nothing is pretrained then). The default model `tiny` gets the full
+# pretraining budget; the other tiny architectures a shorter one, enough to compare single- and
+# two-stage training within each architecture (not architectures with each other).
+base_models:
+  tiny: {}
+  tiny_qwen2_5_vl: {model: {arch: qwen2_5_vl}, pretrain: {max_minutes: 2.0}}
+  tiny_llava: {model: {arch: llava}, pretrain: {max_minutes: 2.0}}
+
+# The rows of the paper's tables, in the paper's order: which training a row evaluates (a key of
+# train_rows; its dataset version repeated as `version`, checked against the training) and how
+# it samples. v1.0 and v1.1 are one training sampled two ways. `tables` says where a row appears;
+# `arch` groups the architecture table.
+rows:
+  v1_0: {name: v1.0, label: "Baseline", training: v1_0, version: v1, temperature: 0.1, top_p: 0.5, tables: [ablation]}
+  v1_1: {name: v1.1, label: "+ Higher sampling diversity", training: v1_0, version: v1, temperature: 1.0, top_p: 0.95, tables: [ablation]}
+  v1_2: {name: v1.2, label: "+ Extended training time", training: v1_2, version: v1, temperature: 1.0, top_p: 0.95, tables: [ablation]}
+  v2_0: {name: v2.0, label: "+ Early stop regularization", training: v2_0, version: v2, temperature: 1.0, top_p: 0.95, tables: [ablation]}
+  v2_1: {name: v2.1, label: "+ Step-by-step prompt", training: v2_1, version: v2, temperature: 1.0, top_p: 0.95, tables: [ablation]}
+  v2_2: {name: v2.2, label: "Reduced dataset", training: v2_2, version: v2, temperature: 1.0, top_p: 0.95, tables: [ablation]}
+  v3_0: {name: v3.0, label: "+ Step-by-step prompt (small data)", training: v3_0, version: v2, temperature: 1.0, top_p: 0.95, tables: [ablation]}
+  v3_1: {name: v3.1, label: "+ Multimodal integration", training: v3_1, version: v3, temperature: 1.0, top_p: 0.95, tables: [ablation]}
+  v3_2: {name: v3.2, label: "+ Shadow overlay input", training: v3_2, version: v4, temperature: 1.0, top_p: 0.95, tables: [ablation, architecture], arch: qwen2_vl}
+  v4_0: {name: v4.0, label: "+ Two-stage with line drawings", training: v4_0, version: v3, temperature: 1.0, top_p: 0.95, tables: [ablation]}
+  v4_1: {name: v4.1, label: "+ Two-stage with shadow overlay", training: v4_1, version: v4, temperature: 1.0, top_p: 0.95, tables: [ablation]}
+  v4_2: {name: v4.2, label: "Best model", training: v4_2, version: v4, temperature: 1.0, top_p: 0.95, tables: [ablation, architecture], arch: qwen2_vl}
+  qwen2_5_vl_single: {name: qwen2_5_vl single, label: "tiny Qwen2.5-VL", training: qwen2_5_vl_single, version: v4, temperature: 1.0, top_p: 0.95, tables: [architecture], arch: qwen2_5_vl}
+  qwen2_5_vl_two_stage: {name: qwen2_5_vl two-stage, label: "tiny Qwen2.5-VL (+Reward)", training: qwen2_5_vl_two_stage, version: v4, temperature: 1.0, top_p: 0.95, tables: [architecture], arch: qwen2_5_vl}
+  llava_single: {name: llava single, label: "tiny LLaVA", training: llava_single, version: v4, temperature: 1.0, top_p: 0.95, tables: [architecture], arch: llava}
+  llava_two_stage: {name: llava two-stage, label: "tiny LLaVA (+Reward)", training: llava_two_stage, version: v4, temperature: 1.0, top_p: 0.95, tables: [architecture], arch: llava}
+
+# Rows that learn nothing, scored the same way on the same test sets (one `baseline@<key>` stage).
+baselines:
+  classical: {name: classical, label: "Classical skeletonisation (no learning)", method: classical, version: v4, tables: [ablation]}
+  prior: {name: prior, label: "Most common training skeleton", method: prior, version: v4, tables: [ablation]}
+
+# Evaluation of every row (stages evaluate@<row> and baseline@<key>): the five test sets of the
+# row's version, the first `max_images` images of each (null: all 100), `samples` generations per
+# image with the row's temperature and top-p.
+evaluate:
+  test_sets: [line, overlay, sketch, sketch_overlay, scan]
+  max_images: 10
+  samples: 1
+  batch_size: 16
+  max_new_tokens: 768
+  seed: 0
+  num_threads: 2
+  tracking: {uri: "sqlite:///mlruns/mlflow.db", artifacts: mlruns/artifacts, experiment: s2ms-eval}
+
+# Surfaces from the predictions (stage decode_predictions@<row>): each distinct parsed skeleton of
+# a row is decoded once with these decoder settings; `max_skeletons` caps them (null: all).
+decode_predictions:
+  max_skeletons: null
+  sheet_count: 8
+  decoder: {}
+
+# The tables (stage report), rebuilt from the MLflow store alone.
+report:
+  tables: [ablation, architecture]

@@ -61,47 +61,165 @@ stages:
       outs:
         - data/datasets/${key}
 
-  # The tiny default VLM, pretrained from scratch on every version's training set.
+  # The base models: the tiny default VLM and the other tiny architectures, pretrained from
+  # scratch on every version's training set, or a link to a local VLM folder (base_models.<key>.path).
   base_model:
-    cmd: >-
-      python -m tasks.pretrain --params params.yaml
-      --datasets data/datasets/v1 data/datasets/v2 data/datasets/v3 data/datasets/v4
-      --renders data/renders --out data/models/tiny
-    deps:
-      - tasks/pretrain.py
-      - tasks/subjects.py
-      - tasks/_cli.py
-      - sketch2minsurf/settings.py
-      - sketch2minsurf/models
-      - sketch2minsurf/training/data.py
-      - data/datasets/v1
-      - data/datasets/v2
-      - data/datasets/v3
-      - data/datasets/v4
-      - data/renders
-    params:
-      - base_model
-    outs:
-      - data/models/tiny
+    foreach: ${base_models}
+    do:
+      cmd: >-
+        python -m tasks.pretrain --params params.yaml --model ${key}
+        --datasets data/datasets/v1 data/datasets/v2 data/datasets/v3 data/datasets/v4
+        --renders data/renders --out data/models/${key}
+      deps:
+        - tasks/pretrain.py
+        - tasks/subjects.py
+        - tasks/_cli.py
+        - sketch2minsurf/settings.py
+        - sketch2minsurf/models
+        - sketch2minsurf/training/data.py
+        - data/datasets/v1
+        - data/datasets/v2
+        - data/datasets/v3
+        - data/datasets/v4
+        - data/renders
+      params:
+        - base_model
+        - base_models.${key}
+      outs:
+        - data/models/${key}
 
-  # One row's LoRA fine-tuning with the `train` section as it stands; the evaluation part of the
-  # DAG can add `train@<row>` stages with `--row <row>` (see train_rows in params.yaml).
+  # One training per train_rows entry (LoRA, single- or two-stage S2MS), shared by the table rows
+  # that evaluate it.
   train:
-    cmd: >-
-      python -m tasks.train --params params.yaml --base-model data/models/tiny
-      --dataset data/datasets/${train.version} --renders data/renders --out data/train/default
+    foreach: ${train_rows}
+    do:
+      cmd: >-
+        python -m tasks.train --params params.yaml --row ${key} --base-model data/models/${item.base_model}
+        --dataset data/datasets/${item.version} --renders data/renders --out data/train/${key}
+      deps:
+        - tasks/train.py
+        - tasks/_cli.py
+        - sketch2minsurf/settings.py
+        - sketch2minsurf/training
+        - sketch2minsurf/models
+        - sketch2minsurf/scoring.py
+        - sketch2minsurf/metrics.py
+        - sketch2minsurf/description.py
+        - sketch2minsurf/prompts.py
+        - data/models/${item.base_model}
+        - data/datasets/${item.version}
+        - data/renders
+      params:
+        - train
+        - train_rows.${key}
+      outs:
+        - data/train/${key}
+
+  # Each table row: batched generation on the five test sets of its version, parsed and scored
+  # (SPEC section 4), logged to MLflow (experiment s2ms-eval, one run per row).
+  evaluate:
+    foreach: ${rows}
+    do:
+      cmd: >-
+        python -m tasks.evaluate --params params.yaml --row ${key} --train data/train/${item.training}
+        --dataset data/datasets/${item.version} --renders data/renders --out data/eval/${key}
+      deps:
+        - tasks/evaluate.py
+        - tasks/_cli.py
+        - sketch2minsurf/evaluation
+        - sketch2minsurf/models
+        - sketch2minsurf/training/data.py
+        - sketch2minsurf/training/tracking.py
+        - sketch2minsurf/scoring.py
+        - sketch2minsurf/metrics.py
+        - sketch2minsurf/description.py
+        - data/train/${item.training}
+        - data/datasets/${item.version}
+        - data/renders
+      params:
+        - evaluate
+        - rows.${key}
+      outs:
+        - data/eval/${key}/predictions.jsonl
+        - data/eval/${key}/run.json:
+            cache: false
+      metrics:
+        - data/eval/${key}/metrics.json:
+            cache: false
+
+  # The rows that learn nothing (classical skeletonisation, the most common training skeleton),
+  # scored the same way; their predictions' surfaces are decoded in the same stage.
+  baseline:
+    foreach: ${baselines}
+    do:
+      cmd: >-
+        python -m tasks.baseline --params params.yaml --baseline ${key}
+        --dataset data/datasets/${item.version} --renders data/renders --out data/eval/${key}
+      deps:
+        - tasks/baseline.py
+        - tasks/_cli.py
+        - sketch2minsurf/evaluation
+        - sketch2minsurf/baselines.py
+        - sketch2minsurf/decoder
+        - sketch2minsurf/scoring.py
+        - sketch2minsurf/metrics.py
+        - data/datasets/${item.version}
+        - data/renders
+      params:
+        - evaluate
+        - decode_predictions
+        - baselines.${key}
+      outs:
+        - data/eval/${key}/predictions.jsonl
+        - data/eval/${key}/run.json:
+            cache: false
+        - data/eval/${key}/surfaces/surfaces.jsonl
+        - data/eval/${key}/surfaces/sheet.png
+      metrics:
+        - data/eval/${key}/metrics.json:
+            cache: false
+        - data/eval/${key}/surfaces/summary.json:
+            cache: false
+
+  # The surfaces of every row's parsed predictions: edge-manifold and watertight shares, decode
+  # failures, and a comparison sheet logged to the row's MLflow run.
+  decode_predictions:
+    foreach: ${rows}
+    do:
+      cmd: >-
+        python -m tasks.decode_predictions --params params.yaml --row ${key} --eval data/eval/${key}
+        --dataset data/datasets/${item.version} --out data/surfaces/${key}
+      deps:
+        - tasks/decode_predictions.py
+        - tasks/_cli.py
+        - sketch2minsurf/evaluation/surfaces.py
+        - sketch2minsurf/evaluation/sheets.py
+        - sketch2minsurf/decoder
+        - data/eval/${key}/predictions.jsonl
+        - data/eval/${key}/run.json
+        - data/datasets/${item.version}
+      params:
+        - decode_predictions
+      outs:
+        - data/surfaces/${key}/surfaces.jsonl
+        - data/surfaces/${key}/sheet.png
+      metrics:
+        - data/surfaces/${key}/summary.json:
+            cache: false
+
+  # The ablation and architecture tables, rebuilt from the MLflow store alone (Markdown, LaTeX,
+  # bar charts); the folders below are deps only so that the report runs after every row.
+  report:
+    cmd: python -m tasks.report --params params.yaml --out reports
     deps:
-      - tasks/train.py
+      - tasks/report.py
       - tasks/_cli.py
-      - sketch2minsurf/training
-      - sketch2minsurf/models
-      - sketch2minsurf/scoring.py
-      - sketch2minsurf/metrics.py
-      - sketch2minsurf/description.py
-      - data/models/tiny
-      - data/datasets/${train.version}
-      - data/renders
+      - sketch2minsurf/report
+      - data/eval
+      - data/surfaces
     params:
-      - train
+      - report
+      - evaluate.tracking
     outs:
-      - data/train/default
+      - reports:
+          cache: false

@@ -37,7 +37,7 @@ deployments:
     description: Re-run evaluation, decoding of predictions and the report for the given rows on the GPU profile.
     tags: [sketch2minsurf, gpu]
     parameters:
-      rows: ["v4.2"]
+      rows: [v4_2]
       params_overlay: params.gpu.yaml
     work_pool:
       name: s2ms-gpu

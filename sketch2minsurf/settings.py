@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-__all__ = ["reject_unknown_keys"]
+__all__ = ["reject_unknown_keys", "overlay"]
 
 
 def reject_unknown_keys(cls: type, d: Mapping[str, Any], label: str, error: type[Exception] = ValueError) -> None:
@@ -16,3 +16,15 @@ def reject_unknown_keys(cls: type, d: Mapping[str, Any], label: str, error: type
     extra = set(d) - set(allowed)
     if extra:
         raise error(f"{label} {sorted(extra)}; allowed: {', '.join(sorted(allowed))}")
+
+
+def overlay(base: Mapping[str, Any] | None, over: Mapping[str, Any] | None) -> dict[str, Any]:
+    """``base`` with ``over``'s keys laid on top, one level deep for sub-sections.
+
+    How a named entry (a ``train_rows`` training, a ``base_models`` model) changes a section:
+    ``{"single": {"steps": 12}}`` over ``{"single": {"beta": 0, "steps": 30}}`` keeps the beta.
+    """
+    out = dict(base or {})
+    for k, v in (over or {}).items():
+        out[k] = {**out[k], **v} if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
+    return out

@@ -31,8 +31,26 @@ def make_base_model(params, dataset_dirs: Sequence[str | Path], renders_dir: str
     return pretrain_tiny(params, records, out_dir, progress=progress)
 
 
+def link_model(path: str | Path, out_dir: str | Path) -> dict[str, Any]:
+    """A base model that is a local VLM folder: ``out_dir/s2ms_link.json`` points at it."""
+    import json
+
+    from sketch2minsurf.io import atomic_write_text
+
+    src = Path(path).expanduser().resolve()
+    if not (src / "config.json").is_file():
+        raise ValueError(f"base model path {src}: not a Hugging Face model folder (no config.json); give the local folder of the VLM")
+    info = {"path": str(src), "model_type": json.loads((src / "config.json").read_text()).get("model_type", "")}
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    atomic_write_text(Path(out_dir) / "s2ms_link.json", json.dumps(info, indent=2) + "\n")
+    return info
+
+
 def main(argv: list[str] | None = None) -> int:
+    import yaml
+
     from sketch2minsurf.models.pretrain import BaseModelParams
+    from sketch2minsurf.settings import overlay
     from tasks.subjects import load_section
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -40,11 +58,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--datasets", nargs="+", required=True, help="dataset folders whose train.jsonl are pooled")
     ap.add_argument("--renders", required=True, help="renders folder (ground truth for the dense targets)")
     ap.add_argument("--out", required=True, help="model folder to write")
+    ap.add_argument("--model", default=None, help="key of base_models: its overlay on base_model, or its local VLM path")
     a = ap.parse_args(argv)
 
     def body() -> None:
-        params = BaseModelParams.from_dict(load_section(a.params, "base_model"))
-        make_base_model(params, a.datasets, a.renders, a.out)
+        section = load_section(a.params, "base_model")
+        if a.model:
+            models = (yaml.safe_load(Path(a.params).read_text()) or {}).get("base_models") or {}
+            if a.model not in models:
+                raise ValueError(f"{a.params}: no base_models.{a.model}; known: {', '.join(models) or '(none)'}")
+            entry = dict(models[a.model] or {})
+            if "path" in entry:
+                link_model(entry.pop("path"), a.out)
+                if entry:
+                    raise ValueError(f"params base_models.{a.model}: a 'path' entry takes no other keys, got {sorted(entry)}")
+                return
+            section = overlay(section, entry)
+        make_base_model(BaseModelParams.from_dict(section), a.datasets, a.renders, a.out)
 
     return run_stage(body)
 

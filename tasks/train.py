@@ -25,12 +25,13 @@ def row_params(section: Mapping[str, Any], rows: Mapping[str, Any] | None, row: 
     """The ``train`` section with the row's overrides merged in (one level deep for sub-sections)."""
     from sketch2minsurf.training.params import TrainParams
 
+    from sketch2minsurf.settings import overlay
+
     d = dict(section or {})
     if row:
         if not rows or row not in rows:
             raise ValueError(f"no train_rows.{row} in params; known rows: {', '.join(sorted(rows or {})) or '(none)'}")
-        for k, v in (rows[row] or {}).items():
-            d[k] = {**d.get(k, {}), **v} if isinstance(v, Mapping) and isinstance(d.get(k), Mapping) else v
+        d = overlay(d, rows[row])
     return TrainParams.from_dict(d, f"train (row {row})" if row else "train")
 
 

@@ -34,6 +34,10 @@ def load_vlm(path: str | Path, *, dtype: str = "auto", device: str | None = None
     from transformers import AutoModelForImageTextToText, AutoProcessor
 
     p = Path(path)
+    link = p / "s2ms_link.json"
+    if link.is_file() and not (p / "config.json").is_file():
+        # A base_models entry with `path:` (a real VLM on a GPU node): the stage links, not copies.
+        p = Path(json.loads(link.read_text())["path"])
     if not (p / "config.json").is_file():
         raise ValueError(f"{p}: not a model folder (no config.json); give a local Hugging Face VLM folder or build the tiny one (dvc repro base_model)")
     if not any(p.glob("*.safetensors")):

@@ -73,6 +73,32 @@ def load_records(jsonl: str | Path, gt: dict[str, Skeleton] | None = None, limit
     return out
 
 
+def select_records(records: Sequence[Record], *, prompt: str | None = None, fraction: float = 1.0,
+                   seed: int = 0) -> list[Record]:
+    """The records a row trains or is evaluated on: a seeded share of them, with another prompt.
+
+    ``fraction`` keeps ``ceil(fraction * n)`` records drawn with ``seed`` (in their file order);
+    ``prompt`` names a prompt of :mod:`sketch2minsurf.prompts` that replaces each record's own
+    (the targets stay those of the dataset version).
+    """
+    import math
+    from dataclasses import replace
+
+    import numpy as np
+
+    out = list(records)
+    if fraction < 1.0:
+        keep = max(1, math.ceil(fraction * len(out)))
+        picked = sorted(np.random.default_rng(seed).permutation(len(out))[:keep])
+        out = [out[i] for i in picked]
+    if prompt is not None:
+        from sketch2minsurf.prompts import get_prompt
+
+        text = get_prompt(prompt)
+        out = [replace(r, prompt=text) for r in out]
+    return out
+
+
 def conversation(n_images: int, prompt: str) -> list[dict[str, Any]]:
     """The user turn in the content-list form every VLM chat template reads."""
     return [{"role": "user", "content": [{"type": "image"}] * n_images + [{"type": "text", "text": prompt}]}]

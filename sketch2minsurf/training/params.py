@@ -104,6 +104,9 @@ class TrainParams:
     num_threads: int = field(default=2, metadata={"help": "torch CPU threads (the machine has 2 cores)"})
     trust_remote_code: bool = field(default=False, metadata={"help": "run model code shipped in the model folder"})
     max_samples: int | None = field(default=None, metadata={"help": "use only the first N training records"})
+    data_fraction: float = field(default=1.0, metadata={"help": "keep this share of the training records (a seeded draw)"})
+    prompt: str | None = field(default=None, metadata={"help": "a prompt name of sketch2minsurf.prompts replacing the dataset's"})
+    base_model: str = field(default="tiny", metadata={"help": "key of base_models: the model folder data/models/<key>"})
     cache_images: bool = field(default=True, metadata={"help": "keep processed images in memory (~1.2 MB per 224-px image)"})
 
     def __post_init__(self) -> None:
@@ -117,6 +120,15 @@ class TrainParams:
             raise ValueError(f"params train.warmup_ratio: {self.warmup_ratio} must be in [0, 1)")
         if self.save_steps < 1 or self.logging_steps < 1:
             raise ValueError("params train: save_steps and logging_steps must be >= 1")
+        if not 0.0 < self.data_fraction <= 1.0:
+            raise ValueError(f"params train.data_fraction: {self.data_fraction} must be in (0, 1]")
+        if self.prompt is not None:
+            from sketch2minsurf.prompts import get_prompt
+
+            try:
+                get_prompt(self.prompt)
+            except (KeyError, ValueError) as e:
+                raise ValueError(f"params train.prompt: {' '.join(str(e).split())}") from e
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | None, where: str = "train") -> "TrainParams":

@@ -188,12 +188,13 @@ def run_stage(name: str, stage: StageParams, params: TrainParams, *, base_model:
 def run_training(params: TrainParams, *, base_model: str | Path, dataset_dir: str | Path, renders_dir: str | Path,
                  out_dir: str | Path, lock_path: str | Path | None = "dvc.lock", row: str | None = None) -> dict[str, Any]:
     """The recipe of ``params`` (single or two-stage) on ``dataset_dir``/train.jsonl; writes ``train.json``."""
-    from .data import load_ground_truth, load_records
+    from .data import load_ground_truth, load_records, select_records
     from .tracking import dataset_hash
 
     out = Path(out_dir)
     gt = load_ground_truth(renders_dir)
     records = load_records(Path(dataset_dir) / "train.jsonl", gt, limit=params.max_samples)
+    records = select_records(records, prompt=params.prompt, fraction=params.data_fraction, seed=params.seed)
     log = {"dataset_version": params.version, "dataset_dir": str(dataset_dir),
            "dataset_dvc_md5": dataset_hash(dataset_dir, lock_path), "row": row or ""}
     tags = {"dataset_version": params.version, **({"row": row} if row else {})}

@@ -5,7 +5,7 @@ the same graph ``dvc dag`` draws), so ``dvc.yaml`` stays the one definition of t
 added there is run by the ``train-eval`` flow with no change here. The only thing the flows
 need to be told is a stage's *role*, for the ``reevaluate`` flow and for the Markdown artifact:
 ``EVALUATION_STAGES`` and ``REPORT_STAGES`` list stage names or ``foreach`` group names (the part
-of ``evaluate@v4.2`` before the ``@``). A later stage wires in by adding its name to one of them.
+of ``evaluate@v4_2`` before the ``@``). A later stage wires in by adding its name to one of them.
 
 Also here: the command line and environment for running ``dvc`` with the project's interpreter,
 reading ``dvc repro``'s outcome for a stage, and the params overlay (a YAML file deep-merged
@@ -27,7 +27,7 @@ from sketch2minsurf.io import atomic_write_text
 # Roles, by stage name or foreach group. Evaluation stages are re-run per ablation row by the
 # `reevaluate` flow (`<group>@<row>`); report stages are re-run after them, and the Markdown
 # file among a report stage's outputs is published as the flows' artifact.
-EVALUATION_STAGES: tuple[str, ...] = ("evaluate", "decode_predictions")
+EVALUATION_STAGES: tuple[str, ...] = ("evaluate", "decode_predictions", "baseline")
 REPORT_STAGES: tuple[str, ...] = ("report",)
 
 
@@ -160,6 +160,25 @@ def reevaluation_plan(stages: Sequence[Stage], rows: Sequence[str]) -> tuple[lis
     return with_upstream(stages, force), force
 
 
+def resolve_rows(root: str | os.PathLike[str], rows: Sequence[str]) -> list[str]:
+    """Row keys for ``rows`` given as keys (``v4_2``) or as the table's names (``v4.2``).
+
+    The names come from the ``rows`` and ``baselines`` sections of ``root/params.yaml``; a
+    string that is neither is passed on unchanged, for :func:`reevaluation_plan` to report.
+    """
+    try:
+        params = yaml.safe_load((Path(root) / "params.yaml").read_text(encoding="utf-8")) or {}
+    except (OSError, yaml.YAMLError):
+        return list(rows)
+    by_name: dict[str, str] = {}
+    for section in ("rows", "baselines"):
+        for key, entry in (params.get(section) or {}).items():
+            if isinstance(entry, Mapping) and entry.get("name") is not None:
+                by_name.setdefault(str(entry["name"]), key)
+    keys = set((params.get("rows") or {})) | set((params.get("baselines") or {}))
+    return [r if r in keys else by_name.get(r, r) for r in rows]
+
+
 # --- running dvc ---------------------------------------------------------------------------
 
 
@@ -228,7 +247,13 @@ def apply_params_overlay(root: str | os.PathLike[str], overlay: str | os.PathLik
         raise DagError(f"cannot read params for the overlay: {' '.join(str(e).split())}") from e
     if not isinstance(extra, Mapping) or not isinstance(base, Mapping):
         raise DagError(f"{ov} and {target} must each hold a YAML mapping of sections")
-    merged = merge_params(base, extra)
+    # `replace_sections: [rows, ...]` in an overlay replaces those sections whole instead of
+    # merging them: how a smaller profile drops ablation rows (a merge can only add or change).
+    extra = dict(extra)
+    replace = extra.pop("replace_sections", None) or []
+    if not isinstance(replace, list) or any(k not in extra for k in replace):
+        raise DagError(f"{ov}: replace_sections must list sections that the overlay itself gives")
+    merged = {**merge_params(base, extra), **{k: extra[k] for k in replace}}
     if merged != base:
         header = f"# params.yaml with {ov.name} merged in by the Prefect flow (flows/dag.py)\n"
         # never leave a half-written params file behind

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from prefect import flow, get_run_logger
 
-from flows.dag import REPORT_STAGES, evaluation_stages, in_role, reevaluation_plan
+from flows.dag import REPORT_STAGES, evaluation_stages, in_role, reevaluation_plan, resolve_rows
 from flows.steps import dvc_pull, dvc_push, finish, load_stages, overlay_params, publish, run_in_order, summarize
 
 
@@ -27,7 +27,8 @@ def reevaluate(
 
     Parameters
     ----------
-    rows : ablation row names, the foreach keys of the evaluation stages (``v4.2``).
+    rows : ablation rows, as the foreach keys of the evaluation stages (``v4_2``) or as
+        the table's names (``v4.2``).
     params_overlay : a YAML file merged into ``params.yaml`` first (the GPU profile).
     repo : the repository root the stages run in.
     pull, push : fetch cached outputs from / upload outputs to the configured DVC remote.
@@ -41,6 +42,7 @@ def reevaluate(
         overlay_params(repo, params_overlay)
         stages = load_stages(repo)
     # 2. The rows' evaluation stages and the report, forced; their upstream only if stale.
+    rows = resolve_rows(repo, rows)
     plan, force = reevaluation_plan(stages, rows)
     if not in_role(stages, REPORT_STAGES):
         log.warning("dvc.yaml has no report stage yet (looked for %s); evaluating only", ", ".join(REPORT_STAGES))

@@ -200,26 +200,27 @@ def _locked_params(root: str) -> str:
     return yaml.safe_dump(merged, sort_keys=False, width=100, default_flow_style=None) if merged else "# no params recorded"
 
 
-def report_markdown(root: str, stages: Sequence[Stage]) -> str | None:
-    """The ablation table: the Markdown file among the report stages' outputs, if one exists."""
+def report_markdown(root: str, stages: Sequence[Stage]) -> dict[str, str]:
+    """The report stages' Markdown outputs by artifact key: ``ablation.md`` is ``ablation-table``."""
+    found: dict[str, str] = {}
     for s in in_role(stages, REPORT_STAGES):
         for out in s.outs:
             p = Path(root) / out
             files = sorted(p.rglob("*.md")) if p.is_dir() else [p] if p.suffix == ".md" else []
             for f in files:
-                if f.is_file():
-                    return f.read_text(encoding="utf-8")
-    return None
+                key = "".join(c if c.isalnum() else "-" for c in f.stem.lower()).strip("-") + "-table"
+                if f.is_file() and key not in found:
+                    found[key] = f.read_text(encoding="utf-8")
+    return found
 
 
 @task(cache_policy=NO_CACHE)
 def publish(root: str, stages: Sequence[Stage], summary: str, flow: str) -> list[str]:
-    """Publish the ablation table (once a report stage exists) and the run summary as artifacts."""
+    """Publish the report's tables (once a report stage wrote them) and the run summary as artifacts."""
     keys = []
-    table = report_markdown(root, stages)
-    if table is not None:
-        create_markdown_artifact(key="ablation-table", markdown=table, description=f"{flow}: the ablation table")
-        keys.append("ablation-table")
+    for key, table in report_markdown(root, stages).items():
+        create_markdown_artifact(key=key, markdown=table, description=f"{flow}: {key.replace('-', ' ')}")
+        keys.append(key)
     create_markdown_artifact(key="pipeline-summary", markdown=summary, description=f"{flow}: stage outcomes, metrics, params")
     keys.append("pipeline-summary")
     return keys

@@ -31,7 +31,7 @@ def train_eval(
 
     Parameters
     ----------
-    targets : stage names or foreach groups (``train``, ``evaluate@v4.2``); None runs every stage.
+    targets : stage names or foreach groups (``train``, ``evaluate@v4_2``); None runs every stage.
     params_overlay : a YAML file merged into ``params.yaml`` first (a profile, e.g. the GPU one).
     repo : the repository root the stages run in (relative to the worker's working directory).
     pull, push : fetch cached outputs from / upload outputs to the configured DVC remote.

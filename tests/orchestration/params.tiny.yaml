@@ -20,3 +20,19 @@ train:
   max_length: 2048
   save_steps: 2
   logging_steps: 1
+# Two rows of each table part (single- and two-stage on v4) and both baselines, on the one tiny
+# base model: `replace_sections` replaces these sections whole instead of merging them.
+replace_sections: [base_models, train_rows, rows, baselines]
+base_models:
+  tiny: {}
+train_rows:
+  v3_2: {base_model: tiny, version: v4, recipe: single, single: {steps: 2}}
+  v4_2: {base_model: tiny, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 1}, stage2: {beta: 1.6, steps: 1}}
+rows:
+  v3_2: {name: v3.2, label: "+ Shadow overlay input", training: v3_2, version: v4, temperature: 1.0, top_p: 0.95, tables: [ablation, architecture], arch: qwen2_vl}
+  v4_2: {name: v4.2, label: "Best model", training: v4_2, version: v4, temperature: 1.0, top_p: 0.95, tables: [ablation, architecture], arch: qwen2_vl}
+baselines:
+  classical: {name: classical, label: "Classical skeletonisation (no learning)", method: classical, version: v4, tables: [ablation]}
+  prior: {name: prior, label: "Most common training skeleton", method: prior, version: v4, tables: [ablation]}
+evaluate: {max_images: 2, batch_size: 2, max_new_tokens: 64}
+decode_predictions: {sheet_count: 2}

@@ -23,6 +23,7 @@ from flows.dag import (  # noqa: E402
     read_stages,
     reevaluation_plan,
     repro_outcome,
+    resolve_rows,
     with_upstream,
 )
 
@@ -105,6 +106,22 @@ def test_params_overlay_rewrites_params_yaml_whole(tmp_path):
     assert not list(tmp_path.glob(".params.*"))  # no temporary file left behind
     with pytest.raises(DagError, match="params overlay .*gpu.yaml not found"):
         apply_params_overlay(tmp_path, "gpu.yaml")
+
+
+def test_params_overlay_can_replace_whole_sections(tmp_path):
+    (tmp_path / "params.yaml").write_text("rows: {a: {name: A}, b: {name: B}}\nevaluate: {max_images: 10, samples: 1}\n")
+    (tmp_path / "small.yaml").write_text("replace_sections: [rows]\nrows: {b: {name: B}}\nevaluate: {max_images: 2}\n")
+    merged = apply_params_overlay(tmp_path, "small.yaml")
+    assert merged == {"rows": {"b": {"name": "B"}}, "evaluate": {"max_images": 2, "samples": 1}}
+    assert list(merged) == ["rows", "evaluate"]  # the sections keep their places
+    (tmp_path / "bad.yaml").write_text("replace_sections: [baselines]\n")
+    with pytest.raises(DagError, match="replace_sections must list sections that the overlay itself gives"):
+        apply_params_overlay(tmp_path, "bad.yaml")
+
+
+def test_rows_resolve_from_keys_or_table_names(tmp_path):
+    (tmp_path / "params.yaml").write_text("rows: {v4_2: {name: v4.2}}\nbaselines: {prior: {name: prior}}\n")
+    assert resolve_rows(tmp_path, ["v4.2", "v4_2", "prior", "v9"]) == ["v4_2", "v4_2", "prior", "v9"]
 
 
 def test_repro_outcome_and_lock_errors():

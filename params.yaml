@@ -130,28 +130,29 @@ train:
   cache_images: true
 
 # The trainings of the ablation rows: overlays on `train` (one level deep for sub-sections), one
-# `train@<key>` DVC stage each (`python -m tasks.train --row <key>`). Steps are at CPU scale, 1/50
-# of the paper's (600 -> 12, 900 -> 18, 300 -> 6); params.gpu.yaml restores the paper's recipe.
+# `train@<key>` DVC stage each (`python -m tasks.train --row <key>`). Steps are at CPU scale, 1/100
+# of the paper's (600 -> 6, 900 -> 9, 300 -> 3), so that every row fits the 30-minute `dvc repro`
+# of this 2-core machine; params.gpu.yaml restores the paper's recipe.
 # `base_model` names an entry of `base_models` (the folder data/models/<key>); `prompt` replaces the dataset's prompt (v2.1, v3.0);
 # `data_fraction` keeps that share of the training records (v2.2, v3.0).
 train_rows:
-  v1_0: {base_model: tiny, version: v1, recipe: single, single: {steps: 12}}
-  v1_2: {base_model: tiny, version: v1, recipe: single, single: {steps: 18}}
-  v2_0: {base_model: tiny, version: v2, recipe: single, single: {steps: 6}}
-  v2_1: {base_model: tiny, version: v2, recipe: single, single: {steps: 12}, prompt: TextDetailed}
-  v2_2: {base_model: tiny, version: v2, recipe: single, single: {steps: 12}, data_fraction: 0.5}
-  v3_0: {base_model: tiny, version: v2, recipe: single, single: {steps: 12}, prompt: TextDetailed, data_fraction: 0.5}
-  v3_1: {base_model: tiny, version: v3, recipe: single, single: {steps: 12}}
-  v3_2: {base_model: tiny, version: v4, recipe: single, single: {steps: 12}}
-  v4_0: {base_model: tiny, version: v3, recipe: two_stage, stage1: {beta: 0.5, steps: 6}, stage2: {beta: 1.0, steps: 6}}
-  v4_1: {base_model: tiny, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 6}, stage2: {beta: 1.0, steps: 6}}
-  v4_2: {base_model: tiny, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 6}, stage2: {beta: 1.6, steps: 6}}
+  v1_0: {base_model: tiny, version: v1, recipe: single, single: {steps: 6}}
+  v1_2: {base_model: tiny, version: v1, recipe: single, single: {steps: 9}}
+  v2_0: {base_model: tiny, version: v2, recipe: single, single: {steps: 3}}
+  v2_1: {base_model: tiny, version: v2, recipe: single, single: {steps: 6}, prompt: TextDetailed}
+  v2_2: {base_model: tiny, version: v2, recipe: single, single: {steps: 6}, data_fraction: 0.5}
+  v3_0: {base_model: tiny, version: v2, recipe: single, single: {steps: 6}, prompt: TextDetailed, data_fraction: 0.5}
+  v3_1: {base_model: tiny, version: v3, recipe: single, single: {steps: 6}}
+  v3_2: {base_model: tiny, version: v4, recipe: single, single: {steps: 6}}
+  v4_0: {base_model: tiny, version: v3, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.0, steps: 3}}
+  v4_1: {base_model: tiny, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.0, steps: 3}}
+  v4_2: {base_model: tiny, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.6, steps: 3}}
   # The architecture comparison (the paper's second table): single-stage against two-stage on v4,
   # per tiny architecture; qwen2_vl (the default model) is rows v3.2 and v4.2.
-  qwen2_5_vl_single: {base_model: tiny_qwen2_5_vl, version: v4, recipe: single, single: {steps: 12}}
-  qwen2_5_vl_two_stage: {base_model: tiny_qwen2_5_vl, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 6}, stage2: {beta: 1.6, steps: 6}}
-  llava_single: {base_model: tiny_llava, version: v4, recipe: single, single: {steps: 12}}
-  llava_two_stage: {base_model: tiny_llava, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 6}, stage2: {beta: 1.6, steps: 6}}
+  qwen2_5_vl_single: {base_model: tiny_qwen2_5_vl, version: v4, recipe: single, single: {steps: 6}}
+  qwen2_5_vl_two_stage: {base_model: tiny_qwen2_5_vl, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.6, steps: 3}}
+  llava_single: {base_model: tiny_llava, version: v4, recipe: single, single: {steps: 6}}
+  llava_two_stage: {base_model: tiny_llava, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.6, steps: 3}}
 
 # The base models the trainings fine-tune, one `base_model@<key>` stage each: overlays on
 # `base_model` (a tiny architecture pretrained here), or `path:` a local Hugging Face VLM folder

@@ -22,7 +22,7 @@ from .conftest import BIN, ROOT, TINY_PARAMS, api, run, stop
 
 sys.path.insert(0, str(ROOT))
 
-from flows.dag import EVALUATION_STAGES, REPORT_STAGES, in_role, read_stages  # noqa: E402
+from flows.dag import REPORT_STAGES, in_role, read_stages  # noqa: E402
 
 
 def _deployment(repo: Path, name: str) -> dict:
@@ -52,9 +52,9 @@ def test_train_eval_deployment_runs_the_pipeline(repo_copy: Path, tmp_path: Path
         worker = subprocess.Popen([prefect, "worker", "start", "--pool", pool, "--run-once"],
                                   cwd=repo, env=env, stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
     try:
-        worker.wait(timeout=600)
+        worker.wait(timeout=1200)
     except subprocess.TimeoutExpired:
-        pytest.fail(f"worker still running after 600 s:\n{log.read_text()[-4000:]}")
+        pytest.fail(f"worker still running after 1200 s:\n{log.read_text()[-4000:]}")
     finally:
         stop(worker)
     print(f"worker done after {time.monotonic() - t0:.1f} s")
@@ -73,25 +73,30 @@ def test_train_eval_deployment_runs_the_pipeline(repo_copy: Path, tmp_path: Path
         for o in s.outs:
             assert (repo / o).exists(), f"{s.name}: output {o} missing"
     assert yaml.safe_load((repo / "params.yaml").read_text())["subjects"]["n_train"] == 4
-    if in_role(stages, REPORT_STAGES):
-        assert "ablation-table" in by_key
-    # Training stages log to the MLflow store named in params (relative to the repository root).
-    uri = (yaml.safe_load((repo / "params.yaml").read_text()).get("train") or {}).get("tracking", {}).get("uri")
-    if in_role(stages, ["train"]) and uri:
-        import mlflow
+    assert in_role(stages, REPORT_STAGES) and "ablation-table" in by_key
+    assert "| v4.2" in by_key["ablation-table"]["data"] or "(v4.2)" in by_key["ablation-table"]["data"]
+    assert (repo / "reports" / "ablation.md").is_file() and (repo / "reports" / "ablation.png").is_file()
+    # Training and evaluation log to the MLflow store named in params (relative to the repository root).
+    params = yaml.safe_load((repo / "params.yaml").read_text())
+    import mlflow
 
+    def client_for(uri: str):
         store = uri.replace("sqlite:///", f"sqlite:///{repo}/", 1) if not uri.startswith("sqlite:////") else uri
-        client = mlflow.MlflowClient(tracking_uri=store)
-        runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
-        assert runs and all(r.info.status == "FINISHED" for r in runs), [r.info for r in runs]
-    # 5. Re-evaluation of a row on the finished pipeline, or, while dvc.yaml has no evaluation
-    # stage, the one-line failure that names it.
-    evals = in_role(stages, EVALUATION_STAGES)
-    row = evals[0].key if evals else "v4.2"
-    res = subprocess.run([sys.executable, "-m", "flows.reevaluate", row], cwd=repo, env=env,
+        return mlflow.MlflowClient(tracking_uri=store)
+
+    client = client_for(params["train"]["tracking"]["uri"])
+    runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
+    assert runs and all(r.info.status == "FINISHED" for r in runs), [r.info for r in runs]
+
+    def eval_rows() -> list[str]:
+        c = client_for(params["evaluate"]["tracking"]["uri"])
+        exp = c.get_experiment_by_name(params["evaluate"]["tracking"]["experiment"])
+        return sorted(r.data.tags["s2ms.row"] for r in c.search_runs([exp.experiment_id]))
+
+    rows = sorted([*params["rows"], *params["baselines"]])
+    assert eval_rows() == rows  # one evaluation run per row and baseline
+    # 5. Re-evaluation of a row by its table name: its evaluation runs again and replaces its run.
+    res = subprocess.run([sys.executable, "-m", "flows.reevaluate", "v4.2"], cwd=repo, env=env,
                          capture_output=True, text=True, timeout=600)
-    if evals:
-        assert res.returncode == 0, res.stderr[-4000:]
-    else:
-        assert res.returncode != 0
-        assert "reevaluate: dvc.yaml has no evaluation stage yet (looked for evaluate, decode_predictions)" in res.stderr
+    assert res.returncode == 0, res.stderr[-4000:]
+    assert eval_rows() == rows

@@ -102,8 +102,9 @@ base_model:
     num_threads: 2
     log_every: 20
 
-# One ablation row's LoRA fine-tuning (stage train, SPEC section 5). These are the CPU settings
-# for the tiny model; train_rows.paper_gpu holds the paper's recipe for a real VLM on a GPU node.
+# The LoRA fine-tuning every training of train_rows starts from (stages train@<key>, SPEC section
+# 5). These are the CPU settings for the tiny model; params.gpu.yaml holds the paper's recipe for a
+# real VLM on a GPU node.
 train:
   version: v4
   recipe: two_stage               # or single (beta 0 throughout)

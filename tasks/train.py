@@ -2,14 +2,14 @@
 
 ``train_row(params, base_model, dataset_dir, renders_dir, out_dir)`` runs
 :func:`sketch2minsurf.training.run.run_training` and writes ``out_dir/train.json`` (the recipe,
-the final adapter and the MLflow run id of every stage). A row's settings are the ``train``
-section of params.yaml, optionally overlaid by ``train_rows.<row>`` (``--row``), so that the
-evaluation issue can declare one ``train@<row>`` stage per ablation row with ``foreach``.
+the final adapter and the MLflow run id of every stage). A training's settings are the ``train``
+section of params.yaml overlaid by ``train_rows.<key>`` (``--row``); ``dvc.yaml`` declares one
+``train@<key>`` stage per entry with ``foreach``, and the table rows evaluate them.
 
 Run by ``dvc.yaml``::
 
-    python -m tasks.train --params params.yaml --base-model data/models/tiny \
-        --dataset data/datasets/v4 --renders data/renders --out data/train/default
+    python -m tasks.train --params params.yaml --row v4_2 --base-model data/models/tiny \
+        --dataset data/datasets/v4 --renders data/renders --out data/train/v4_2
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ def learning_check_command(
     base_model: Path = typer.Option(..., help="model folder (e.g. data/models/tiny)"),
     dataset: Path = typer.Option(..., help="dataset folder (e.g. data/datasets/v4)"),
     renders: Path = typer.Option(..., help="renders folder holding the ground truth"),
-    adapter: Optional[Path] = typer.Option(None, help="LoRA adapter folder (e.g. data/train/default/stage2/adapter)"),
+    adapter: Optional[Path] = typer.Option(None, help="LoRA adapter folder (e.g. data/train/v4_2/stage2/adapter)"),
     version: str = typer.Option("v4", help="dataset version"),
     test_file: str = typer.Option("test_overlay.jsonl", help="test file inside the dataset folder"),
     limit: Optional[int] = typer.Option(None, help="first N test records only"),

@@ -14,7 +14,7 @@ from typing import Any, Mapping
 
 from transformers import TrainerCallback
 
-__all__ = ["open_run", "flatten", "dataset_hash", "S2MSTrackingCallback"]
+__all__ = ["open_run", "ensure_experiment", "flatten", "dataset_hash", "S2MSTrackingCallback"]
 
 
 def _mlflow():
@@ -57,17 +57,22 @@ def _ensure_sqlite_dir(uri: str) -> None:
         Path(uri[len("sqlite:///"):]).parent.mkdir(parents=True, exist_ok=True)
 
 
-def open_run(uri: str, experiment: str, artifacts: str, run_id_file: Path, run_name: str, tags: Mapping[str, str]):
-    """Start (or resume, if ``run_id_file`` names an unfinished run) the stage's MLflow run."""
+def ensure_experiment(uri: str, experiment: str, artifacts: str) -> str:
+    """Point mlflow at ``uri`` and return the id of ``experiment``, created with its artifacts under ``artifacts``."""
     mlflow = _mlflow()
     _ensure_sqlite_dir(uri)
     mlflow.set_tracking_uri(uri)
     exp = mlflow.get_experiment_by_name(experiment)
     if exp is None:
         Path(artifacts).mkdir(parents=True, exist_ok=True)
-        exp_id = mlflow.create_experiment(experiment, artifact_location=Path(artifacts).resolve().as_uri())
-    else:
-        exp_id = exp.experiment_id
+        return mlflow.create_experiment(experiment, artifact_location=Path(artifacts).resolve().as_uri())
+    return exp.experiment_id
+
+
+def open_run(uri: str, experiment: str, artifacts: str, run_id_file: Path, run_name: str, tags: Mapping[str, str]):
+    """Start (or resume, if ``run_id_file`` names an unfinished run) the stage's MLflow run."""
+    mlflow = _mlflow()
+    exp_id = ensure_experiment(uri, experiment, artifacts)
     if run_id_file.is_file():
         run_id = run_id_file.read_text().strip()
         try:

@@ -1,0 +1,278 @@
+"""Scoring a table row, or a baseline, on the five test sets of its dataset version.
+
+:func:`evaluate_row` is the ``evaluate@<row>`` stage: the row's trained model (base model plus
+merged LoRA adapter, from the training folder's ``train.json``) generates ``samples``
+descriptions per test image with the row's temperature and top-p; :func:`evaluate_baseline` is
+``baseline@<key>``: a method that learns nothing predicts a skeleton per image. Both then go the
+same way (docs/evaluation-contract.md):
+
+1. every prediction is parsed in the version's frame (:func:`sketch2minsurf.description.parse`)
+   and scored against the camera-frame ground truth of the renders index
+   (:func:`sketch2minsurf.scoring.score_sample` moves the truth into the prediction's frame);
+2. ``predictions.jsonl`` gets one line per (test set, image, sample); ``metrics.json`` the mean
+   of every metric per test set and overall (the mean of the set means), the parse-failure rate
+   (share of predictions with no valid skeleton), ``score_std`` (spread of the set means) and,
+   with several samples, ``score_sample_std`` (mean over images of the spread over samples);
+3. one MLflow run per row with the contract's tags, params and metrics replaces the row's
+   earlier runs (:mod:`.tracking`), and ``run.json`` records its id.
+
+Files are written atomically; a stage killed half-way leaves the previous outputs whole.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from sketch2minsurf.description import ParseResult, get_version, parse
+from sketch2minsurf.io import atomic_write_text
+from sketch2minsurf.metrics import METRIC_KEYS
+from sketch2minsurf.scoring import score_sample
+
+from .params import BaselineParams, EvaluateParams, RowParams
+
+__all__ = ["evaluate_row", "evaluate_baseline", "test_records", "score_predictions", "summarise", "write_results",
+           "classical_predictor", "prior_predictor"]
+
+PREDICTIONS, METRICS, RUN = "predictions.jsonl", "metrics.json", "run.json"
+
+
+# ------------------------------------------------------------------------------ inputs
+def test_records(dataset_dir: str | Path, gt: Mapping[str, Any], test_sets: Sequence[str],
+                 max_images: int | None) -> dict[str, list]:
+    """``{test set: records}``: the first ``max_images`` records of each ``test_<set>.jsonl``."""
+    from sketch2minsurf.training.data import load_records
+
+    ds = Path(dataset_dir)
+    out = {}
+    for name in test_sets:
+        path = ds / f"test_{name}.jsonl"
+        if not path.is_file():
+            have = sorted(p.stem[5:] for p in ds.glob("test_*.jsonl"))
+            raise ValueError(f"{path}: missing; evaluate.test_sets names {name!r} but {ds} has test sets "
+                             f"{', '.join(have) or '(none)'} (build it with dvc repro dataset@vN)")
+        out[name] = load_records(path, dict(gt), limit=max_images)
+        if not out[name]:
+            raise ValueError(f"{path}: no records; rebuild the dataset")
+    return out
+
+
+def _check_dataset(dataset_dir: str | Path, version: str) -> dict[str, Any]:
+    """The dataset's card (when there is one), refusing a dataset of another version."""
+    card_path = Path(dataset_dir) / "card.json"
+    if not card_path.is_file():
+        return {}
+    card = json.loads(card_path.read_text(encoding="utf-8"))
+    if card.get("version", version) != version:
+        raise ValueError(f"{dataset_dir} is dataset version {card['version']} but the row is {version}; "
+                         f"pass --dataset data/datasets/{version}")
+    return card
+
+
+# ----------------------------------------------------------------------------- scoring
+def score_predictions(row: str, test_set: str, records: Sequence, results: Sequence[Sequence[tuple[str | None, ParseResult]]]
+                      ) -> list[dict[str, Any]]:
+    """Prediction lines of one test set: ``results[i]`` holds ``(text, parsed)`` per sample of ``records[i]``."""
+    lines = []
+    for rec, per_sample in zip(records, results, strict=True):
+        for k, (text, pr) in enumerate(per_sample):
+            metrics = score_sample(pr, rec.gt).metrics
+            lines.append({
+                "row": row, "test_set": test_set, "id": rec.id, "sample": k, "text": text,
+                "status": pr.status, "reason": pr.reason, "frame": pr.frame,
+                "skeleton": pr.skeleton.to_dict() if pr.ok and pr.skeleton is not None else None,
+                "metrics": {m: float(metrics[m]) for m in METRIC_KEYS},
+            })
+    return lines
+
+
+def summarise(lines: Sequence[Mapping[str, Any]], test_sets: Sequence[str], samples: int) -> dict[str, Any]:
+    """``metrics.json``: per test set means and counts, overall means of the set means, the spreads."""
+    per_set: dict[str, Any] = {}
+    for name in test_sets:
+        mine = [ln for ln in lines if ln["test_set"] == name]
+        if not mine:
+            raise ValueError(f"no predictions for test set {name!r}")
+        entry = {m: float(np.mean([ln["metrics"][m] for ln in mine])) for m in METRIC_KEYS}
+        entry["parse_failure_rate"] = float(np.mean([ln["status"] != "ok" for ln in mine]))
+        entry["count"] = len({ln["id"] for ln in mine})
+        per_set[name] = entry
+    keys = (*METRIC_KEYS, "parse_failure_rate")
+    overall = {k: float(np.mean([per_set[s][k] for s in test_sets])) for k in keys}
+    overall["score_std"] = float(np.std([per_set[s]["score"] for s in test_sets]))
+    if samples > 1:
+        by_image: dict[tuple[str, str], list[float]] = {}
+        for ln in lines:
+            by_image.setdefault((ln["test_set"], ln["id"]), []).append(ln["metrics"]["score"])
+        overall["score_sample_std"] = float(np.mean([np.std(v) for v in by_image.values()]))
+    return {"overall": overall, "test_sets": per_set}
+
+
+def mlflow_metrics(metrics: Mapping[str, Any]) -> dict[str, float]:
+    """The run's metrics: the overall ones by name, each test set's as ``<metric>.<test set>``."""
+    out = {k: float(v) for k, v in metrics["overall"].items()}
+    for name, entry in metrics["test_sets"].items():
+        out.update({f"{k}.{name}": float(v) for k, v in entry.items() if k != "count"})
+    return out
+
+
+def write_results(out_dir: str | Path, lines: Sequence[Mapping[str, Any]], metrics: Mapping[str, Any]) -> tuple[Path, Path]:
+    """``predictions.jsonl`` and ``metrics.json`` in ``out_dir``, each through a temporary file."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    pred = atomic_write_text(out / PREDICTIONS, "".join(json.dumps(ln, separators=(",", ":")) + "\n" for ln in lines))
+    met = atomic_write_text(out / METRICS, json.dumps(metrics, indent=2) + "\n")
+    return pred, met
+
+
+def _finish(key: str, name: str, params: EvaluateParams, out_dir: Path, lines, tags: Mapping[str, str],
+            run_params: Mapping[str, Any], images_per_set: int, samples: int, t0: float) -> dict[str, Any]:
+    """Steps 2-3 of the module docstring: files, the MLflow run, ``run.json``."""
+    from .tracking import log_row_run
+
+    metrics = summarise(lines, params.test_sets, samples)
+    pred, met = write_results(out_dir, lines, metrics)
+    logged = log_row_run(params.tracking, key, name, tags, run_params, mlflow_metrics(metrics), [pred, met])
+    run = {"row": key, "name": name, "mlflow_run_id": logged["run_id"], "experiment": logged["experiment"],
+           "tracking_uri": logged["tracking_uri"], "seconds": round(time.time() - t0, 3),
+           "images_per_set": images_per_set, "samples": samples}
+    atomic_write_text(out_dir / RUN, json.dumps(run, indent=2) + "\n")
+    return {"metrics": metrics, "run": run}
+
+
+def _images_per_set(sets: Mapping[str, list]) -> int:
+    counts = {name: len(recs) for name, recs in sets.items()}
+    if len(set(counts.values())) != 1:
+        raise ValueError(f"the test sets have different sizes {counts}; they must hold the same subjects (rebuild the dataset)")
+    return next(iter(counts.values()))
+
+
+# ------------------------------------------------------------------------------ a model row
+def _arch(base_model: Path) -> str:
+    cfg = base_model / "config.json"
+    return str(json.loads(cfg.read_text()).get("model_type", "unknown")) if cfg.is_file() else "unknown"
+
+
+def evaluate_row(key: str, row: RowParams, params: EvaluateParams, train_dir: str | Path, dataset_dir: str | Path,
+                 renders_dir: str | Path, out_dir: str | Path, *, order: str = "000", progress: bool = True,
+                 model=None) -> dict[str, Any]:
+    """The ``evaluate@<key>`` stage: generate, parse, score, write, log (module docstring).
+
+    ``model`` may be a loaded ``(model, processor)`` pair (tests, benchmarks); by default the
+    training folder's base model and adapter are loaded.
+    """
+    import torch
+
+    from sketch2minsurf.training.data import load_ground_truth, select_records
+
+    from .generate import generate_texts, load_model, load_training
+
+    t0 = time.time()
+    info = load_training(train_dir)
+    if info.version != row.version:
+        raise ValueError(f"rows.{key}: version {row.version} but its training {train_dir} was trained on {info.version}; "
+                         f"set rows.{key}.version to {info.version} or point training at a {row.version} training")
+    card = _check_dataset(dataset_dir, row.version)
+    spec = get_version(row.version)
+    sets = test_records(dataset_dir, load_ground_truth(renders_dir), params.test_sets, params.max_images)
+    n = _images_per_set(sets)
+    torch.set_num_threads(params.num_threads)
+    model, proc = model if model is not None else load_model(info.base_model, info.adapter)
+
+    lines: list[dict[str, Any]] = []
+    for k, (name, recs) in enumerate(sets.items()):
+        recs = select_records(recs, prompt=info.prompt)
+        texts = generate_texts(model, proc, recs, batch_size=params.batch_size, max_new_tokens=params.max_new_tokens,
+                               temperature=row.temperature, top_p=row.top_p, samples=params.samples,
+                               seed=params.seed + k, progress=progress, desc=f"{key} {name}")
+        lines += score_predictions(key, name, recs, [[(t, parse(t, row.version)) for t in ts] for ts in texts])
+
+    tags = {"s2ms.name": row.name, "s2ms.label": row.label, "s2ms.method": "model", "s2ms.tables": ",".join(row.tables),
+            "s2ms.order": order, "s2ms.arch": row.arch or _arch(info.base_model), "s2ms.recipe": info.recipe,
+            "s2ms.training_runs": ",".join(info.runs.values())}
+    run_params = {
+        "version": row.version, "training": row.training, "recipe": info.recipe, "steps": info.steps,
+        "beta_stage1": info.beta("stage1"), "beta_stage2": info.beta("stage2"), "temperature": row.temperature,
+        "top_p": row.top_p, "samples": params.samples, "images_per_set": n,
+        "data_fraction": info.params.get("data_fraction", 1.0),
+        "prompt": info.prompt or card.get("prompt", spec.prompt),
+        "base_model": info.params.get("base_model") or info.base_model.name,
+    }
+    return _finish(key, row.name, params, Path(out_dir), lines, tags, run_params, n, params.samples, t0)
+
+
+# ------------------------------------------------------------------------------ baselines
+def classical_predictor(version: str) -> Callable[[Any], ParseResult]:
+    """Record -> prediction of the classical baseline, on the record's first image (its test treatment).
+
+    :func:`~sketch2minsurf.baselines.classical_skeleton` reads the grayscale drawing and returns
+    a camera-frame skeleton (positions through :func:`~sketch2minsurf.frames.pixel_to_camera`,
+    z = 0); it is expressed in the version's frame, as a model of that version would write it.
+    """
+    from PIL import Image
+
+    from sketch2minsurf.baselines import classical_skeleton
+    from sketch2minsurf.frames import to_frame
+    from sketch2minsurf.skeleton import SkeletonError
+
+    frame = get_version(version).frame
+
+    def predict(rec) -> ParseResult:
+        gray = np.asarray(Image.open(rec.images[0]).convert("L"))
+        try:
+            sk = classical_skeleton(gray)
+        except SkeletonError as e:
+            return ParseResult("invalid", None, f"classical: {e}", frame)
+        if sk is None:
+            return ParseResult("parse_failed", None, "classical: nothing readable in the drawing", frame)
+        return ParseResult("ok", to_frame(sk, frame), None, frame)
+
+    return predict
+
+
+def prior_predictor(version: str, train_skeletons: Sequence) -> Callable[[Any], ParseResult]:
+    """Record -> the most common training skeleton (camera-frame skeletons in, version's frame out)."""
+    from sketch2minsurf.baselines import most_common_skeleton
+    from sketch2minsurf.frames import to_frame
+
+    frame = get_version(version).frame
+    answer = ParseResult("ok", most_common_skeleton([to_frame(s, frame) for s in train_skeletons]), None, frame)
+    return lambda rec: answer
+
+
+def evaluate_baseline(key: str, baseline: BaselineParams, params: EvaluateParams, dataset_dir: str | Path,
+                      renders_dir: str | Path, out_dir: str | Path, *, order: str = "900", progress: bool = True
+                      ) -> dict[str, Any]:
+    """The ``baseline@<key>`` stage's evaluation: the same files and run as :func:`evaluate_row`.
+
+    A baseline predicts a skeleton directly (``text`` is null) and once per image (``samples`` 1).
+    """
+    from tqdm import tqdm
+
+    from sketch2minsurf.training.data import load_ground_truth, load_records
+
+    t0 = time.time()
+    _check_dataset(dataset_dir, baseline.version)
+    gt = load_ground_truth(renders_dir)
+    sets = test_records(dataset_dir, gt, params.test_sets, params.max_images)
+    n = _images_per_set(sets)
+    if baseline.method == "classical":
+        predict = classical_predictor(baseline.version)
+    else:
+        train = load_records(Path(dataset_dir) / "train.jsonl", gt)
+        predict = prior_predictor(baseline.version, [r.gt for r in train])
+    lines: list[dict[str, Any]] = []
+    for name, recs in sets.items():
+        preds = [[(None, predict(r))] for r in tqdm(recs, desc=f"{key} {name}", disable=not progress)]
+        lines += score_predictions(key, name, recs, preds)
+    tags = {"s2ms.name": baseline.name, "s2ms.label": baseline.label, "s2ms.method": baseline.method,
+            "s2ms.tables": ",".join(baseline.tables), "s2ms.order": order, "s2ms.arch": "none", "s2ms.recipe": "none",
+            "s2ms.training_runs": ""}
+    run_params = {"version": baseline.version, "training": "none", "recipe": "none", "steps": 0, "beta_stage1": 0.0,
+                  "beta_stage2": 0.0, "temperature": "none", "top_p": "none", "samples": 1, "images_per_set": n,
+                  "data_fraction": 1.0, "prompt": "none", "base_model": "none"}
+    return _finish(key, baseline.name, params, Path(out_dir), lines, tags, run_params, n, 1, t0)

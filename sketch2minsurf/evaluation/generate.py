@@ -1,0 +1,172 @@
+"""Batched generation of descriptions: a trained row's model on the records of a test set.
+
+:func:`load_training` reads a training folder (``train.json`` of the ``train`` stage) and
+:func:`load_model` loads its base model with the LoRA adapter merged in. :func:`generate_texts`
+then writes ``samples`` descriptions per record, ``batch_size`` prompts per ``generate`` call.
+
+Batches are **left**-padded: every prompt ends at the same column, so the generated tokens of all
+rows start together and the new tokens are ``ids[:, prompt_width:]``. Qwen2-VL's M-RoPE index
+(``get_rope_index`` in transformers 5) computes each row's 3-D positions on its unpadded tokens
+(it masks with ``attention_mask``) and keeps a per-row offset for the decoding steps, so padding
+changes no position; LLaVA-style models use ordinary positions from the attention mask. The test
+suite checks that greedy output batched equals greedy output one record at a time.
+
+Sampling uses the row's temperature and top-p (temperature 0 is greedy decoding) and is seeded
+with ``torch.manual_seed``, so a rerun with the same settings repeats its texts. Records are
+repeated ``samples`` times inside the batches instead of using ``num_return_sequences``: that
+keeps the images of multi-image records in order for every architecture.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+__all__ = ["TrainingInfo", "load_training", "load_model", "generate_texts"]
+
+
+@dataclass(frozen=True)
+class TrainingInfo:
+    """What ``train.json`` says about a training folder (see docs/evaluation-contract.md)."""
+
+    folder: Path
+    adapter: Path | None
+    base_model: Path
+    version: str
+    recipe: str
+    runs: dict[str, str]
+    params: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def prompt(self) -> str | None:
+        """The prompt name that replaced the dataset's during training, or ``None``."""
+        return self.params.get("prompt")
+
+    @property
+    def steps(self) -> int:
+        stages = ("single",) if self.recipe == "single" else ("stage1", "stage2")
+        return int(sum(int((self.params.get(s) or {}).get("steps", 0)) for s in stages))
+
+    def beta(self, stage: str) -> float:
+        """``stage1`` / ``stage2`` beta; a single-stage recipe has one beta (0 by default) for both."""
+        key = "single" if self.recipe == "single" else stage
+        return float((self.params.get(key) or {}).get("beta", 0.0))
+
+
+def _resolve(path: str, folder: Path) -> Path:
+    """A path from ``train.json``: as written (relative to the working directory, as DVC runs
+    the stages), else relative to the repository the training folder lies in."""
+    p = Path(path)
+    if p.is_absolute() or p.exists():
+        return p
+    for up in folder.resolve().parents:
+        if (up / p).exists():
+            return up / p
+    return p
+
+
+def load_training(train_dir: str | Path) -> TrainingInfo:
+    """The training folder's ``train.json``; a missing or incomplete one names the stage to run."""
+    folder = Path(train_dir)
+    path = folder / "train.json"
+    if not path.is_file():
+        raise ValueError(f"{path}: missing; train the row first (dvc repro train@<training>)")
+    try:
+        d = json.loads(path.read_text(encoding="utf-8"))
+    except ValueError as e:
+        raise ValueError(f"{path}: not valid JSON ({e}); rerun the training stage") from e
+    missing = [k for k in ("adapter", "base_model", "version", "recipe") if k not in d]
+    if missing:
+        raise ValueError(f"{path}: no {', '.join(missing)}; rerun the training stage (tasks.train) to rewrite it")
+    adapter = folder / d["adapter"] if d["adapter"] else None
+    if adapter is not None and not adapter.is_dir():
+        raise ValueError(f"{adapter}: the adapter train.json names is missing; rerun the training stage")
+    return TrainingInfo(folder, adapter, _resolve(d["base_model"], folder), d["version"], d["recipe"],
+                        {k: str(v) for k, v in (d.get("runs") or {}).items()}, d.get("params") or {})
+
+
+def load_model(base_model: str | Path, adapter: str | Path | None = None, *, dtype: str = "auto",
+               device: str | None = None, trust_remote_code: bool = False):
+    """``(model, processor)`` in eval mode: ``base_model`` with the LoRA ``adapter`` merged in.
+
+    Merging (``merge_and_unload``) makes generation as fast as the base model's.
+    """
+    import torch
+
+    from sketch2minsurf.models.load import load_vlm
+
+    if device is None:
+        device = "cuda" if torch.cuda.is_available() else None
+    model, proc = load_vlm(base_model, dtype=dtype, device=device, trust_remote_code=trust_remote_code)
+    if adapter:
+        if not (Path(adapter) / "adapter_config.json").is_file():
+            raise ValueError(f"{adapter}: not a LoRA adapter folder (no adapter_config.json)")
+        from peft import PeftModel
+
+        model = PeftModel.from_pretrained(model, str(adapter)).merge_and_unload()
+    return model.eval(), proc
+
+
+class _Padding:
+    """Left padding (and a pad token) on the processor's tokenizer for the ``with`` block."""
+
+    def __init__(self, tokenizer):
+        self.tok = tokenizer
+
+    def __enter__(self) -> int:
+        self.side = self.tok.padding_side
+        self.pad = self.tok.pad_token
+        self.tok.padding_side = "left"
+        if self.tok.pad_token is None:
+            self.tok.pad_token = self.tok.eos_token
+        return self.tok.pad_token_id
+
+    def __exit__(self, *exc) -> None:
+        self.tok.padding_side = self.side
+        if self.pad is None:
+            self.tok.pad_token = None
+
+
+def generate_texts(model, proc, records: Sequence, *, batch_size: int = 16, max_new_tokens: int = 1024,
+                   temperature: float = 0.0, top_p: float = 1.0, samples: int = 1, seed: int | None = 0,
+                   progress: bool = True, desc: str = "generate") -> list[list[str]]:
+    """``samples`` generated descriptions per record: ``out[i][k]`` is sample ``k`` of ``records[i]``.
+
+    ``temperature`` 0 is greedy decoding (then every sample is the same text); ``seed`` seeds
+    torch before the first batch (``None`` leaves the generator as it is).
+    """
+    import torch
+    from PIL import Image
+    from tqdm import tqdm
+
+    from sketch2minsurf.training.data import conversation
+
+    if batch_size < 1 or samples < 1 or max_new_tokens < 1:
+        raise ValueError(f"batch_size, samples and max_new_tokens must be >= 1 (got {batch_size}, {samples}, {max_new_tokens})")
+    if seed is not None:
+        torch.manual_seed(seed)
+    sample = temperature > 0
+    kw: dict[str, Any] = dict(do_sample=True, temperature=float(temperature), top_p=float(top_p)) if sample else dict(do_sample=False)
+    jobs = [(i, k) for i in range(len(records)) for k in range(samples)]
+    out: list[list[str]] = [[""] * samples for _ in records]
+    templates: dict[tuple[int, str], str] = {}
+    with _Padding(proc.tokenizer) as pad_id, torch.no_grad(), tqdm(total=len(jobs), desc=desc, disable=not progress, unit="sample") as bar:
+        for start in range(0, len(jobs), batch_size):
+            batch = jobs[start:start + batch_size]
+            texts, images = [], []
+            for i, _ in batch:
+                r = records[i]
+                key = (len(r.images), r.prompt)
+                if key not in templates:
+                    templates[key] = proc.apply_chat_template(conversation(*key), tokenize=False, add_generation_prompt=True)
+                texts.append(templates[key])
+                images.extend(Image.open(p).convert("RGB") for p in r.images)
+            enc = proc(text=texts, images=images, padding=True, return_tensors="pt").to(model.device)
+            ids = model.generate(**enc, max_new_tokens=max_new_tokens, pad_token_id=pad_id, **kw)
+            new = ids[:, enc["input_ids"].shape[1]:]
+            for (i, k), row in zip(batch, proc.tokenizer.batch_decode(new, skip_special_tokens=True)):
+                out[i][k] = row
+            bar.update(len(batch))
+    return out

@@ -1,0 +1,70 @@
+"""DVC stage ``baseline@<key>``: a row that learns nothing, scored and decoded like a model row.
+
+``baseline(data, key, dataset_dir, renders_dir, out_dir)`` reads ``baselines.<key>`` and
+``evaluate`` from the params mapping ``data``: the classical baseline skeletonises each test
+image (scikit-image, no learning), the prior answers every image with the most common training
+skeleton of the version. It writes what ``evaluate@<row>`` writes (``predictions.jsonl``,
+``metrics.json``, ``run.json``, one MLflow run that replaces the key's earlier ones), then
+decodes the predicted skeletons into ``out_dir/surfaces/`` with the function the
+``decode_predictions`` stage uses (settings: the ``decode_predictions`` section).
+
+Run by ``dvc.yaml``::
+
+    python -m tasks.baseline --params params.yaml --baseline classical --dataset data/datasets/v4 \
+        --renders data/renders --out data/eval/classical
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any, Mapping
+
+from tasks._cli import run_stage
+from tasks.evaluate import load_params
+
+
+def score_baseline(data: Mapping[str, Any], key: str, dataset_dir: str | Path, renders_dir: str | Path,
+                   out_dir: str | Path, progress: bool = True) -> dict[str, Any]:
+    """The evaluation half of the stage (no surfaces)."""
+    from sketch2minsurf.evaluation.evaluate import evaluate_baseline
+    from sketch2minsurf.evaluation.params import BASELINE_ORDER, EvaluateParams, load_baseline, row_order
+
+    bp = load_baseline(data.get("baselines"), key)
+    params = EvaluateParams.from_dict(data["evaluate"])
+    return evaluate_baseline(key, bp, params, dataset_dir, renders_dir, out_dir,
+                             order=row_order(data["baselines"], key, BASELINE_ORDER), progress=progress)
+
+
+def decode_surfaces(data: Mapping[str, Any], eval_dir: str | Path, out_dir: str | Path, progress: bool = True) -> Any:
+    """The surface half: the predictions of ``eval_dir`` decoded into ``out_dir`` (decode_predictions' function)."""
+    raise NotImplementedError("H1: call site of sketch2minsurf.evaluation.surfaces.decode_row (pending)")
+
+
+def baseline(data: Mapping[str, Any], key: str, dataset_dir: str | Path, renders_dir: str | Path, out_dir: str | Path,
+             progress: bool = True) -> dict[str, Any]:
+    res = score_baseline(data, key, dataset_dir, renders_dir, out_dir, progress)
+    res["surfaces"] = decode_surfaces(data, out_dir, Path(out_dir) / "surfaces", progress)
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--params", required=True)
+    ap.add_argument("--baseline", required=True, help="key of a baselines entry (classical, prior)")
+    ap.add_argument("--dataset", required=True, help="dataset folder of the baseline's version")
+    ap.add_argument("--renders", required=True, help="renders folder (ground truth)")
+    ap.add_argument("--out", required=True, help="output folder (data/eval/<key>)")
+    a = ap.parse_args(argv)
+
+    def body() -> None:
+        res = baseline(load_params(a.params), a.baseline, a.dataset, a.renders, a.out)
+        o = res["metrics"]["overall"]
+        print(f"{a.out}: score {o['score']:.4f} +- {o['score_std']:.4f} over test sets, "
+              f"parse failures {o['parse_failure_rate']:.1%}, run {res['run']['mlflow_run_id']}")
+
+    return run_stage(body)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,70 @@
+"""DVC stage ``evaluate@<row>``: one table row's trained model scored on the five test sets.
+
+``evaluate(data, row, train_dir, dataset_dir, renders_dir, out_dir)`` reads the ``rows.<row>``
+and ``evaluate`` sections of the params mapping ``data`` and runs
+:func:`sketch2minsurf.evaluation.evaluate.evaluate_row`, which writes ``predictions.jsonl``,
+``metrics.json`` (DVC metrics) and ``run.json`` (the MLflow run id) under ``out_dir`` and logs
+the row's run to the evaluation experiment, replacing the row's earlier runs
+(docs/evaluation-contract.md).
+
+Run by ``dvc.yaml``::
+
+    python -m tasks.evaluate --params params.yaml --row v1_0 --train data/train/v1_0 \
+        --dataset data/datasets/v1 --renders data/renders --out data/eval/v1_0
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any, Mapping
+
+from tasks._cli import run_stage
+
+
+def load_params(path: str | Path) -> dict[str, Any]:
+    """The whole params file; a missing file or ``evaluate`` section names the fix."""
+    import yaml
+
+    p = Path(path)
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8")) or {}
+    except FileNotFoundError:
+        raise ValueError(f"{p}: no such params file; pass --params PATH") from None
+    if not isinstance(data, Mapping) or "evaluate" not in data:
+        raise ValueError(f"{p}: no 'evaluate' section; add one (see the project's params.yaml)")
+    return dict(data)
+
+
+def evaluate(data: Mapping[str, Any], row: str, train_dir: str | Path, dataset_dir: str | Path, renders_dir: str | Path,
+             out_dir: str | Path, progress: bool = True) -> dict[str, Any]:
+    from sketch2minsurf.evaluation.evaluate import evaluate_row
+    from sketch2minsurf.evaluation.params import EvaluateParams, load_row, row_order
+
+    rp = load_row(data.get("rows"), row)
+    params = EvaluateParams.from_dict(data["evaluate"])
+    return evaluate_row(row, rp, params, train_dir, dataset_dir, renders_dir, out_dir,
+                        order=row_order(data["rows"], row), progress=progress)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--params", required=True)
+    ap.add_argument("--row", required=True, help="key of a rows entry (e.g. v1_0)")
+    ap.add_argument("--train", required=True, help="the row's training folder with train.json (data/train/<training>)")
+    ap.add_argument("--dataset", required=True, help="dataset folder of the row's version (test_<set>.jsonl)")
+    ap.add_argument("--renders", required=True, help="renders folder (ground truth)")
+    ap.add_argument("--out", required=True, help="output folder (data/eval/<row>)")
+    a = ap.parse_args(argv)
+
+    def body() -> None:
+        res = evaluate(load_params(a.params), a.row, a.train, a.dataset, a.renders, a.out)
+        o = res["metrics"]["overall"]
+        print(f"{a.out}: score {o['score']:.4f} +- {o['score_std']:.4f} over test sets, "
+              f"parse failures {o['parse_failure_rate']:.1%}, run {res['run']['mlflow_run_id']}")
+
+    return run_stage(body)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -151,11 +151,13 @@ def _register_heavy_commands() -> None:
     # their modules import the heavy libraries only when a command runs.
     from .decoder.cli import decode_command
     from .render.cli import render_command
+    from .report.cli import table_command
     from .training.cli import learning_check_command
 
     app.command("decode")(decode_command)
     app.command("render")(render_command)
     app.command("learning-check")(learning_check_command)
+    app.command("table")(table_command)
 
 
 _register_heavy_commands()

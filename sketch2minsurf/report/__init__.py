@@ -1,0 +1,27 @@
+"""The study's tables rebuilt from the MLflow store alone (issue 6, docs/evaluation-contract.md).
+
+``store`` reads the ACTIVE evaluation runs (one per row, in ``s2ms.order``), ``table`` turns them
+into the ablation and architecture tables as data, ``render`` writes Markdown, LaTeX and bar
+charts, ``build`` ties them together (:func:`build_report`, :func:`publish_markdown` for the
+Prefect artifact), ``cli`` is ``s2ms table``. Names load on first use, so importing the package
+loads neither MLflow nor matplotlib.
+"""
+
+from __future__ import annotations
+
+from importlib import import_module
+from typing import Any
+
+_NAMES = {
+    "read_rows": "store", "EvalRow": "store", "StoreRead": "store",
+    "ablation_table": "table", "architecture_table": "table", "test_set_table": "table", "Table": "table",
+    "markdown_table": "render", "latex_table": "render", "bar_chart_png": "render",
+    "ReportSettings": "build", "report_settings": "build", "build_report": "build", "publish_markdown": "build", "report_notes": "build",
+}
+__all__ = sorted(_NAMES)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _NAMES:
+        return getattr(import_module(f".{_NAMES[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,0 +1,173 @@
+"""The report, start to end: settings from params, runs from MLflow, tables, files.
+
+1. :func:`report_settings` finds the store and experiment (``evaluate.tracking`` of params.yaml,
+   or given), the test-set order (``evaluate.test_sets``) and the tables (``report.tables``).
+2. :func:`build_report` reads the runs (:func:`.store.read_rows`), builds the tables and renders
+   them; with ``out_dir`` it writes ``ablation.md/.tex/.png``, ``architectures.md/.tex/.png`` and
+   ``report.json`` (every file atomically) and returns the Markdown that the CLI prints.
+3. :func:`publish_markdown` reads the written Markdown back for the Prefect artifact.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+from ..io import atomic_write_bytes, atomic_write_text
+from .render import bar_chart_png, latex_table, markdown_table
+from .store import StoreRead, read_rows, resolve_tracking_uri
+from .table import TABLES, Table, ablation_table, architecture_table, ordered_test_sets, test_set_table
+
+__all__ = ["ReportSettings", "report_settings", "build_report", "report_notes", "publish_markdown", "FORMATS", "FILES"]
+
+FORMATS = ("md", "tex", "png")
+# table -> file stem in the out folder
+FILES = {"ablation": "ablation", "architecture": "architectures"}
+_TITLES = {
+    "ablation": "Ablation of the model settings (mean over the test sets)",
+    "architecture": "Single-stage against two-stage (+Reward) training per architecture (mean over the test sets)",
+}
+
+
+@dataclass(frozen=True)
+class ReportSettings:
+    tracking_uri: str
+    experiment: str
+    tables: tuple[str, ...] = TABLES
+    test_sets: tuple[str, ...] = ()
+
+
+def _choices(values: Sequence[str], allowed: Sequence[str], what: str) -> tuple[str, ...]:
+    bad = [v for v in values if v not in allowed]
+    if bad or not values:
+        raise ValueError(f"{what} = {list(values)!r}: use one or more of {', '.join(allowed)}")
+    return tuple(dict.fromkeys(values))
+
+
+def report_settings(params_path: str | Path | None = "params.yaml", tracking_uri: str | None = None,
+                    experiment: str | None = None, tables: Sequence[str] | None = None) -> ReportSettings:
+    """Where the runs are and what to build: options override params.yaml's sections.
+
+    A relative ``sqlite:///`` URI from params is taken relative to the params file's folder (the
+    repository root, where DVC runs the stages); one given as an option, to the working folder.
+    The params file may be missing only when both ``tracking_uri`` and ``experiment`` are given.
+    """
+    import yaml
+
+    data: dict[str, Any] = {}
+    path = Path(params_path) if params_path is not None else None
+    if path is not None and path.is_file():
+        data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    elif tracking_uri is None or experiment is None:
+        raise ValueError(f"{path}: no such params file; pass --params PATH, or both --tracking-uri and --experiment")
+    evaluate = data.get("evaluate") or {}
+    tracking = evaluate.get("tracking") or {}
+    if tracking_uri is None:
+        if "uri" not in tracking:
+            raise ValueError(f"{path}: no evaluate.tracking.uri; add it (see the project's params.yaml) or pass --tracking-uri")
+        tracking_uri = resolve_tracking_uri(str(tracking["uri"]), path.resolve().parent)
+    else:
+        tracking_uri = resolve_tracking_uri(tracking_uri)
+    if experiment is None:
+        if "experiment" not in tracking:
+            raise ValueError(f"{path}: no evaluate.tracking.experiment; add it or pass --experiment")
+        experiment = str(tracking["experiment"])
+    if tables is None:
+        tables = (data.get("report") or {}).get("tables") or list(TABLES)
+    return ReportSettings(
+        tracking_uri=tracking_uri, experiment=experiment,
+        tables=_choices(list(tables), TABLES, "report.tables"),
+        test_sets=tuple(str(s) for s in evaluate.get("test_sets") or ()),
+    )
+
+
+def _tick(table: Table) -> list[str]:
+    col = [c.key for c in table.columns]
+    if table.name == "architecture":
+        return [f"{r[col.index('architecture')]}\n{r[col.index('row')]}" for r in table.rows]
+    return [str(r[0]).rsplit(" (", 1)[-1].rstrip(")") for r in table.rows]  # the row's name
+
+
+def build_report(settings: ReportSettings, out_dir: str | Path | None = None,
+                 formats: Sequence[str] = FORMATS) -> dict[str, Any]:
+    """Read the runs and build the tables; write the files when ``out_dir`` is given.
+
+    Returns ``{"markdown": str (every built table), "tables": {name: Table}, "store": StoreRead,
+    "files": [paths written], "empty": [tables with no rows]}``. No evaluation run at all, or no
+    row for any selected table, raises ValueError naming the experiment and the fix.
+    """
+    formats = _choices(list(formats), FORMATS, "formats")
+    store: StoreRead = read_rows(settings.tracking_uri, settings.experiment)
+    test_sets = ordered_test_sets(store.rows, settings.test_sets)
+    builders = {"ablation": ablation_table, "architecture": architecture_table}
+    tables, empty = {}, []
+    for name in settings.tables:
+        t = builders[name](store.rows)
+        if t.rows:
+            tables[name] = t
+        else:
+            empty.append(name)
+    if not tables:
+        raise ValueError(
+            f"MLflow experiment {settings.experiment!r} at {settings.tracking_uri} has {len(store.rows)} evaluation "
+            f"run(s) but none tagged for the {' or '.join(settings.tables)} table (tag s2ms.tables); "
+            "run `dvc repro` (or the evaluate stages) first")
+
+    docs: dict[str, str] = {}
+    for name, t in tables.items():
+        detail = test_set_table(t, store.rows, test_sets)
+        docs[name] = (f"# {_TITLES[name]}\n\n"
+                      f"_From MLflow experiment `{settings.experiment}`: {len(t.rows)} rows, one active run each._\n\n"
+                      + markdown_table(t, heading=None) + "\n" + markdown_table(detail))
+    markdown = "\n".join(docs.values())
+
+    files: list[str] = []
+    if out_dir is not None:
+        out = Path(out_dir)
+        for name, t in tables.items():
+            stem = out / FILES[name]
+            if "md" in formats:
+                files.append(str(atomic_write_text(stem.with_suffix(".md"), docs[name])))
+            if "tex" in formats:
+                detail = test_set_table(t, store.rows, test_sets)
+                tex = (f"% Built by `s2ms table` from MLflow experiment {settings.experiment}; "
+                       "needs \\usepackage{booktabs,graphicx}.\n"
+                       + latex_table(t, _TITLES[name] + ". " + " ".join(t.notes), f"tab:s2ms_{name}") + "\n"
+                       + latex_table(detail, f"{_TITLES[name]}: Evaluation Score per test set.",
+                                     f"tab:s2ms_{name}_test_sets"))
+                files.append(str(atomic_write_text(stem.with_suffix(".tex"), tex)))
+            if "png" in formats:
+                png = bar_chart_png(t, _TITLES[name], _tick(t))
+                files.append(str(atomic_write_bytes(stem.with_suffix(".png"), png)))
+        report = {
+            "experiment": settings.experiment, "tracking_uri": settings.tracking_uri, "test_sets": test_sets,
+            "tables": {name: t.row_keys for name, t in tables.items()}, "empty_tables": empty,
+            "rows": [r.to_dict() for r in store.rows], "skipped_runs": store.skipped,
+        }
+        files.append(str(atomic_write_text(out / "report.json", json.dumps(report, indent=2) + "\n")))
+    return {"markdown": markdown, "tables": tables, "store": store, "files": files, "empty": empty}
+
+
+def report_notes(result: dict[str, Any]) -> list[str]:
+    """One line per thing the user should know that is not an error: skipped runs, duplicates,
+    tables with no rows."""
+    store: StoreRead = result["store"]
+    notes = [f"note: skipped run {s['run_id']}: {s['reason']}" for s in store.skipped]
+    notes += [f"note: row {r.key} has {len(r.superseded)} older active run(s) ({', '.join(r.superseded)}); "
+              f"read the newest, {r.run_id}" for r in store.rows if r.superseded]
+    notes += [f"note: no evaluation run is tagged for the {name} table; not built" for name in result["empty"]]
+    return notes
+
+
+def publish_markdown(out_dir: str | Path) -> str:
+    """The report's Markdown for a Prefect artifact: ``ablation.md``, then ``architectures.md`` if
+    written. Raises ValueError when the report was not built into ``out_dir``."""
+    out = Path(out_dir)
+    parts = [(out / f"{stem}.md") for stem in FILES.values()]
+    found = [p.read_text(encoding="utf-8") for p in parts if p.is_file()]
+    if not found:
+        raise ValueError(f"{out}: no ablation.md or architectures.md; run the report stage "
+                         "(`python -m tasks.report --params params.yaml --out reports`) first")
+    return "\n".join(found)

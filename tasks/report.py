@@ -1,0 +1,53 @@
+"""DVC stage ``report``: the ablation and architecture tables from the MLflow store alone.
+
+``make_report(params_path, out_dir)`` reads the ACTIVE evaluation runs of ``evaluate.tracking``
+(one per row, in the paper's order) and writes ``ablation.md/.tex/.png``,
+``architectures.md/.tex/.png`` (the tables of ``report.tables``) and ``report.json`` into
+``out_dir`` (see :mod:`sketch2minsurf.report`). No evaluation run in the store exits 2 with one
+line that says to run the evaluate stages first.
+
+Run by ``dvc.yaml``::
+
+    python -m tasks.report --params params.yaml --out reports
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from tasks._cli import run_stage
+
+
+def make_report(params_path: str | Path, out_dir: str | Path, tracking_uri: str | None = None,
+                experiment: str | None = None) -> dict[str, Any]:
+    from sketch2minsurf.report.build import build_report, report_settings
+
+    return build_report(report_settings(params_path, tracking_uri, experiment), out_dir)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--params", required=True, help="params.yaml (evaluate.tracking, evaluate.test_sets, report)")
+    ap.add_argument("--out", required=True, help="output folder of the tables")
+    ap.add_argument("--tracking-uri", default=None, help="MLflow store (default: evaluate.tracking.uri)")
+    ap.add_argument("--experiment", default=None, help="MLflow experiment (default: evaluate.tracking.experiment)")
+    a = ap.parse_args(argv)
+
+    def body() -> None:
+        from sketch2minsurf.report.build import report_notes
+
+        result = make_report(a.params, a.out, a.tracking_uri, a.experiment)
+        for line in report_notes(result):
+            print(line, file=sys.stderr)
+        store = result["store"]
+        print(f"report: {len(store.rows)} rows from {store.experiment}, {len(result['files'])} files in {a.out}",
+              file=sys.stderr)
+
+    return run_stage(body, (ValueError, OSError))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

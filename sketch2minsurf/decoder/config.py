@@ -51,7 +51,11 @@ class DecodeConfig:
         metadata={"help": "converged when scale-free mean |H| sqrt(A) falls below this"},
     )
     stall_tol: float = field(
-        default=2e-5,
+        # The free flow's own area test (relative change 1e-4 per step) is used with the
+        # constraint active too: below it a constrained surface only creeps tangentially (the
+        # smoothing that evens triangles), its normal moves under settle_step, its area fixed
+        # to about 1e-4 (2e-5 took twice the steps for an area 0.03 % lower).
+        default=1e-4,
         metadata={"help": "relative area change per step under which the flow is judged to stall"},
     )
     settle_step: float = field(

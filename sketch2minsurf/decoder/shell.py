@@ -74,7 +74,9 @@ def offset_shell(surface: trimesh.Trimesh, thickness: float, smooth: int = 0) ->
         # The outer layer runs a->b along this edge, so the wall runs b->a on the outside.
         faces.append(np.column_stack([b, a, a + n]))
         faces.append(np.column_stack([b, a + n, b + n]))
-    return trimesh.Trimesh(np.vstack([outer, inner]), np.vstack(faces), process=True)
+    # Every vertex is distinct by construction (two layers apart by the thickness), so trimesh's
+    # vertex merge would find nothing to merge; skipping it saves its hashing.
+    return trimesh.Trimesh(np.vstack([outer, inner]), np.vstack(faces), process=False)
 
 
 def volumetric_shell(

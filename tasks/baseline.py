@@ -36,15 +36,23 @@ def score_baseline(data: Mapping[str, Any], key: str, dataset_dir: str | Path, r
                              order=row_order(data["baselines"], key, BASELINE_ORDER), progress=progress)
 
 
-def decode_surfaces(data: Mapping[str, Any], eval_dir: str | Path, out_dir: str | Path, progress: bool = True) -> Any:
-    """The surface half: the predictions of ``eval_dir`` decoded into ``out_dir`` (decode_predictions' function)."""
-    raise NotImplementedError("H1: call site of sketch2minsurf.evaluation.surfaces.decode_row (pending)")
+def decode_surfaces(data: Mapping[str, Any], key: str, eval_dir: str | Path, dataset_dir: str | Path,
+                    progress: bool = True) -> dict[str, Any]:
+    """The surface half: the predictions of ``eval_dir`` decoded into ``eval_dir/surfaces`` (decode_predictions' function)."""
+    from sketch2minsurf.evaluation.surfaces import decode_row
+
+    return decode_row(eval_dir, Path(eval_dir) / "surfaces", data.get("decode_predictions"), dataset_dir=dataset_dir,
+                      row=key, progress=progress)
 
 
 def baseline(data: Mapping[str, Any], key: str, dataset_dir: str | Path, renders_dir: str | Path, out_dir: str | Path,
              progress: bool = True) -> dict[str, Any]:
+    """Score, then decode: the whole stage. Returns ``{"metrics", "run", "surfaces"}``."""
+    from sketch2minsurf.evaluation.surfaces import DecodePredictionsParams
+
+    DecodePredictionsParams.from_dict(data.get("decode_predictions"))  # bad decode settings fail before the scoring
     res = score_baseline(data, key, dataset_dir, renders_dir, out_dir, progress)
-    res["surfaces"] = decode_surfaces(data, out_dir, Path(out_dir) / "surfaces", progress)
+    res["surfaces"] = decode_surfaces(data, key, out_dir, dataset_dir, progress)
     return res
 
 
@@ -60,8 +68,10 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> None:
         res = baseline(load_params(a.params), a.baseline, a.dataset, a.renders, a.out)
         o = res["metrics"]["overall"]
+        s = res["surfaces"]
         print(f"{a.out}: score {o['score']:.4f} +- {o['score_std']:.4f} over test sets, "
-              f"parse failures {o['parse_failure_rate']:.1%}, run {res['run']['mlflow_run_id']}")
+              f"parse failures {o['parse_failure_rate']:.1%}, manifold {s['manifold_rate']:.1%}, "
+              f"watertight {s['watertight_rate']:.1%}, run {res['run']['mlflow_run_id']}")
 
     return run_stage(body)
 

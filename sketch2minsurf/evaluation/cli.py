@@ -1,0 +1,128 @@
+"""``s2ms predict``: one sketch to a description, a skeleton and (optionally) a surface.
+
+Registered on the main app by ``sketch2minsurf.cli``; torch and the model load only when the
+command runs. The model is a base model folder plus, optionally, a LoRA adapter folder or a
+training folder (its ``train.json`` names the adapter). With ``-o OUT`` the command writes
+``description.txt`` (the raw model output), ``skeleton.json`` (camera frame, or the version's
+relative frame for v1/v2) and, with ``--decode``, the decoder's ``surface.ply``, ``solid.ply``
+and ``report.json``; without ``-o`` it prints the skeleton JSON. Bad input, or model output
+that does not parse, is one ``error: ...`` line and exit status 2.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+__all__ = ["predict_command", "write_prediction"]
+
+
+def _fail(message: str) -> None:
+    typer.echo(f"error: {' '.join(str(message).split())}", err=True)
+    raise typer.Exit(2)
+
+
+def _adapter(path: Optional[Path]) -> tuple[Optional[Path], Optional[str]]:
+    """``(adapter folder, prompt override)``: an adapter folder, or what a training folder's ``train.json`` names."""
+    if path is None:
+        return None, None
+    if (path / "train.json").is_file():
+        from .generate import load_training
+
+        info = load_training(path)
+        return info.adapter, info.prompt
+    if not (path / "adapter_config.json").is_file():
+        raise ValueError(f"{path}: neither a LoRA adapter folder (adapter_config.json) nor a training folder (train.json)")
+    return path, None
+
+
+def write_prediction(text: str, version: str, out: Optional[Path], decode: bool = False) -> dict:
+    """Parse ``text`` (the model's output) in ``version``'s frame and write what the command writes.
+
+    Returns ``{"status", "reason", "skeleton", "files"}``; raises ``ValueError`` when the text
+    does not parse (after writing ``description.txt`` so the output can be read).
+    """
+    from sketch2minsurf.description import parse
+    from sketch2minsurf.io import atomic_write_text
+
+    files = []
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        files.append(atomic_write_text(out / "description.txt", text + "\n"))
+    pr = parse(text, version)
+    if not pr.ok or pr.skeleton is None:
+        where = f"; the raw output is in {out / 'description.txt'}" if out is not None else ""
+        raise ValueError(f"the model's output did not parse ({pr.label}){where}")
+    if out is not None:
+        files.append(atomic_write_text(out / "skeleton.json", pr.skeleton.to_json() + "\n"))
+    if decode:
+        from sketch2minsurf.decoder import DecodeError, decode as decode_skeleton, write_outputs
+
+        if pr.frame != "camera":
+            raise ValueError(f"version {version} writes the relative frame; decode needs sizes and the camera frame (use v3 or v4)")
+        try:
+            files += write_outputs(decode_skeleton(pr.skeleton), out)
+        except DecodeError as e:
+            raise ValueError(f"the predicted skeleton did not decode: {e}") from e
+    return {"status": pr.status, "reason": pr.reason, "skeleton": pr.skeleton, "files": [str(f) for f in files]}
+
+
+def predict_command(
+    images: List[Path] = typer.Argument(..., help="the sketch image(s) of one subject, in the version's order (v3: line, shaded)"),
+    model: Path = typer.Option(..., "--model", help="base model folder (e.g. data/models/tiny)"),
+    adapter: Optional[Path] = typer.Option(None, "--adapter", help="LoRA adapter folder, or a training folder with train.json"),
+    version: str = typer.Option("v4", "--version", "-v", help="dataset version the model was trained on (its prompt and frame)"),
+    prompt: Optional[str] = typer.Option(None, "--prompt", help="prompt name (default: the training's, else the version's)"),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="output folder (description.txt, skeleton.json, surface)"),
+    decode: bool = typer.Option(False, "--decode/--no-decode", help="also decode the skeleton into a surface (needs -o)"),
+    temperature: float = typer.Option(0.0, "--temperature", help="0 is greedy decoding"),
+    top_p: float = typer.Option(0.95, "--top-p", help="nucleus mass when sampling"),
+    max_new_tokens: int = typer.Option(1024, "--max-new-tokens", help="generation budget"),
+    seed: int = typer.Option(0, "--seed", help="torch seed of the sampling"),
+) -> None:
+    """Sketch to description to skeleton JSON (and to a surface with --decode)."""
+    from sketch2minsurf.description import get_version
+    from sketch2minsurf.prompts import get_prompt
+
+    try:
+        spec = get_version(version)
+        if decode and out is None:
+            raise ValueError("--decode writes surface files: give an output folder with -o OUT_DIR")
+        for im in images:
+            if not im.is_file():
+                raise ValueError(f"{im}: no such image file")
+        from PIL import Image, UnidentifiedImageError
+
+        for im in images:
+            try:
+                with Image.open(im) as f:
+                    f.verify()
+            except (UnidentifiedImageError, OSError) as e:
+                raise ValueError(f"{im}: not a readable image ({e})") from e
+        if temperature < 0 or not 0 < top_p <= 1 or max_new_tokens < 1:
+            raise ValueError("--temperature >= 0, --top-p in (0, 1] and --max-new-tokens >= 1 needed")
+        adapter_dir, trained_prompt = _adapter(adapter)
+        prompt_text = get_prompt(prompt or trained_prompt or spec.prompt)
+
+        from sketch2minsurf.training.data import Record
+
+        from .generate import generate_texts, load_model
+
+        net, proc = load_model(model, adapter_dir)
+        rec = Record("predict", prompt_text, "", tuple(p.resolve() for p in images), None)
+        text = generate_texts(net, proc, [rec], batch_size=1, max_new_tokens=max_new_tokens, temperature=temperature,
+                              top_p=top_p, seed=seed, progress=False)[0][0]
+        res = write_prediction(text, version, out, decode)
+    except ValueError as e:
+        _fail(str(e))
+    if out is None:
+        typer.echo(res["skeleton"].to_json())
+    else:
+        typer.echo(f"{out}: {res['skeleton'].n_nodes} nodes, {res['skeleton'].n_edges} edges; wrote "
+                   + ", ".join(Path(f).name for f in res["files"]))
+
+
+if __name__ == "__main__":  # python -m sketch2minsurf.evaluation.cli --help
+    typer.run(predict_command)

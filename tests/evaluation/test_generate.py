@@ -1,0 +1,59 @@
+"""Batched generation: left padding changes nothing, sampling is seeded, training folders load."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import pytest
+from PIL import Image
+
+from sketch2minsurf.evaluation.generate import generate_texts, load_model, load_training
+from sketch2minsurf.training.data import conversation, load_records
+
+
+@pytest.fixture(scope="module")
+def model(train_dir):
+    info = load_training(train_dir)
+    return load_model(info.base_model, info.adapter, dtype="float32")
+
+
+@pytest.fixture(scope="module")
+def records(eval_data):
+    ds, _ = eval_data
+    recs = load_records(ds / "train.jsonl")[:4]
+    # Prompts of four lengths, so a batch of them must be padded.
+    return [replace(r, prompt=r.prompt + " Be brief." * (3 * i)) for i, r in enumerate(recs)]
+
+
+def test_greedy_batched_equals_one_at_a_time(model, records):
+    net, proc = model
+    prompts = [proc.apply_chat_template(conversation(1, r.prompt), tokenize=False, add_generation_prompt=True) for r in records]
+    lengths = {len(proc(text=[p], images=[Image.open(r.images[0]).convert("RGB")])["input_ids"][0]) for p, r in zip(prompts, records)}
+    assert len(lengths) == len(records)  # the batch really is padded
+    batched = generate_texts(net, proc, records, batch_size=4, max_new_tokens=12, progress=False)
+    single = generate_texts(net, proc, records, batch_size=1, max_new_tokens=12, progress=False)
+    assert batched == single
+    assert all(len(t) == 1 and t[0] for t in batched)
+    assert proc.tokenizer.padding_side == "right"  # restored after generation
+
+
+def test_sampling_is_seeded_and_gives_samples_per_record(model, records):
+    net, proc = model
+    kw = dict(batch_size=3, max_new_tokens=10, temperature=1.0, top_p=0.95, samples=2, progress=False)
+    a = generate_texts(net, proc, records, seed=5, **kw)
+    b = generate_texts(net, proc, records, seed=5, **kw)
+    c = generate_texts(net, proc, records, seed=6, **kw)
+    assert a == b and a != c
+    assert [len(x) for x in a] == [2] * len(records)
+
+
+def test_training_folder_is_read_and_checked(train_dir, tmp_path):
+    info = load_training(train_dir)
+    assert info.version == "v4" and info.recipe == "two_stage" and info.steps == 7
+    assert (info.beta("stage1"), info.beta("stage2")) == (0.5, 1.6) and info.runs == {"stage1": "run-one", "stage2": "run-two"}
+    with pytest.raises(ValueError, match="train the row first"):
+        load_training(tmp_path)
+    (tmp_path / "train.json").write_text(json.dumps({"adapter": "nowhere", "base_model": "m", "version": "v4", "recipe": "single"}))
+    with pytest.raises(ValueError, match="adapter train.json names is missing"):
+        load_training(tmp_path)

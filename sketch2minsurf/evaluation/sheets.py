@@ -1,0 +1,242 @@
+"""The comparison sheet of a row: sketch, true skeleton, predicted skeleton, decoded surface.
+
+One line of four panels per example (the first prediction of every test set, then the second,
+as :func:`sketch2minsurf.evaluation.surfaces.decode_row` picks them):
+
+1. the test image the model read (the first image of the dataset's test record, its path
+   relative to the dataset folder), titled with the test set and record id;
+2. the true skeleton: the record's target description, parsed, and moved into the prediction's
+   frame (:func:`sketch2minsurf.frames.to_frame`);
+3. the predicted skeleton in the same axes (the truth faint behind it), titled with the score, or
+   the parse failure and its reason;
+4. the decoded surface (:func:`sketch2minsurf.decoder.preview.render_preview`, a flat-shaded
+   orthographic view in the camera frame), titled with its checks, or the decode failure.
+
+Skeletons are drawn in the x-y plane (x right, y up, as in the image): solid edges as full lines,
+virtual edges dashed, nodes as circles of their size where they have one. The figure is drawn
+with matplotlib's Agg canvas (no pyplot state, no display) and written atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import textwrap
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from ..io import atomic_write
+from ..skeleton import SOLID, Skeleton
+
+__all__ = ["write_sheet", "draw_skeleton", "truth_skeleton", "DatasetTests"]
+
+_OK, _BAD, _TRUTH, _PRED = "#1a7f37", "#c62828", "#555555", "#1f5fbf"
+
+
+class DatasetTests:
+    """The test records of a dataset folder, read on demand: ``(test set, id) -> record``."""
+
+    def __init__(self, dataset_dir: str | Path | None) -> None:
+        self.dir = Path(dataset_dir) if dataset_dir is not None else None
+        self._sets: dict[str, dict[str, dict[str, Any]]] = {}
+        self.version: str | None = None
+        if self.dir is not None and (self.dir / "card.json").is_file():
+            try:
+                self.version = json.loads((self.dir / "card.json").read_text(encoding="utf-8")).get("version")
+            except (json.JSONDecodeError, AttributeError):
+                self.version = None
+
+    def record(self, test_set: str, rid: str) -> dict[str, Any] | None:
+        if self.dir is None:
+            return None
+        if test_set not in self._sets:
+            path = self.dir / f"test_{test_set}.jsonl"
+            recs: dict[str, dict[str, Any]] = {}
+            if path.is_file():
+                for line in path.read_text(encoding="utf-8").splitlines():
+                    if line.strip():
+                        d = json.loads(line)
+                        recs[str(d.get("id"))] = d
+            self._sets[test_set] = recs
+        return self._sets[test_set].get(str(rid))
+
+    def image(self, rec: Mapping[str, Any] | None) -> np.ndarray | None:
+        """The record's first image as an RGB array, or None where it cannot be read."""
+        from PIL import Image
+
+        if rec is None or not rec.get("images") or self.dir is None:
+            return None
+        try:
+            with Image.open(self.dir / rec["images"][0]) as im:
+                im = im.convert("RGB")
+                im.thumbnail((300, 300))
+                return np.asarray(im)
+        except OSError:
+            return None
+
+
+def truth_skeleton(rec: Mapping[str, Any] | None, frame: str | None, version: str | None = None) -> Skeleton | None:
+    """The record's target skeleton in ``frame``: a ``skeleton`` key (camera frame) or its description."""
+    from ..description import parse
+    from ..frames import to_frame
+
+    if rec is None:
+        return None
+    sk = None
+    if isinstance(rec.get("skeleton"), Mapping):
+        try:
+            sk = Skeleton.from_dict(rec["skeleton"])
+        except ValueError:
+            sk = None
+    if sk is None:
+        answer = [m.get("content") for m in rec.get("messages", []) if m.get("role") == "assistant"]
+        if not answer:
+            return None
+        res = parse(answer[-1], version)
+        if not res.ok:
+            return None
+        sk = res.skeleton
+    # Moving a description that is already relative into the relative frame changes nothing (its
+    # top-left node is the origin), so this is right whichever frame the record was written in.
+    return to_frame(sk, frame) if frame in ("camera", "relative") else sk
+
+
+def draw_skeleton(ax, sk: Skeleton, color: str, alpha: float = 1.0, label_nodes: bool = False) -> None:
+    """Skeleton ``sk`` in the x-y plane of ``ax``: solid edges full, virtual dashed, size circles."""
+    from matplotlib.patches import Circle
+
+    p = sk.positions
+    for (a, b), t in zip(sk.edges.tolist(), sk.edge_types.tolist()):
+        ax.plot([p[a, 0], p[b, 0]], [p[a, 1], p[b, 1]], color=color, alpha=alpha, lw=1.6,
+                ls="-" if t == SOLID else "--")
+    for i, (x, y) in enumerate(p[:, :2]):
+        s = sk.sizes[i]
+        if np.isfinite(s) and s > 0:
+            ax.add_patch(Circle((x, y), s, fill=False, color=color, alpha=0.6 * alpha, lw=0.8))
+        if label_nodes:
+            ax.annotate(str(i), (x, y), fontsize=6, color=color, alpha=alpha)
+    ax.scatter(p[:, 0], p[:, 1], s=9, color=color, alpha=alpha, zorder=3)
+
+
+def _limits(sks: Sequence[Skeleton | None]) -> tuple[tuple[float, float], tuple[float, float]] | None:
+    pts = [np.column_stack([s.positions[:, :2] - np.nan_to_num(s.sizes)[:, None],
+                            s.positions[:, :2] + np.nan_to_num(s.sizes)[:, None]]).reshape(-1, 2)
+           for s in sks if s is not None and s.n_nodes]
+    if not pts:
+        return None
+    allp = np.vstack(pts)
+    allp = allp[np.isfinite(allp).all(axis=1)]
+    if not len(allp):
+        return None
+    lo, hi = allp.min(axis=0), allp.max(axis=0)
+    c, half = 0.5 * (lo + hi), 0.55 * max(float((hi - lo).max()), 1e-3)
+    return (c[0] - half, c[0] + half), (c[1] - half, c[1] + half)
+
+
+def _wrap(text: str, width: int = 38, lines: int = 3) -> str:
+    out = textwrap.wrap(" ".join(str(text).split()), width) or [""]
+    return "\n".join(out[:lines]) + ("..." if len(out) > lines else "")
+
+
+def _blank(ax, message: str | None = None, color: str = _BAD) -> None:
+    ax.set_xticks([])
+    ax.set_yticks([])
+    if message:
+        ax.text(0.5, 0.5, _wrap(message, 34, 8), ha="center", va="center", fontsize=7, color=color,
+                transform=ax.transAxes)
+
+
+def _surface_title(res: Mapping[str, Any] | None, status: str) -> tuple[str, str]:
+    if status != "ok":
+        return "no skeleton to decode", _BAD
+    if res is None:
+        return "not decoded (max_skeletons)", _TRUTH
+    if res.get("error"):
+        return _wrap(f"decode failed: {res['error']}"), _BAD
+    good = res["edge_manifold"] and res["watertight"]
+    yes = lambda b: "yes" if b else "NO"  # noqa: E731
+    text = (f"manifold {yes(res['edge_manifold'])}, watertight {yes(res['watertight'])}\n"
+            f"genus {res.get('genus')}, {res.get('boundary_loops')} boundary loops")
+    if res.get("sizes") == "filled":
+        text += "\n(sizes filled in)"
+    return text, _OK if good else _BAD
+
+
+def write_sheet(path: str | Path, lines: Sequence[Mapping[str, Any]], results: Sequence[Mapping[str, Any] | None],
+                meshes: Sequence[Any], *, dataset_dir: str | Path | None = None, title: str = "") -> Path:
+    """Draw the sheet of ``lines`` (prediction lines) with their decode ``results`` and ``meshes``."""
+    from matplotlib.figure import Figure
+
+    from ..decoder.preview import render_preview
+
+    tests = DatasetTests(dataset_dir)
+    n = max(len(lines), 1)
+    fig = Figure(figsize=(11.0, 2.9 * n + 0.5))
+    axes = fig.subplots(n, 4, squeeze=False)
+    if title:
+        fig.suptitle(_wrap(title, 120, 2), fontsize=10)
+    if not lines:
+        for ax in axes[0]:
+            _blank(ax)
+        _blank(axes[0][1], "no predictions in this row", _TRUTH)
+    for k, (d, res, mesh) in enumerate(zip(lines, results, meshes)):
+        a_img, a_true, a_pred, a_surf = axes[k]
+        status = str(d.get("status"))
+        frame = d.get("frame")
+        rec = tests.record(str(d.get("test_set")), str(d.get("id")))
+        # 1. sketch
+        img = tests.image(rec)
+        if img is not None:
+            a_img.imshow(img)
+            _blank(a_img)
+        else:
+            _blank(a_img, "image not found" if dataset_dir is not None else "no dataset given", _TRUTH)
+        sample = f" #{d.get('sample')}" if d.get("sample") not in (None, 0) else ""
+        a_img.set_title(f"{d.get('test_set')} / {d.get('id')}{sample}", fontsize=8)
+        # 2-3. skeletons in one frame
+        truth = truth_skeleton(rec, frame, tests.version)
+        pred = None
+        if status == "ok" and d.get("skeleton") is not None:
+            try:
+                pred = Skeleton.from_dict(d["skeleton"])
+            except ValueError:
+                pred = None
+        lim = _limits([truth, pred])
+        for ax in (a_true, a_pred):
+            ax.set_aspect("equal")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if lim is not None:
+                ax.set_xlim(*lim[0])
+                ax.set_ylim(*lim[1])
+        if truth is not None:
+            draw_skeleton(a_true, truth, _TRUTH)
+            a_true.set_title(f"truth: {truth.n_nodes} nodes, {truth.n_edges} edges ({frame} frame)", fontsize=8)
+        else:
+            _blank(a_true, "no ground truth record", _TRUTH)
+            a_true.set_title("truth", fontsize=8)
+        score = (d.get("metrics") or {}).get("score")
+        if pred is not None:
+            if truth is not None:
+                draw_skeleton(a_pred, truth, _TRUTH, alpha=0.25)
+            draw_skeleton(a_pred, pred, _PRED)
+            s = f"score {score:.2f}" if isinstance(score, (int, float)) else "no score"
+            a_pred.set_title(f"predicted: {pred.n_nodes} nodes, {pred.n_edges} edges, {s}", fontsize=8)
+        else:
+            _blank(a_pred, d.get("reason") or status)
+            a_pred.set_title(f"predicted: {status}", fontsize=8, color=_BAD)
+        # 4. surface
+        text, color = _surface_title(res, status)
+        if mesh is not None:
+            a_surf.imshow(np.asarray(render_preview(mesh, 300)))
+            _blank(a_surf)
+            a_surf.set_title(text, fontsize=7, color=color)
+        elif res is not None and res.get("error"):
+            _blank(a_surf, str(res["error"]))  # the whole reason, in the panel
+            a_surf.set_title("decode failed", fontsize=8, color=_BAD)
+        else:
+            _blank(a_surf, None)
+            a_surf.set_title(text, fontsize=7, color=color)
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.45 / fig.get_figheight()) if title else None)
+    return atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=80))

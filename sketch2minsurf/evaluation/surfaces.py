@@ -1,0 +1,390 @@
+"""Surfaces from a row's predictions (stage ``decode_predictions@<row>``, issue 6).
+
+:func:`decode_row` reads ``<eval_dir>/predictions.jsonl`` and, as a recipe:
+
+1. takes every prediction whose status is ``ok`` (a *parsed* prediction) and groups them by the
+   content hash of their skeleton (:func:`sketch2minsurf.subjects.content_hash`, node-order
+   free), so a skeleton predicted ten times is decoded once and counted ten times;
+2. decodes each distinct skeleton with the surface decoder (:func:`sketch2minsurf.decoder.decode`),
+   at most ``max_skeletons`` of them (those the comparison sheet shows first); any failure of one
+   skeleton, a :class:`~sketch2minsurf.decoder.DecodeError` or anything else, is recorded with its
+   reason and never stops the row;
+3. writes ``surfaces.jsonl`` (one line per distinct skeleton) and ``summary.json`` (the rates over
+   parsed predictions, DVC metrics), the surfaces of the sheet's examples as
+   ``meshes/<hash>.ply`` and the comparison sheet ``sheet.png`` (:mod:`.sheets`);
+4. adds ``manifold_rate``, ``watertight_rate`` and ``decode_failure_rate`` and the sheet (under
+   ``sheets/``) to the row's MLflow evaluation run, found by the id ``run.json`` records.
+
+Speed. A row has up to 50 predictions and the stage runs for every row, so the decoder runs with
+coarser settings than its defaults (:data:`FAST_DECODER`: 2 grid cells per radius, a 32..96 grid,
+two remeshing passes, at most 15 relaxation steps). Edge-manifoldness and the watertight shell
+are properties of the built and thickened mesh, which these settings keep (every one of 20 dev
+subjects of 3 to 16 nodes gives the same checks as with the defaults); the relaxation is only
+shorter. ``decode_predictions.decoder`` in params.yaml overrides any of them, and
+``summary.json`` records the settings used.
+
+Sizes. Versions v1 and v2 describe no node sizes, and the decoder needs one per node. A
+prediction without sizes is decoded with every size set to ``missing_size`` times the median
+edge length of the predicted skeleton (0.15: the subjects' own ratio is 0.10 to 0.18, median
+0.13), and its line says ``sizes: "filled"``; ``missing_size: null`` makes such predictions
+decode failures instead.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from ..io import atomic_write_text
+from ..settings import reject_unknown_keys
+from ..skeleton import Skeleton
+
+__all__ = [
+    "FAST_DECODER",
+    "DecodePredictionsParams",
+    "load_predictions",
+    "decode_skeleton",
+    "decode_row",
+    "summarise",
+    "log_to_run",
+    "SURFACES",
+    "SUMMARY",
+    "SHEET",
+    "MESHES",
+]
+
+SURFACES, SUMMARY, SHEET, MESHES = "surfaces.jsonl", "summary.json", "sheet.png", "meshes"
+
+#: Decoder settings of this stage, before ``decode_predictions.decoder`` overrides them.
+FAST_DECODER: dict[str, Any] = {
+    "cells_per_radius": 2.0,
+    "min_resolution": 32,
+    "max_resolution": 96,
+    "remesh_iterations": 2,
+    "max_iterations": 15,
+}
+
+
+@dataclass(frozen=True)
+class DecodePredictionsParams:
+    """``params.yaml`` section ``decode_predictions``."""
+
+    max_skeletons: int | None = field(
+        default=None, metadata={"help": "decode at most this many distinct skeletons per row (null: all)"}
+    )
+    sheet_count: int = field(default=8, metadata={"help": "examples on the comparison sheet"})
+    decoder: Mapping[str, Any] = field(
+        default_factory=dict,
+        metadata={"help": "DecodeConfig fields, over this stage's fast settings (FAST_DECODER)"},
+    )
+    alpha: float = field(default=0.6, metadata={"help": "skeletal constraint of the relaxation (SPEC 6)"})
+    missing_size: float | None = field(
+        default=0.15,
+        metadata={"help": "size for predictions without sizes, x median edge length (null: decode failure)"},
+    )
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any] | None) -> "DecodePredictionsParams":
+        d = dict(d or {})
+        reject_unknown_keys(cls, d, "params decode_predictions: unknown key(s)")
+        p = cls(**d)
+        p.decode_config()  # checks the decoder keys
+        if p.max_skeletons is not None and not (isinstance(p.max_skeletons, int) and p.max_skeletons >= 0):
+            raise ValueError(f"params decode_predictions.max_skeletons = {p.max_skeletons!r}: an integer >= 0 or null")
+        if not (isinstance(p.sheet_count, int) and p.sheet_count >= 0):
+            raise ValueError(f"params decode_predictions.sheet_count = {p.sheet_count!r}: an integer >= 0")
+        if not (isinstance(p.alpha, (int, float)) and 0 <= p.alpha < 1):
+            raise ValueError(f"params decode_predictions.alpha = {p.alpha!r}: a number in [0, 1)")
+        if p.missing_size is not None and not (isinstance(p.missing_size, (int, float)) and p.missing_size > 0):
+            raise ValueError(f"params decode_predictions.missing_size = {p.missing_size!r}: a number > 0 or null")
+        return p
+
+    def decode_config(self):
+        """The :class:`~sketch2minsurf.decoder.DecodeConfig`: :data:`FAST_DECODER` with ``decoder`` over it."""
+        from ..decoder.config import DecodeConfig
+
+        if not isinstance(self.decoder, Mapping):
+            raise ValueError(f"params decode_predictions.decoder must be a mapping of decoder settings, got {self.decoder!r}")
+        reject_unknown_keys(DecodeConfig, self.decoder, "params decode_predictions.decoder: unknown key(s)")
+        return DecodeConfig(**{**FAST_DECODER, **dict(self.decoder)})
+
+    def settings(self) -> dict[str, Any]:
+        """What ``summary.json`` records: every decoder value used, alpha and the size rule."""
+        return {"decoder": self.decode_config().to_dict(), "alpha": float(self.alpha),
+                "missing_size": self.missing_size, "max_skeletons": self.max_skeletons}
+
+
+def _as_params(params: Any) -> DecodePredictionsParams:
+    if isinstance(params, DecodePredictionsParams):
+        return params
+    if params is None or isinstance(params, Mapping):
+        return DecodePredictionsParams.from_dict(params)
+    raise ValueError(f"decode_row: params must be the decode_predictions section (a mapping), got {type(params).__name__}")
+
+
+# ------------------------------------------------------------------------------- inputs
+def load_predictions(eval_dir: str | Path) -> list[dict[str, Any]]:
+    """The lines of ``<eval_dir>/predictions.jsonl``; a missing file or a bad line names the fix."""
+    path = Path(eval_dir) / "predictions.jsonl"
+    if not path.is_file():
+        raise ValueError(f"{path}: missing; run the row's evaluation first (dvc repro evaluate@<row>)")
+    lines = []
+    for k, text in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+        if not text.strip():
+            continue
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}:{k}: not JSON ({e.msg}); rerun the evaluation") from None
+        if not isinstance(d, dict) or "status" not in d:
+            raise ValueError(f"{path}:{k}: a prediction line needs 'status' (see docs/evaluation-contract.md)")
+        lines.append(d)
+    return lines
+
+
+def _skeleton_key(d: Mapping[str, Any]) -> tuple[str, Skeleton | None, str | None]:
+    """``(hash, skeleton, error)`` of a parsed prediction; an unreadable skeleton gets a JSON hash."""
+    import hashlib
+
+    from ..subjects import content_hash
+
+    try:
+        sk = Skeleton.from_dict(d["skeleton"])
+    except Exception as e:  # noqa: BLE001 - a status-ok line whose skeleton does not load
+        raw = json.dumps(d.get("skeleton"), sort_keys=True, default=str)
+        return "x" + hashlib.sha256(raw.encode()).hexdigest()[:15], None, f"skeleton does not load: {e}"
+    return content_hash(sk), sk, None
+
+
+def _filled(sk: Skeleton, factor: float | None) -> tuple[Skeleton, str]:
+    """The skeleton with sizes (``predicted``, or ``filled`` where none were given)."""
+    if sk.has_sizes or factor is None or sk.has_any_size or sk.n_edges == 0:
+        return sk, "predicted"
+    p = sk.positions
+    length = float(np.median(np.linalg.norm(p[sk.edges[:, 0]] - p[sk.edges[:, 1]], axis=1)))
+    if not length > 0:
+        return sk, "predicted"
+    return sk.with_sizes([factor * length] * sk.n_nodes), "filled"
+
+
+# ------------------------------------------------------------------------------ decoding
+def decode_skeleton(sk: Skeleton, params: DecodePredictionsParams, config=None) -> tuple[dict[str, Any], Any]:
+    """Decode one skeleton; returns ``(line fields, surface mesh or None)``, never raises on bad input."""
+    from ..decoder import DecodeError, decode
+
+    config = config if config is not None else params.decode_config()
+    t = time.perf_counter()
+    sk2, sizes = _filled(sk, params.missing_size)
+    out: dict[str, Any] = {"edge_manifold": False, "watertight": False, "genus": None, "boundary_loops": None,
+                           "error": None, "seconds": 0.0, "sizes": sizes, "nodes": sk.n_nodes, "edges": sk.n_edges}
+    mesh = None
+    try:
+        res = decode(sk2, params.alpha, config=config)
+        rep = res.report
+        out.update(edge_manifold=bool(rep["edge_manifold"]), watertight=bool(rep["solid"]["watertight"]),
+                   genus=rep["genus"], boundary_loops=int(rep["boundary_loops"]),
+                   expected=rep.get("expected"), stopped=rep["relaxation"]["stopped"],
+                   self_intersecting_faces=int(rep["self_intersecting_faces"]),
+                   shell=rep["solid"].get("method"))
+        mesh = res.surface
+    except DecodeError as e:
+        out["error"] = " ".join(str(e).split())
+    except Exception as e:  # noqa: BLE001 - one skeleton's failure must never stop the row
+        out["error"] = f"decoder failed ({type(e).__name__}): {' '.join(str(e).split())}"[:500]
+    out["seconds"] = round(time.perf_counter() - t, 3)
+    return out, mesh
+
+
+def summarise(results: Mapping[str, Mapping[str, Any]], counts: Mapping[str, int],
+              per_set: Mapping[str, Counter] | None = None, *, distinct: int, predictions: int) -> dict[str, Any]:
+    """``summary.json``: rates over the parsed predictions of the attempted skeletons (by count)."""
+    parsed = sum(counts[h] for h in results)
+
+    def rates(weights: Mapping[str, int]) -> dict[str, float]:
+        n = sum(weights.get(h, 0) for h in results)
+        if n == 0:
+            return {"manifold_rate": 0.0, "watertight_rate": 0.0, "decode_failure_rate": 0.0}
+        w = lambda pred: sum(weights.get(h, 0) for h, r in results.items() if pred(r)) / n  # noqa: E731
+        return {"manifold_rate": w(lambda r: r["error"] is None and r["edge_manifold"]),
+                "watertight_rate": w(lambda r: r["error"] is None and r["watertight"]),
+                "decode_failure_rate": w(lambda r: r["error"] is not None)}
+
+    out: dict[str, Any] = {**rates(counts), "parsed": int(sum(counts.values())), "distinct": int(distinct),
+                           "attempted": len(results), "decoded": sum(1 for r in results.values() if r["error"] is None),
+                           "predictions": int(predictions), "rated": int(parsed)}
+    if per_set:
+        out["test_sets"] = {s: {**rates(c), "parsed": int(sum(c.values()))} for s, c in per_set.items()}
+    return out
+
+
+def _sheet_examples(lines: list[dict[str, Any]], count: int) -> list[int]:
+    """Indices of the sheet's examples: the first prediction of every test set, then the second..."""
+    by_set: dict[str, list[int]] = {}
+    for i, d in enumerate(lines):
+        by_set.setdefault(str(d.get("test_set")), []).append(i)
+    picked: list[int] = []
+    depth = 0
+    while len(picked) < count and any(depth < len(v) for v in by_set.values()):
+        for v in by_set.values():
+            if depth < len(v) and len(picked) < count:
+                picked.append(v[depth])
+        depth += 1
+    return picked
+
+
+def decode_row(eval_dir: str | Path, out_dir: str | Path, params: Any = None, *,
+               dataset_dir: str | Path | None = None, row: str | None = None,
+               log_mlflow: bool = True, progress: bool = True) -> dict[str, Any]:
+    """Decode the parsed predictions of ``eval_dir`` into ``out_dir``; returns the summary.
+
+    Parameters
+    ----------
+    eval_dir : path
+        The row's evaluation folder (``predictions.jsonl``, ``run.json``).
+    out_dir : path
+        Gets ``surfaces.jsonl``, ``summary.json``, ``sheet.png`` and ``meshes/<hash>.ply``.
+    params : mapping or DecodePredictionsParams
+        The ``decode_predictions`` section of params.yaml.
+    dataset_dir : path, optional
+        The dataset of the row's version: the sheet's sketch images and true skeletons come from
+        its ``test_<set>.jsonl``; without it the sheet shows predictions only.
+    row : str, optional
+        The row key; refused when ``run.json`` names another row.
+    log_mlflow : bool
+        Add the rates and the sheet to the run ``run.json`` names (skipped with a warning when it
+        has no run id).
+    """
+    from tqdm import tqdm
+
+    p = _as_params(params)
+    config = p.decode_config()
+    eval_dir, out = Path(eval_dir), Path(out_dir)
+    run_info = _run_info(eval_dir, row)
+    t0 = time.perf_counter()
+
+    # 1. Parsed predictions by skeleton hash.
+    lines = load_predictions(eval_dir)
+    hashes: list[str | None] = [None] * len(lines)
+    skeletons: dict[str, Skeleton | None] = {}
+    load_errors: dict[str, str] = {}
+    counts: Counter = Counter()
+    per_set: dict[str, Counter] = {}
+    for i, d in enumerate(lines):
+        if d.get("status") != "ok" or d.get("skeleton") is None:
+            continue
+        h, sk, err = _skeleton_key(d)
+        hashes[i] = h
+        counts[h] += 1
+        per_set.setdefault(str(d.get("test_set")), Counter())[h] += 1
+        if h not in skeletons:
+            skeletons[h] = sk
+            if err:
+                load_errors[h] = err
+
+    # 2. Decode each distinct skeleton once: the sheet's first, then in order of appearance.
+    examples = _sheet_examples(lines, p.sheet_count)
+    sheet_hashes = list(dict.fromkeys(hashes[i] for i in examples if hashes[i] is not None))
+    order = list(dict.fromkeys(sheet_hashes + list(skeletons)))
+    if p.max_skeletons is not None:
+        order = order[: p.max_skeletons]
+    results: dict[str, dict[str, Any]] = {}
+    meshes: dict[str, Any] = {}
+    for h in tqdm(order, desc=f"decode {run_info.get('row') or row or eval_dir.name}", unit="skeleton",
+                  disable=not progress, file=sys.stderr):
+        sk = skeletons[h]
+        if sk is None:
+            results[h] = {"edge_manifold": False, "watertight": False, "genus": None, "boundary_loops": None,
+                          "error": load_errors[h], "seconds": 0.0}
+            continue
+        results[h], mesh = decode_skeleton(sk, p, config)
+        if mesh is not None and h in sheet_hashes:
+            meshes[h] = mesh
+
+    # 3. Files: surfaces.jsonl, summary.json, the sheet's meshes, the sheet.
+    out.mkdir(parents=True, exist_ok=True)
+    surf_lines = [json.dumps(_jsonable({"hash": h, "count": int(counts[h]), **r}), separators=(",", ":"))
+                  for h, r in results.items()]
+    atomic_write_text(out / SURFACES, "".join(s + "\n" for s in surf_lines))
+    _write_meshes(out / MESHES, meshes)
+    summary = summarise(results, counts, per_set, distinct=len(skeletons), predictions=len(lines))
+    summary["seconds"] = round(time.perf_counter() - t0, 3)
+    secs = [r["seconds"] for r in results.values() if r.get("seconds")]
+    summary["seconds_per_skeleton"] = round(float(np.mean(secs)), 3) if secs else 0.0
+    summary["settings"] = p.settings()
+
+    from .sheets import write_sheet
+
+    write_sheet(out / SHEET, [lines[i] for i in examples], [results.get(hashes[i]) if hashes[i] else None for i in examples],
+                [meshes.get(hashes[i]) if hashes[i] else None for i in examples], dataset_dir=dataset_dir,
+                title=f"{run_info.get('name') or row or eval_dir.name}: manifold {summary['manifold_rate']:.2f}, "
+                      f"watertight {summary['watertight_rate']:.2f}, decode failures {summary['decode_failure_rate']:.2f} "
+                      f"({summary['parsed']} parsed, {summary['distinct']} distinct)")
+    summary["sheet_examples"] = len(examples)
+    atomic_write_text(out / SUMMARY, json.dumps(_jsonable(summary), indent=2) + "\n")
+
+    # 4. MLflow: the row's evaluation run.
+    if log_mlflow:
+        summary["mlflow_run_id"] = log_to_run(eval_dir / "run.json", summary, out / SHEET)
+    return summary
+
+
+def _run_info(eval_dir: Path, row: str | None) -> dict[str, Any]:
+    path = eval_dir / "run.json"
+    if not path.is_file():
+        return {}
+    try:
+        info = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not JSON ({e.msg}); rerun the evaluation") from None
+    if row is not None and info.get("row") not in (None, row):
+        raise ValueError(f"{path} is the evaluation of row {info.get('row')!r}, not {row!r}; pass --eval data/eval/{row}")
+    return info
+
+
+def _write_meshes(folder: Path, meshes: Mapping[str, Any]) -> None:
+    """``<hash>.ply`` of each sheet surface; older ``.ply`` files of the folder are removed."""
+    from ..io import atomic_write
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for old in folder.glob("*.ply"):
+        if old.stem not in meshes:
+            old.unlink()
+    for h, mesh in meshes.items():
+        atomic_write(folder / f"{h}.ply", lambda p, m=mesh: m.export(p, file_type="ply"))
+
+
+def log_to_run(run_json: str | Path, summary: Mapping[str, Any], sheet: str | Path | None) -> str | None:
+    """Rates and sheet into the evaluation run of ``run.json``; a run.json without an id only warns."""
+    path = Path(run_json)
+    info = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
+    if not info.get("mlflow_run_id") or not info.get("tracking_uri"):
+        print(f"warning: {path} names no MLflow run (mlflow_run_id, tracking_uri); surfaces not logged to MLflow",
+              file=sys.stderr)
+        return None
+    from .tracking import reopen_row_run
+
+    metrics = {k: float(summary[k]) for k in ("manifold_rate", "watertight_rate", "decode_failure_rate")}
+    artifacts = [sheet] if sheet is not None and Path(sheet).is_file() else []
+    return reopen_row_run(path, metrics, artifacts, artifact_path="sheets")
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, Mapping):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(float(obj)) else None
+    return obj

@@ -1,0 +1,72 @@
+"""DVC stage ``decode_predictions@<row>``: the surfaces of one row's predicted skeletons.
+
+``decode_predictions(data, row, eval_dir, dataset_dir, out_dir)`` reads the ``decode_predictions``
+section of the params mapping ``data`` and runs
+:func:`sketch2minsurf.evaluation.surfaces.decode_row`: every distinct parsed skeleton of
+``eval_dir/predictions.jsonl`` decoded once, ``surfaces.jsonl``, ``summary.json`` (DVC metrics:
+manifold, watertight and decode-failure rates over the parsed predictions), ``meshes/`` and the
+comparison sheet ``sheet.png`` in ``out_dir``; the rates and the sheet are added to the row's
+MLflow evaluation run (the id ``eval_dir/run.json`` records).
+
+Run by ``dvc.yaml``::
+
+    python -m tasks.decode_predictions --params params.yaml --row v1_0 --eval data/eval/v1_0 \
+        --dataset data/datasets/v1 --out data/surfaces/v1_0
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any, Mapping
+
+from tasks._cli import run_stage
+
+
+def decode_predictions(data: Mapping[str, Any], row: str, eval_dir: str | Path, dataset_dir: str | Path | None,
+                       out_dir: str | Path, progress: bool = True, log_mlflow: bool = True) -> dict[str, Any]:
+    """The stage's body; bad params or a missing evaluation raise ``ValueError`` naming the fix."""
+    from sketch2minsurf.evaluation.surfaces import DecodePredictionsParams, decode_row
+
+    if "decode_predictions" not in data:
+        raise ValueError("params: no 'decode_predictions' section; add one (see the project's params.yaml)")
+    known = set(data.get("rows") or {}) | set(data.get("baselines") or {})
+    if known and row not in known:
+        raise ValueError(f"no row {row!r} in params rows or baselines; known: {', '.join(sorted(known))}")
+    params = DecodePredictionsParams.from_dict(data["decode_predictions"])
+    ev = Path(eval_dir)
+    if not (ev / "predictions.jsonl").is_file():
+        raise ValueError(f"{ev}: no predictions.jsonl; run `dvc repro evaluate@{row}` first")
+    if dataset_dir is not None and not Path(dataset_dir).is_dir():
+        raise ValueError(f"{dataset_dir}: no such dataset folder; build it with `dvc repro dataset@vN`")
+    return decode_row(ev, out_dir, params, dataset_dir=dataset_dir, row=row, log_mlflow=log_mlflow, progress=progress)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--params", required=True)
+    ap.add_argument("--row", required=True, help="row key (rows or baselines of params.yaml)")
+    ap.add_argument("--eval", required=True, help="the row's evaluation folder (data/eval/<row>)")
+    ap.add_argument("--dataset", default=None, help="dataset folder of the row's version (sheet images and truths)")
+    ap.add_argument("--out", required=True, help="output folder (data/surfaces/<row>)")
+    ap.add_argument("--no-mlflow", action="store_true", help="do not log to the row's MLflow run")
+    a = ap.parse_args(argv)
+
+    def body() -> None:
+        from tasks.subjects import load_section
+
+        load_section(a.params, "decode_predictions")  # a missing file or section names the fix
+        import yaml
+
+        data = yaml.safe_load(Path(a.params).read_text(encoding="utf-8")) or {}
+        summary = decode_predictions(data, a.row, a.eval, a.dataset, a.out, log_mlflow=not a.no_mlflow)
+        keys = ("manifold_rate", "watertight_rate", "decode_failure_rate", "parsed", "distinct", "decoded", "seconds")
+        print(json.dumps({k: summary.get(k) for k in keys}), file=sys.stderr)
+
+    return run_stage(body)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

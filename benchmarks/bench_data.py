@@ -110,6 +110,12 @@ def throughput(n: int, workers: int, params: dict) -> dict[str, float]:
         "failed": summary["splits"]["train"]["failed"],
         "median_worker_s_per_subject": summary["median_seconds_per_subject"],
         "failures": summary["failures"],
+        # How the workers spent the stage's wall time (tasks.renders._pool_use): on a shared
+        # machine "contention" (runnable, waiting for a core) is the other programs' share.
+        "worker_cpu_s": summary["cpu_seconds"],
+        "utilisation": summary["utilisation"],
+        "contention": summary.get("contention"),
+        "idle": summary.get("idle"),
         "png_mb_per_subject": png / max(ok, 1) / 1e6,
     }
 
@@ -146,6 +152,11 @@ def main() -> None:
               f"PNGs {r['png_mb_per_subject'] * target / 1e3:.2f} GB")
         print(f"CPU: {cpu_per:.3f} s per subject, so {cpu_per * target / args.workers / 60:.1f} min for {target} "
               f"on {args.workers} uncontended cores (load average now {os.getloadavg()[0]:.1f})")
+        util = r["renders_cpu_s"] / max(r["renders_s"] * args.workers, 1e-9)
+        print(f"utilisation (stage CPU-s / wall-s / workers): {util:.2f}; workers' own split of their "
+              f"wall time: computing {r['utilisation']:.2f}, waiting for a core held by another program "
+              f"{r['contention'] if r['contention'] is not None else float('nan'):.2f}, idle "
+              f"{r['idle'] if r['idle'] is not None else float('nan'):.2f}")
 
 
 if __name__ == "__main__":

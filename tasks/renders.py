@@ -123,6 +123,34 @@ def _decode(sk, res: int, retries: int, remesh: bool = False):
     raise AssertionError("unreachable")
 
 
+def _runnable_wait() -> float | None:
+    """Seconds this process's threads have spent runnable but waiting for a core (Linux).
+
+    The second field of ``/proc/self/task/*/schedstat``: time in the run queue. A worker that is
+    busy but shares its cores with other programs waits there; a worker that is starved of work
+    (or blocked on I/O) does not, so wall - CPU - this is the pool's own idle time.
+    """
+    import glob
+
+    total, found = 0, False
+    for path in glob.glob("/proc/self/task/*/schedstat"):
+        try:
+            total += int(open(path).read().split()[1])
+            found = True
+        except (OSError, IndexError, ValueError):
+            continue
+    return total / 1e9 if found else None
+
+
+def _timing(t0: float, c0: float, q0: float | None) -> dict[str, Any]:
+    q1 = _runnable_wait() if q0 is not None else None
+    return {
+        "seconds": round(time.perf_counter() - t0, 3),
+        "cpu_seconds": round(time.process_time() - c0, 3),
+        "wait_seconds": round(q1 - q0, 3) if q1 is not None else None,
+    }
+
+
 def render_subject(job: dict[str, Any]) -> dict[str, Any]:
     """Camera, decode and images for one subject; never raises: a failure comes back as a record
     with ``error`` (the type and message) so the parent can report it with the subject's seed."""
@@ -131,7 +159,7 @@ def render_subject(job: dict[str, Any]) -> dict[str, Any]:
 
     subj, p = job["subject"], job["params"]
     base = {k: subj[k] for k in ("id", "split", "index", "seed", "family", "hash", "n_nodes")}
-    t0 = time.perf_counter()
+    t0, c0, q0 = time.perf_counter(), time.process_time(), _runnable_wait()
     try:
         world = Skeleton.from_dict(subj["skeleton"])
         # One stream per subject, so a subject's images never depend on which worker drew it.
@@ -147,7 +175,7 @@ def render_subject(job: dict[str, Any]) -> dict[str, Any]:
             save_png(Path(job["out"]) / rel, img)
             paths[mode] = rel
     except Exception as e:  # noqa: BLE001 - reported per subject, counted against the threshold
-        return {**base, "error": f"{type(e).__name__}: {' '.join(str(e).split())}"}
+        return {**base, "error": f"{type(e).__name__}: {' '.join(str(e).split())}", **_timing(t0, c0, q0)}
     return {
         **base,
         "camera": cam.to_dict(),
@@ -156,7 +184,7 @@ def render_subject(job: dict[str, Any]) -> dict[str, Any]:
         "faces": int(len(mesh.faces)),
         "resolution": res,
         "decode_tries": tries,
-        "seconds": round(time.perf_counter() - t0, 3),
+        **_timing(t0, c0, q0),
     }
 
 
@@ -165,6 +193,30 @@ def _read_split(subjects_dir: Path, split: str) -> list[dict[str, Any]]:
     if not path.exists():
         raise ValueError(f"{path}: missing; run the subjects stage first (dvc repro subjects)")
     return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
+
+
+def _pool_use(results: list[dict[str, Any]], wall: float, workers: int) -> dict[str, Any]:
+    """How the workers spent the stage's wall time: computing, waiting for a core, idle.
+
+    ``utilisation`` is the subjects' CPU seconds over ``wall x workers``; ``contention`` the
+    share spent runnable but waiting for a core that another program held; ``idle`` the rest
+    (start-up, the parent's serial parts, the last tasks' tail, I/O). On a machine of its own the
+    stage's ``idle`` is its real inefficiency; ``contention`` is the price of sharing the machine.
+    """
+    cpu = sum(r.get("cpu_seconds") or 0.0 for r in results)
+    waits = [r.get("wait_seconds") for r in results]
+    capacity = max(wall * workers, 1e-9)
+    out: dict[str, Any] = {"cpu_seconds": round(cpu, 2), "utilisation": round(cpu / capacity, 3)}
+    if waits and all(w is not None for w in waits):
+        wait = float(sum(waits))
+        out.update(
+            {
+                "wait_seconds": round(wait, 2),
+                "contention": round(wait / capacity, 3),
+                "idle": round(max(0.0, 1.0 - (cpu + wait) / capacity), 3),
+            }
+        )
+    return out
 
 
 def make_renders(
@@ -216,6 +268,7 @@ def make_renders(
         "wall_seconds": round(wall, 2),
         "workers": params.workers,
         "median_seconds_per_subject": round(float(np.median(secs)), 3) if secs else None,
+        **_pool_use(results, wall, params.workers if len(jobs) > 1 else 1),
         "params": pdict,
     }
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")

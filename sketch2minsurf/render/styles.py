@@ -148,13 +148,20 @@ def _sketch_lines(strokes: list[np.ndarray], rng: np.random.Generator, style: Re
                 if k:
                     q = q + rng.normal(0, 1.2, 2)
                 ink = int(rng.uniform(10, 60)) + 40 * k
-                qq = (q + 0.5) * _SS
+                qq = ((q + 0.5) * _SS).tolist()
                 ww = np.maximum(1.0, width * _SS)
                 # Pressure changes in steps of a few points: one draw call per step, joined
                 # with round joints, costs a tenth of one call per segment and looks the same.
-                for j in range(0, len(qq) - 1, 4):
-                    seg = qq[j : j + 5]
-                    draw.line([tuple(x) for x in seg], fill=ink, width=int(round(ww[j : j + 5].mean())), joint="curve")
+                # Each step's width is the mean of its five points' widths, all steps at once
+                # (summed in the same order as a per-step mean, so the same integers).
+                starts = np.arange(0, len(ww) - 1, 4)
+                ends = np.minimum(starts + 5, len(ww))
+                sums = np.add.reduceat(ww, starts)
+                # reduceat sums [start, next start); the fifth point is shared with the next step.
+                sums[:-1] += ww[starts[1:]]
+                widths = np.rint(sums / (ends - starts)).astype(int).tolist()
+                for j, wj in zip(starts.tolist(), widths):
+                    draw.line([tuple(x) for x in qq[j : j + 5]], fill=ink, width=wj, joint="curve")
     return _reduce(img, style)
 
 

@@ -3,9 +3,10 @@
 A :class:`Table` holds the raw values (floats, ints, text, ``None`` for not measured); the
 renderers in :mod:`.render` only format them, so Markdown, LaTeX and the JSON report cannot
 disagree. Best values are compared at the printed precision (three decimals, as in the paper),
-so two rows that print the same number are both bold. The ablation table bolds the best of
-the whole table; the architecture table the best within each architecture (single against
-two-stage), as the paper's second table does.
+so two rows that print the same number are both bold, and a column where every row prints the
+same number has no bold. The ablation table bolds the best of the whole table; the architecture
+table the best within each architecture (single against two-stage), as the paper's second
+table does.
 """
 
 from __future__ import annotations
@@ -73,7 +74,7 @@ class Table:
                 continue
             for members in scopes.values():
                 vals = {i: round(self.rows[i][j], DIGITS) for i in members if isinstance(self.rows[i][j], (int, float))}
-                if len(vals) < 2:  # one row alone is not "best" of anything
+                if len(set(vals.values())) < 2:  # one row alone, or all equal: nothing stands out
                     continue
                 target = max(vals.values()) if col.best == "max" else min(vals.values())
                 for i, v in vals.items():

@@ -92,6 +92,7 @@ def test_best_value_per_column_is_bold(built):
         vals = [float(c[j]) if c[j] != "—" else None for c in cells]
         best = (min if m == "parse_failure_rate" else max)(v for v in vals if v is not None)
         assert [b[j] for b in bold] == [v == best for v in vals], h
+        assert any(b[j] for b in bold)
     assert not any(b[headers.index("Score ±std")] for b in bold)
 
 
@@ -210,3 +211,14 @@ def test_report_stage_writes_every_file(store, full_experiment, tmp_path):
     assert len(result["files"]) == 7
     with pytest.raises(ValueError, match="report stage"):
         publish_markdown(tmp_path / "nothing")
+
+
+def test_bold_ties_and_uniform_columns():
+    from sketch2minsurf.report.table import Column, Table
+
+    t = Table("t", "t", [Column("a", "a", best="max"), Column("b", "b", best="min"), Column("c", "c", best="max")],
+              rows=[[0.5, 0.1, 0.0], [0.5004, 0.2, 0.0], [0.1, None, 0.0]], row_keys=["x", "y", "z"])
+    assert t.bold() == [[True, True, False], [True, False, False], [False, False, False]]
+    g = Table("g", "g", [Column("a", "a", best="max")], rows=[[0.2], [0.3], [0.9], [0.1]], row_keys=list("wxyz"),
+              groups=[0, 0, 1, 1], bold_scope="group")
+    assert g.bold() == [[False], [True], [True], [False]]

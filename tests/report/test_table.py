@@ -180,6 +180,9 @@ def test_empty_or_missing_store_is_one_line_exit_2(store, tmp_path):
     store.log_row("s2ms-eval-archonly", "llava_single")
     line = one_line_error(table(store, "s2ms-eval-archonly", "--table", "ablation"))
     assert "ablation" in line and "s2ms.tables" in line
+    r = table(store, "s2ms-eval-archonly", "--out", tmp_path / "rep")  # all tables: the empty one is a note
+    assert r.exit_code == 0 and "no evaluation run is tagged for the ablation table" in r.stderr
+    assert not (tmp_path / "rep" / "ablation.md").exists() and (tmp_path / "rep" / "architectures.md").is_file()
 
 
 def test_bad_options_are_one_line(store, full_experiment):

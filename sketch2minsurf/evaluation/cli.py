@@ -110,6 +110,9 @@ def predict_command(
 
         from .generate import generate_texts, load_model
 
+        from transformers.utils import logging as hf_logging
+
+        hf_logging.disable_progress_bar()  # stderr keeps to the one line of an error
         net, proc = load_model(model, adapter_dir)
         rec = Record("predict", prompt_text, "", tuple(p.resolve() for p in images), None)
         text = generate_texts(net, proc, [rec], batch_size=1, max_new_tokens=max_new_tokens, temperature=temperature,

@@ -66,13 +66,19 @@ def train_dir(tiny_model_dir, tmp_path_factory):
     return out
 
 
-def write_params(path: Path, store: Path, **evaluate) -> Path:
+@pytest.fixture(scope="session")
+def store(tmp_path_factory):
+    """One MLflow SQLite store for the session (creating one costs seconds); tests use their own experiments."""
+    return tmp_path_factory.mktemp("mlruns")
+
+
+def write_params(path: Path, store: Path, experiment: str = "eval-test", **evaluate) -> Path:
     """A params file with two rows, two baselines and ``evaluate`` (overrides) on the store ``store``."""
     import yaml
 
     ev = {"test_sets": list(TEST_SETS), "max_images": 2, "samples": 1, "batch_size": 4, "max_new_tokens": 6,
           "seed": 0, "num_threads": 1,
-          "tracking": {"uri": f"sqlite:///{store}/mlflow.db", "artifacts": str(store / "artifacts"), "experiment": "eval-test"}}
+          "tracking": {"uri": f"sqlite:///{store}/mlflow.db", "artifacts": str(store / "artifacts"), "experiment": experiment}}
     ev.update(evaluate)
     data = {
         "rows": {"r0": {"name": "v0.0", "label": "first", "training": "t", "version": "v4", "temperature": 0.1,
@@ -84,7 +90,8 @@ def write_params(path: Path, store: Path, **evaluate) -> Path:
                       "prior": {"name": "prior", "label": "most common", "method": "prior", "version": "v4",
                                 "tables": ["ablation"]}},
         "evaluate": ev,
-        "decode_predictions": {"max_skeletons": None, "sheet_count": 2, "decoder": {}},
+        # a short relaxation: the tests check the stage's wiring, the decoder has its own tests
+        "decode_predictions": {"max_skeletons": None, "sheet_count": 2, "decoder": {"max_iterations": 3, "remesh_iterations": 0}},
     }
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path

@@ -24,17 +24,17 @@ def _client(store):
     return MlflowClient(f"sqlite:///{store}/mlflow.db")
 
 
-def _active(store, row):
+def _active(store, row, experiment="eval-contract"):
     from mlflow.entities import ViewType
 
     c = _client(store)
-    exp = c.get_experiment_by_name("eval-test")
+    exp = c.get_experiment_by_name(experiment)
     return c.search_runs([exp.experiment_id], f"tags.`s2ms.row` = '{row}'", run_view_type=ViewType.ACTIVE_ONLY)
 
 
-def test_evaluate_writes_the_contract_files_and_one_run_per_row(train_dir, eval_data, tmp_path):
-    store, out = tmp_path / "mlruns", tmp_path / "eval" / "r1"
-    params = write_params(tmp_path / "params.yaml", store, samples=2)
+def test_evaluate_writes_the_contract_files_and_one_run_per_row(train_dir, eval_data, store, tmp_path):
+    out = tmp_path / "eval" / "r1"
+    params = write_params(tmp_path / "params.yaml", store, "eval-contract", samples=2)
     assert _run(params, "r1", train_dir, eval_data, out) == 0
 
     # predictions.jsonl: test-set order, then file order, then sample
@@ -61,7 +61,7 @@ def test_evaluate_writes_the_contract_files_and_one_run_per_row(train_dir, eval_
     # run.json and the MLflow run
     run = json.loads((out / "run.json").read_text())
     assert {k: run[k] for k in ("row", "name", "experiment", "images_per_set", "samples")} == \
-        {"row": "r1", "name": "v0.1", "experiment": "eval-test", "images_per_set": 2, "samples": 2}
+        {"row": "r1", "name": "v0.1", "experiment": "eval-contract", "images_per_set": 2, "samples": 2}
     (active,) = _active(store, "r1")
     assert active.info.run_id == run["mlflow_run_id"] and active.info.run_name == "v0.1" and active.info.status == "FINISHED"
     tags, p, mm = active.data.tags, active.data.params, active.data.metrics
@@ -80,9 +80,11 @@ def test_evaluate_writes_the_contract_files_and_one_run_per_row(train_dir, eval_
     arts = {a.path for a in _client(store).list_artifacts(run["mlflow_run_id"])}
     assert arts == {"predictions.jsonl", "metrics.json"}
 
-    # A rerun replaces the row's run; another row keeps its own.
+    # A rerun replaces the row's run (and, seeded, repeats its sampled texts); another row keeps its own.
+    first = (out / "predictions.jsonl").read_text()
     assert _run(params, "r0", train_dir, eval_data, tmp_path / "eval" / "r0") == 0
     assert _run(params, "r1", train_dir, eval_data, out) == 0
+    assert (out / "predictions.jsonl").read_text() == first
     (again,) = _active(store, "r1")
     assert again.info.run_id != run["mlflow_run_id"] == _client(store).get_run(run["mlflow_run_id"]).info.run_id
     assert _client(store).get_run(run["mlflow_run_id"]).info.lifecycle_stage == "deleted"
@@ -91,24 +93,15 @@ def test_evaluate_writes_the_contract_files_and_one_run_per_row(train_dir, eval_
     assert r0.data.tags["s2ms.order"] == "000" and r0.data.tags["s2ms.arch"] == "qwen2_vl"  # from the base model
 
 
-def test_a_seeded_rerun_repeats_its_predictions(train_dir, eval_data, tmp_path):
-    params = write_params(tmp_path / "params.yaml", tmp_path / "mlruns", test_sets=["line", "scan"])
-    for k in (1, 2):
-        assert _run(params, "r1", train_dir, eval_data, tmp_path / f"e{k}") == 0
-    a, b = ((tmp_path / f"e{k}" / "predictions.jsonl").read_text() for k in (1, 2))
-    assert a == b
-
-
 def _one_line_error(capsys) -> str:
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and "\n" not in err
     return err
 
 
-def test_bad_rows_and_params_exit_2_with_one_line(train_dir, eval_data, tmp_path, capsys):
+def test_bad_rows_and_params_exit_2_with_one_line(train_dir, eval_data, store, tmp_path, capsys):
     import yaml
 
-    store = tmp_path / "mlruns"
     params = write_params(tmp_path / "params.yaml", store)
     assert _run(params, "nope", train_dir, eval_data, tmp_path / "o") == 2
     assert "no rows.nope" in _one_line_error(capsys)

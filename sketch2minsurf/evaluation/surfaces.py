@@ -15,13 +15,18 @@
 4. adds ``manifold_rate``, ``watertight_rate`` and ``decode_failure_rate`` and the sheet (under
    ``sheets/``) to the row's MLflow evaluation run, found by the id ``run.json`` records.
 
-Speed. A row has up to 50 predictions and the stage runs for every row, so the decoder runs with
-coarser settings than its defaults (:data:`FAST_DECODER`: 2 grid cells per radius, a 32..96 grid,
-two remeshing passes, at most 15 relaxation steps). Edge-manifoldness and the watertight shell
-are properties of the built and thickened mesh, which these settings keep (every one of 20 dev
-subjects of 3 to 16 nodes gives the same checks as with the defaults); the relaxation is only
-shorter. ``decode_predictions.decoder`` in params.yaml overrides any of them, and
-``summary.json`` records the settings used.
+Speed. A row has up to 50 predictions and the stage runs for every row, so the decoder first runs
+with coarser settings than its defaults (:data:`FAST_DECODER`: 2 grid cells per radius, a 32..96
+grid, two remeshing passes, at most 15 relaxation steps, and a shell half as thick, 0.05 times the
+smallest size, whose offset layers rarely touch where two sheets of the surface come close and
+so rarely need the decoder's slow volumetric shell). Edge-manifoldness and the watertight shell
+are properties of the built and thickened mesh, which these settings keep; the relaxation is
+only shorter. Where the fast decode gives no edge-manifold surface with a watertight shell, the
+skeleton is decoded again with the decoder's own defaults (``retry_default``), so a failure in
+``surfaces.jsonl`` is the decoder's verdict, never an artifact of the fast settings; a skeleton
+that breaks the decoder's input rules fails at once, without decoding. ``decode_predictions.decoder``
+in params.yaml overrides any decoder setting (for both tries), and ``summary.json`` records the
+settings used.
 
 Sizes. Versions v1 and v2 describe no node sizes, and the decoder needs one per node. A
 prediction without sizes is decoded with every size set to ``missing_size`` times the median
@@ -70,6 +75,7 @@ FAST_DECODER: dict[str, Any] = {
     "max_resolution": 96,
     "remesh_iterations": 2,
     "max_iterations": 15,
+    "thickness_factor": 0.05,
 }
 
 
@@ -91,6 +97,11 @@ class DecodePredictionsParams:
         metadata={"help": "size for predictions without sizes, x median edge length (null: decode failure)"},
     )
 
+    retry_default: bool = field(
+        default=True,
+        metadata={"help": "decode again with the decoder's defaults where the fast settings give no manifold, watertight result"},
+    )
+
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | None) -> "DecodePredictionsParams":
         d = dict(d or {})
@@ -105,21 +116,30 @@ class DecodePredictionsParams:
             raise ValueError(f"params decode_predictions.alpha = {p.alpha!r}: a number in [0, 1)")
         if p.missing_size is not None and not (isinstance(p.missing_size, (int, float)) and p.missing_size > 0):
             raise ValueError(f"params decode_predictions.missing_size = {p.missing_size!r}: a number > 0 or null")
+        if not isinstance(p.retry_default, bool):
+            raise ValueError(f"params decode_predictions.retry_default = {p.retry_default!r}: true or false")
         return p
 
-    def decode_config(self):
-        """The :class:`~sketch2minsurf.decoder.DecodeConfig`: :data:`FAST_DECODER` with ``decoder`` over it."""
+    def decode_config(self, fast: bool = True):
+        """The :class:`~sketch2minsurf.decoder.DecodeConfig`: :data:`FAST_DECODER` (or, with ``fast``
+        False, the decoder's defaults) with ``decoder`` over it."""
         from ..decoder.config import DecodeConfig
 
         if not isinstance(self.decoder, Mapping):
             raise ValueError(f"params decode_predictions.decoder must be a mapping of decoder settings, got {self.decoder!r}")
         reject_unknown_keys(DecodeConfig, self.decoder, "params decode_predictions.decoder: unknown key(s)")
-        return DecodeConfig(**{**FAST_DECODER, **dict(self.decoder)})
+        return DecodeConfig(**{**(FAST_DECODER if fast else {}), **dict(self.decoder)})
 
     def settings(self) -> dict[str, Any]:
-        """What ``summary.json`` records: every decoder value used, alpha and the size rule."""
-        return {"decoder": self.decode_config().to_dict(), "alpha": float(self.alpha),
-                "missing_size": self.missing_size, "max_skeletons": self.max_skeletons}
+        """What ``summary.json`` records: the decoder values that differ from the decoder's defaults
+        (fast try and retry), alpha, the size rule and the cap."""
+        from ..decoder.config import DEFAULT_CONFIG
+
+        default = DEFAULT_CONFIG.to_dict()
+        changed = lambda c: {k: v for k, v in c.to_dict().items() if v != default[k]}  # noqa: E731
+        return {"decoder": changed(self.decode_config()), "retry_decoder": changed(self.decode_config(fast=False)),
+                "alpha": float(self.alpha), "missing_size": self.missing_size, "max_skeletons": self.max_skeletons,
+                "retry_default": bool(self.retry_default)}
 
 
 def _as_params(params: Any) -> DecodePredictionsParams:
@@ -177,8 +197,17 @@ def _filled(sk: Skeleton, factor: float | None) -> tuple[Skeleton, str]:
 
 # ------------------------------------------------------------------------------ decoding
 def decode_skeleton(sk: Skeleton, params: DecodePredictionsParams, config=None) -> tuple[dict[str, Any], Any]:
-    """Decode one skeleton; returns ``(line fields, surface mesh or None)``, never raises on bad input."""
-    from ..decoder import DecodeError, decode
+    """Decode one skeleton; returns ``(line fields, surface mesh or None)``, never raises on bad input.
+
+    1. The decoder's input rules (:func:`~sketch2minsurf.decoder.pipes.check_skeleton`): a
+       skeleton that breaks one fails at once, with the rule as its reason.
+    2. Decode with the stage's fast settings.
+    3. If that gives no edge-manifold surface with a watertight shell, or fails, decode again with
+       the decoder's own defaults (under the ``decoder`` overrides), so that a failure is never an
+       artifact of the coarse grid or the thin shell; the line says ``retried`` and why.
+    """
+    from ..decoder import DecodeError
+    from ..decoder.pipes import check_skeleton
 
     config = config if config is not None else params.decode_config()
     t = time.perf_counter()
@@ -187,20 +216,45 @@ def decode_skeleton(sk: Skeleton, params: DecodePredictionsParams, config=None) 
                            "error": None, "seconds": 0.0, "sizes": sizes, "nodes": sk.n_nodes, "edges": sk.n_edges}
     mesh = None
     try:
-        res = decode(sk2, params.alpha, config=config)
-        rep = res.report
-        out.update(edge_manifold=bool(rep["edge_manifold"]), watertight=bool(rep["solid"]["watertight"]),
-                   genus=rep["genus"], boundary_loops=int(rep["boundary_loops"]),
-                   expected=rep.get("expected"), stopped=rep["relaxation"]["stopped"],
-                   self_intersecting_faces=int(rep["self_intersecting_faces"]),
-                   shell=rep["solid"].get("method"))
-        mesh = res.surface
+        check_skeleton(sk2, config)
     except DecodeError as e:
         out["error"] = " ".join(str(e).split())
     except Exception as e:  # noqa: BLE001 - one skeleton's failure must never stop the row
         out["error"] = f"decoder failed ({type(e).__name__}): {' '.join(str(e).split())}"[:500]
+    else:
+        fields, mesh = _decode_once(sk2, params.alpha, config)
+        if not _good(fields) and params.retry_default:
+            fallback = params.decode_config(fast=False)
+            if fallback != config:
+                why = fields["error"] or ("not edge-manifold" if not fields["edge_manifold"] else "shell not watertight")
+                fields, mesh = _decode_once(sk2, params.alpha, fallback)
+                fields["retried"] = f"fast settings: {why}"
+        out.update(fields)
     out["seconds"] = round(time.perf_counter() - t, 3)
     return out, mesh
+
+
+def _good(fields: Mapping[str, Any]) -> bool:
+    return fields.get("error") is None and bool(fields.get("edge_manifold")) and bool(fields.get("watertight"))
+
+
+def _decode_once(sk: Skeleton, alpha: float, config) -> tuple[dict[str, Any], Any]:
+    """The line fields of one :func:`~sketch2minsurf.decoder.decode` call, and its surface."""
+    from ..decoder import DecodeError, decode
+
+    try:
+        res = decode(sk, alpha, config=config)
+    except DecodeError as e:
+        return {"edge_manifold": False, "watertight": False, "error": " ".join(str(e).split())}, None
+    except Exception as e:  # noqa: BLE001 - one skeleton's failure must never stop the row
+        return {"edge_manifold": False, "watertight": False,
+                "error": f"decoder failed ({type(e).__name__}): {' '.join(str(e).split())}"[:500]}, None
+    rep = res.report
+    return {"edge_manifold": bool(rep["edge_manifold"]), "watertight": bool(rep["solid"]["watertight"]),
+            "genus": rep["genus"], "boundary_loops": int(rep["boundary_loops"]), "error": None,
+            "expected": rep.get("expected"), "stopped": rep["relaxation"]["stopped"],
+            "self_intersecting_faces": int(rep["self_intersecting_faces"]), "shell": rep["solid"].get("method"),
+            "thickness": rep["solid"].get("thickness")}, res.surface
 
 
 def summarise(results: Mapping[str, Mapping[str, Any]], counts: Mapping[str, int],

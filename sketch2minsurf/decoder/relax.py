@@ -123,7 +123,7 @@ class _MeshOps:
         f = self.f
         p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
         e0, e1, e2 = p2 - p1, p0 - p2, p1 - p0
-        cr = np.cross(e1, e2)
+        cr = _cross(e1, e2)
         dbl = np.sqrt(np.einsum("ij,ij->i", cr, cr))
         inv = 1.0 / np.maximum(dbl, 1e-300)
         w = 0.5 * np.concatenate(
@@ -223,8 +223,21 @@ def _tube_distance(points: np.ndarray, tubes: Tubes | np.ndarray, k: np.ndarray)
     return np.sqrt(np.einsum("ij,ij->i", diff, diff)), r, foot
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (k, 3) arrays: the same numbers as ``np.cross``, which spends
+    most of its time moving axes around for the general case (several times slower here)."""
+    out = np.empty_like(a)
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    np.subtract(a1 * b2, a2 * b1, out=out[:, 0])
+    np.subtract(a2 * b0, a0 * b2, out=out[:, 1])
+    np.subtract(a0 * b1, a1 * b0, out=out[:, 2])
+    return out
+
+
 def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    p0 = v[f[:, 0]]
+    fn = _cross(v[f[:, 1]] - p0, v[f[:, 2]] - p0)
     return fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
 
 

@@ -224,7 +224,11 @@ def write_sheet(path: str | Path, lines: Sequence[Mapping[str, Any]], results: S
             s = f"score {score:.2f}" if isinstance(score, (int, float)) else "no score"
             a_pred.set_title(f"predicted: {pred.n_nodes} nodes, {pred.n_edges} edges, {s}", fontsize=8)
         else:
-            _blank(a_pred, d.get("reason") or status)
+            _blank(a_pred)
+            text = _wrap(d.get("reason") or status, 34, 4)
+            if d.get("text"):  # the start of what the model wrote
+                text += "\n\n" + _wrap(f"output: {d['text']}", 40, 5)
+            a_pred.text(0.5, 0.5, text, ha="center", va="center", fontsize=6.5, color=_BAD, transform=a_pred.transAxes)
             a_pred.set_title(f"predicted: {status}", fontsize=8, color=_BAD)
         # 4. surface
         text, color = _surface_title(res, status)

@@ -203,3 +203,21 @@ def test_predictions_without_sizes_are_filled_or_fail(tmp_path):
     assert filled["sizes"] == "filled" and filled["error"] is None and filled["genus"] == 1
     refused, mesh = decode_skeleton(bare, DecodePredictionsParams(missing_size=None))
     assert mesh is None and refused["error"] and "size" in refused["error"]
+
+
+def test_cli_decodes_a_row_and_refuses_another_rows_eval(tmp_path, capsys):
+    from tasks.decode_predictions import main
+
+    ds, ev = _dataset(tmp_path), _eval_dir(tmp_path, None, None)
+    params = tmp_path / "params.yaml"
+    params.write_text("rows: {r1: {}, r2: {}}\ndecode_predictions: {max_skeletons: 2, sheet_count: 2, decoder: {}}\n")
+    out = tmp_path / "out"
+    args = ["--params", str(params), "--eval", str(ev), "--dataset", str(ds), "--out", str(out)]
+    assert main(args + ["--row", "r1"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert (summary["distinct"], summary["attempted"]) == (3, 2)
+    assert (out / "sheet.png").stat().st_size > 0
+    assert len((out / "surfaces.jsonl").read_text().splitlines()) == 2
+    capsys.readouterr()
+    assert main(args + ["--row", "r2"]) == 2
+    assert "evaluation of row 'r1', not 'r2'" in capsys.readouterr().err

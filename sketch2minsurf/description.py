@@ -71,6 +71,8 @@ MAX_TEXT = 2_000_000
 # How many '{' positions parse() tries before giving up; bounds the work on adversarial text.
 _MAX_CANDIDATES = 32
 _chain = chain.from_iterable
+# ufunc reductions called directly (the ndarray methods wrap them in Python)
+_add = np.add.reduce
 _KEYS = ("node_count", "adjacency", "x", "y", "z", "size")
 _KEY_SET = frozenset(_KEYS)
 _XYZ = frozenset(("x", "y", "z"))
@@ -185,6 +187,11 @@ def _first_object(text: str) -> dict[str, Any]:
     fast = _fast_object(text)
     if fast is not None:
         return fast
+    return _scan_objects(text)
+
+
+def _scan_objects(text: str) -> dict[str, Any]:
+    """:func:`_first_object` without the orjson fast path: the exact decoder, '{' by '{'."""
     start = text.find("{")
     if start < 0:
         raise _Reject("no JSON object in the text")
@@ -217,13 +224,54 @@ def _first_object(text: str) -> dict[str, Any]:
 
 
 @lru_cache(maxsize=MAX_NODES + 1)
-def _upper_indices(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Row and column indices of the strict upper triangle, and the same as (k, 2) pairs."""
+def _upper_indices(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Row and column indices of the strict upper triangle, the same as (k, 2) pairs, and as
+    indices into the row-major flattened n x n matrix."""
     iu, ju = np.triu_indices(n, 1)
     pairs = np.stack([iu, ju], axis=1)
-    for a in (iu, ju, pairs):
+    flat = iu * n + ju
+    for a in (iu, ju, pairs, flat):
         a.flags.writeable = False
-    return iu, ju, pairs
+    return iu, ju, pairs, flat
+
+
+@lru_cache(maxsize=MAX_NODES + 1)
+def _matrix_template(n: int) -> bytes:
+    """How an n x n matrix of one-digit entries looks in a compact description, each digit
+    written as ``0``: ``[[0,0],[0,0]]`` for n = 2."""
+    row = b"[" + b",".join([b"0"] * n) + b"]"
+    return b"[" + b",".join([row] * n) + b"]"
+
+
+# bytes.translate tables: every entry digit 0, 1, 2 -> "0" (to compare with the template), and
+# "0", "1", "2" -> codes 0, 1, 2 with the brackets and commas deleted.
+_AS_TEMPLATE = bytes.maketrans(b"12", b"00")
+_AS_CODES = bytes.maketrans(b"012", b"\x00\x01\x02")
+_ADJ_KEY = '"adjacency":[['
+
+
+def _compact_upper(text: str, n: int, flat: np.ndarray) -> np.ndarray | None:
+    """The strict upper triangle of the adjacency matrix read straight from the text, or None.
+
+    Only for text that :func:`_fast_object` accepted (one JSON object, no strings but its keys,
+    so ``"adjacency"`` occurs once, as the key). When the value is written compactly, as
+    :func:`describe` writes it, and every entry is the single digit 0, 1 or 2, its bytes match
+    :func:`_matrix_template` once the digits are blanked: then the digits are the entries, in
+    row-major order, and converting them is one translation instead of n^2 Python ints. Any
+    other spelling (spaces, other numbers, nested lists) returns None for the general path.
+    """
+    k = text.find(_ADJ_KEY)
+    if k < 0:
+        return None
+    start = k + len(_ADJ_KEY) - 2
+    template = _matrix_template(n)
+    raw = text[start:start + len(template)]
+    if not raw.isascii():
+        return None
+    b = raw.encode("ascii")
+    if b.translate(_AS_TEMPLATE) != template:
+        return None
+    return np.frombuffer(b.translate(_AS_CODES, b"[],"), dtype=np.uint8).take(flat)
 
 
 def _vector(obj: dict[str, Any], key: str, n: int) -> np.ndarray:
@@ -261,7 +309,9 @@ def _sizes(obj: dict[str, Any], n: int) -> np.ndarray | None:
     return None if np.isnan(out).all() else out
 
 
-def _from_object(obj: dict[str, Any], frame: str) -> ParseResult:
+def _from_object(obj: dict[str, Any], frame: str, text: str | None = None) -> ParseResult:
+    """The skeleton of a parsed description; ``text`` is given when ``obj`` is the whole text
+    (the orjson fast path), which lets the adjacency be read from it directly."""
     keys = obj.keys()
     if not keys <= _KEY_SET:
         unknown = [k for k in obj if k not in _KEY_SET]
@@ -275,18 +325,20 @@ def _from_object(obj: dict[str, Any], frame: str) -> ParseResult:
     n = len(adj_in)
     if n > MAX_NODES:
         raise _Reject(f"too many nodes ({n}; at most {MAX_NODES})")
-    iu, ju, pairs = _upper_indices(n)
+    iu, ju, pairs, flat_upper = _upper_indices(n)
+    # Fastest path: the compact matrix read from the text itself (see _compact_upper).
+    upper = None if text is None else _compact_upper(text, n, flat_upper)
     # Fast path: ``bytes`` accepts only ints in 0..255 and is several times quicker than
     # np.array on nested lists; when every byte is 0, 1 or 2 (diagonal included) every entry
     # is valid. Anything else takes the general path below, which also words the reason.
-    upper = None
-    try:
-        if set(map(len, adj_in)) == {n}:  # a row that is no list fails in bytes() below
-            flat = bytes(_chain(adj_in))
-            if not flat.translate(None, b"\x00\x01\x02"):  # nothing left once 0, 1, 2 go
-                upper = np.frombuffer(flat, dtype=np.uint8)[iu * n + ju]
-    except (TypeError, ValueError):
-        upper = None
+    if upper is None:
+        try:
+            if set(map(len, adj_in)) == {n}:  # a row that is no list fails in bytes() below
+                flat = bytes(_chain(adj_in))
+                if not flat.translate(None, b"\x00\x01\x02"):  # nothing left once 0, 1, 2 go
+                    upper = np.frombuffer(flat, dtype=np.uint8).take(flat_upper)
+        except (TypeError, ValueError):
+            upper = None
     if upper is None:
         try:
             adj = np.array(adj_in)
@@ -306,30 +358,49 @@ def _from_object(obj: dict[str, Any], frame: str) -> ParseResult:
         nc = obj["node_count"]
         if isinstance(nc, bool) or not isinstance(nc, (int, float)) or nc != n:
             raise _Reject(f"node_count {nc!r} disagrees with the {n} x {n} adjacency matrix")
-    # One conversion for all coordinates (and the sizes, when they are plain numbers).
+    # One conversion for all coordinates (and the sizes, when they are plain numbers): from
+    # one flat list when every column is a list of n scalars (numpy finds the shape of a flat
+    # list faster than of a nested one, and picks the same dtype), else from the nested lists.
     cols = [obj["x"], obj["y"], obj["z"]]
     has_size = "size" in obj and obj["size"] is not None
     if has_size:
         cols.append(obj["size"])
-    try:
-        table = np.array(cols)
-    except ValueError:  # ragged: the per-key checks below say which one
-        table = None
+    k = len(cols)
+    table = None
+    if all(type(c) is list and len(c) == n for c in cols):
+        try:
+            flat = np.array(list(_chain(cols)))
+        except (ValueError, TypeError, OverflowError):
+            flat = None
+        if flat is not None and flat.shape == (k * n,) and flat.dtype.kind in "if":
+            table = flat.astype(np.float64, copy=False).reshape(k, n)
+    if table is None:
+        try:
+            table = np.array(cols)
+        except ValueError:  # ragged: the per-key checks below say which one
+            table = None
+        if table is not None and table.shape == (k, n) and table.dtype.kind in "if":
+            table = table.astype(np.float64)
+        else:
+            table = None
     checked = False
-    if table is not None and table.shape == (len(cols), n) and table.dtype.kind in "if":
-        table = table.astype(np.float64)
-        pos = np.ascontiguousarray(table[:3].T)
-        sizes = table[3].copy() if has_size else None
-        # the node rules in one go; a failure is worded by the skeleton's own checks
-        # (a finite sum means finite entries; an overflowing sum only sends us the slow way)
-        checked = math.isfinite(float(table.sum())) and (sizes is None or sizes.min() >= 0)
+    if table is not None:
+        pos = table[:3].T.copy()  # (n, 3), C order
+        sizes = table[3] if has_size else None
+        # The node rules in one go; a failure is worded by the skeleton's own checks. orjson
+        # (text given) reads no number that is not finite; otherwise a finite sum means finite
+        # entries (an overflowing sum only sends us the slow way). The sizes are plain numbers.
+        checked = (text is not None or math.isfinite(float(_add(table, axis=None)))) and (
+            sizes is None or min(cols[3]) >= 0)
     else:
         pos = np.stack([_vector(obj, "x", n), _vector(obj, "y", n), _vector(obj, "z", n)], axis=1)
         sizes = _sizes(obj, n) if has_size else None
-    nz = upper != 0  # the upper triangle is authoritative
-    edges = pairs[nz]
+    nz = upper.nonzero()[0]  # the upper triangle is authoritative
+    types = upper.take(nz)
     try:
-        skel = Skeleton._from_matrix_parts(pos, sizes, edges, upper[nz].view(np.int8) if upper.dtype == np.uint8 else upper[nz], nodes_checked=checked)
+        skel = Skeleton._from_matrix_parts(pos, sizes, pairs.take(nz, axis=0),
+                                           types.view(np.int8) if types.dtype == np.uint8 else types,
+                                           nodes_checked=checked)
     except SkeletonError as e:
         return ParseResult("invalid", None, str(e), frame)
     return ParseResult("ok", skel, None, frame)
@@ -355,7 +426,10 @@ def parse(text: Any, version: str | None = None) -> ParseResult:
             return ParseResult("parse_failed", None, f"expected text, got {type(text).__name__}", frame)
         if len(text) > MAX_TEXT:
             return ParseResult("parse_failed", None, f"text too long ({len(text)} characters; at most {MAX_TEXT})", frame)
-        return _from_object(_first_object(text), frame)
+        fast = _fast_object(text)
+        if fast is not None:
+            return _from_object(fast, frame, text)
+        return _from_object(_scan_objects(text), frame)
     except _Reject as e:
         return ParseResult("parse_failed", None, str(e), frame)
     except Exception as e:  # the parser is total: anything unforeseen is a parse failure too

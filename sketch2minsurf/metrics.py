@@ -33,7 +33,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
-from .skeleton import SOLID, VIRTUAL, Skeleton, SkeletonError
+from .skeleton import SOLID, Skeleton, SkeletonError, laplacian_spectra
 
 __all__ = ["METRIC_KEYS", "ZERO_METRICS", "structural_metrics", "score", "check_ground_truth"]
 
@@ -50,6 +50,10 @@ METRIC_KEYS: tuple[str, ...] = (
 ZERO_METRICS: dict[str, float] = dict.fromkeys(METRIC_KEYS, 0.0)
 # Norms below this count as zero (spectra of edgeless graphs carry round-off only).
 _EPS = 1e-12
+# ufunc reductions called directly: the ndarray methods add a Python wrapper per call, which
+# shows at the thousands of small arrays a second the metrics see.
+_add = np.add.reduce
+_min = np.minimum.reduce
 
 
 def check_ground_truth(gt: Skeleton) -> None:
@@ -71,9 +75,13 @@ def _padded(spectrum: np.ndarray, k: int) -> np.ndarray:
 
 
 def _topology_similarity(pred: Skeleton, gt: Skeleton) -> float:
-    k = max(pred.n_nodes, gt.n_nodes)
-    lp = _padded(pred.laplacian_spectrum, k)
-    lg = _padded(gt.laplacian_spectrum, k)
+    if pred.n_nodes == gt.n_nodes:
+        # one LAPACK call for both spectra when neither is cached yet (see laplacian_spectra)
+        lp, lg = laplacian_spectra(pred, gt)
+    else:
+        k = max(pred.n_nodes, gt.n_nodes)
+        lp = _padded(pred.laplacian_spectrum, k)
+        lg = _padded(gt.laplacian_spectrum, k)
     denom = math.sqrt(max(float(lp @ lp), float(lg @ lg)))
     if denom < _EPS:
         return 1.0
@@ -81,16 +89,38 @@ def _topology_similarity(pred: Skeleton, gt: Skeleton) -> float:
     return min(1.0, max(0.0, 1.0 - math.sqrt(float(diff @ diff)) / denom))
 
 
-def _nodesize_acc(pred: Skeleton, gt: Skeleton, rows: np.ndarray, cols: np.ndarray) -> float:
+def _nodesize_acc(pred: Skeleton, gt: Skeleton, rows: np.ndarray | None, cols: np.ndarray) -> float:
+    # ``rows`` is None when every predicted node is matched, in order (pair k is node k).
     if not pred.has_any_size:
         return 0.0
     s_max = max(pred.max_size, gt.max_size)
     if s_max <= 0.0:
         return 1.0  # every size is 0 on both sides: they agree exactly
-    err = np.abs(pred.sizes[rows] - gt.sizes[cols])
+    err = np.abs((pred.sizes if rows is None else pred.sizes[rows]) - gt.sizes[cols])
     if not pred.has_sizes:
         err[np.isnan(err)] = s_max  # a missing size is as wrong as a size can be
-    return max(0.0, 1.0 - float(err.mean()) / s_max)
+    # the sum over the count is what ndarray.mean computes, without its Python wrapper
+    return max(0.0, 1.0 - float(_add(err)) / err.size / s_max)
+
+
+def _true_positives(pred: Skeleton, gt: Skeleton, rows: np.ndarray | None, cols: np.ndarray) -> tuple[int, int]:
+    """Solid and virtual predicted edges whose ends are matched to G nodes joined by an edge of
+    the same type (``rows`` as in :func:`_nodesize_acc`)."""
+    if not pred.n_edges or not gt.n_edges:
+        return 0, 0
+    if rows is None:
+        ends = cols[pred.edges]  # pred node k is matched to G node cols[k]
+        types = pred.edge_types
+    else:  # more predicted nodes than true ones: drop edges with an unmatched end
+        partner = np.full(pred.n_nodes, -1, dtype=np.int64)
+        partner[rows] = cols
+        ends = partner[pred.edges]
+        kept = _min(ends, axis=1) >= 0
+        ends, types = ends[kept], pred.edge_types[kept]
+    a, b = ends.T
+    hits = types[gt.adjacency[a, b] == types].tolist()
+    tp_solid = hits.count(SOLID)
+    return tp_solid, len(hits) - tp_solid
 
 
 def structural_metrics(pred: Skeleton, gt: Skeleton) -> dict[str, float]:
@@ -103,16 +133,11 @@ def structural_metrics(pred: Skeleton, gt: Skeleton) -> dict[str, float]:
     dist = cdist(pred.positions, gt.positions)
     dist /= extent
     rows, cols = linear_sum_assignment(dist)
-    # 3.-4. node count and typed-edge F1: an edge between matched nodes is a true positive when
-    #       the partners carry an edge of the same type (each pair counted twice, so halve).
+    # 3.-4. node count and typed-edge F1. Pair k is (rows[k], cols[k]); linear_sum_assignment
+    #       returns rows in order, so when the prediction is the smaller side rows is 0..n-1.
     node_num = 1.0 if pred.n_nodes == gt.n_nodes else 0.0
-    # Pair k is (rows[k], cols[k]). linear_sum_assignment returns rows in order, so when the
-    # prediction is the smaller side, rows is 0..n-1 and its matrix needs no reindexing.
-    gm = gt.adjacency[cols][:, cols]
-    pm = pred.adjacency if pred.n_nodes <= gt.n_nodes else pred.adjacency[rows][:, rows]
-    same = pm == gm
-    tp_solid = int(np.count_nonzero(same & (pm == SOLID))) // 2
-    tp_virtual = int(np.count_nonzero(same & (pm == VIRTUAL))) // 2
+    in_order = pred.n_nodes <= gt.n_nodes
+    tp_solid, tp_virtual = _true_positives(pred, gt, None if in_order else rows, cols)
     (ps, pv), (gs, gv) = pred.type_counts, gt.type_counts
     se = _f1(tp_solid, ps, gs)
     ve = _f1(tp_virtual, pv, gv)
@@ -121,7 +146,7 @@ def structural_metrics(pred: Skeleton, gt: Skeleton) -> dict[str, float]:
     topo = _topology_similarity(pred, gt)
     d = dist[rows, cols]
     position = 1.0 / (1.0 + float(d @ d) / d.size)
-    nodesize = _nodesize_acc(pred, gt, rows, cols)
+    nodesize = _nodesize_acc(pred, gt, None if in_order else rows, cols)
     total = node_num * (0.3 * connect + 0.3 * topo + 0.2 * position + 0.2 * nodesize)
     return {
         "node_num_acc": node_num,

@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import math
 import os
-from functools import cached_property
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -32,6 +31,7 @@ __all__ = [
     "OPERATORS",
     "SkeletonError",
     "Skeleton",
+    "laplacian_spectra",
     "atomic_write_text",
 ]
 
@@ -45,6 +45,28 @@ _EDGE_KEYS = frozenset({"source", "target", "type", "operator"})
 #: Operators of virtual edges; ``link`` is the default.
 _DEFAULT_OPERATOR: dict[int, str | None] = {1: None, 2: "link"}
 OPERATORS: tuple[str, ...] = ("link", "merge", "offlink")
+
+
+class _cached:
+    """:func:`functools.cached_property` without its per-instance lock (Python 3.11 takes one
+    on every first access, a measurable cost at the thousands of skeletons a second the metrics
+    build). Skeletons are immutable, so two threads racing on a first access compute the same
+    value and either store is right. Non-data descriptor: once stored, the instance's
+    ``__dict__`` answers without a call."""
+
+    def __init__(self, func: Any) -> None:
+        self.func = func
+        self.name = func.__name__
+        self.__doc__ = func.__doc__
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, obj: Any, cls: type | None = None) -> Any:
+        if obj is None:
+            return self
+        value = obj.__dict__[self.name] = self.func(obj)
+        return value
 
 
 class SkeletonError(ValueError):
@@ -344,15 +366,19 @@ class Skeleton:
     # ----------------------------------------------------------------------------- queries
     @property
     def n_nodes(self) -> int:
-        return int(self.positions.shape[0])
+        return len(self.positions)
 
     @property
     def n_edges(self) -> int:
-        return int(self.edges.shape[0])
+        return len(self.edges)
 
-    @cached_property
+    @_cached
     def _size_summary(self) -> tuple[bool, bool, float]:
-        # one pass over the sizes answers all three questions the metrics ask
+        # one reduction answers all three questions the metrics ask when every size is given
+        # (the maximum is nan exactly when a size is missing); only then look closer
+        top = float(np.maximum.reduce(self.sizes))
+        if not math.isnan(top):
+            return True, True, top
         missing = np.isnan(self.sizes)
         n_missing = int(np.count_nonzero(missing))
         if n_missing == self.n_nodes:
@@ -374,44 +400,53 @@ class Skeleton:
         """Largest given size (nan when no node has one)."""
         return self._size_summary[2]
 
-    @cached_property
+    @_cached
     def type_counts(self) -> tuple[int, int]:
         """Number of solid and of virtual edges."""
-        n_solid = int(np.count_nonzero(self.edge_types == SOLID))
+        n_solid = self.edge_types.tolist().count(SOLID)  # a list count beats numpy at this size
         return n_solid, self.n_edges - n_solid
 
-    @cached_property
+    @_cached
     def bbox(self) -> tuple[np.ndarray, float]:
         """Minimum corner and largest extent of the node positions."""
-        lo = self.positions.min(axis=0)
-        return lo, float((self.positions.max(axis=0) - lo).max())
+        # the ufunc reductions themselves: the ndarray methods wrap them in Python
+        lo = np.minimum.reduce(self.positions, axis=0)
+        return lo, float(np.maximum.reduce(np.maximum.reduce(self.positions, axis=0) - lo))
 
-    @cached_property
+    @_cached
     def adjacency(self) -> np.ndarray:
         """(n, n) int8 matrix of edge codes: 0 none, 1 solid, 2 virtual; symmetric."""
         n = self.n_nodes
         adj = np.zeros((n, n), dtype=np.int8)
         if self.n_edges:
-            adj[self.edges[:, 0], self.edges[:, 1]] = self.edge_types
-            adj[self.edges[:, 1], self.edges[:, 0]] = self.edge_types
+            a, b = self.edges.T
+            adj[a, b] = self.edge_types
+            adj[b, a] = self.edge_types
         adj.flags.writeable = False
         return adj
 
-    @cached_property
+    @_cached
     def laplacian_spectrum(self) -> np.ndarray:
         """Ascending eigenvalues of the combinatorial Laplacian of the union graph (unweighted)."""
         n = self.n_nodes
-        lap = np.zeros((n, n))
-        if self.n_edges:
-            a, b = self.edges[:, 0], self.edges[:, 1]
-            lap[a, b] = -1.0
-            lap[b, a] = -1.0
-            lap.flat[:: n + 1] = np.bincount(self.edges.ravel(), minlength=n)
-        # The spectrum of a Laplacian is >= 0; clipping the round-off keeps it sorted when the
-        # metrics pad it with zeros in front.
-        ev = np.maximum(np.linalg.eigvalsh(lap), 0.0) if n > 1 else np.zeros(n)
+        if n == 1:
+            ev = np.zeros(1)
+        else:
+            lap = np.zeros((n, n))
+            self._laplacian_into(lap)
+            # The spectrum of a Laplacian is >= 0; clipping the round-off keeps it sorted when
+            # the metrics pad it with zeros in front.
+            ev = np.maximum(np.linalg.eigvalsh(lap), 0.0)
         ev.flags.writeable = False
         return ev
+
+    def _laplacian_into(self, out: np.ndarray) -> None:
+        """Write the combinatorial Laplacian of the union graph into ``out``, (n, n) zeros."""
+        if self.n_edges:
+            a, b = self.edges.T
+            out[a, b] = -1.0
+            out[b, a] = -1.0
+            out.flat[:: self.n_nodes + 1] = np.bincount(self.edges.ravel(), minlength=self.n_nodes)
 
     def edges_of_type(self, code: int) -> np.ndarray:
         """(k, 2) edges of one type code."""
@@ -475,3 +510,24 @@ class Skeleton:
     def __repr__(self) -> str:
         ns = int(np.sum(self.edge_types == SOLID))
         return f"Skeleton({self.n_nodes} nodes, {ns} solid, {self.n_edges - ns} virtual edges)"
+
+
+def laplacian_spectra(*skeletons: Skeleton) -> list[np.ndarray]:
+    """:attr:`Skeleton.laplacian_spectrum` of each skeleton, with one batched LAPACK call.
+
+    When none of them has its spectrum cached yet and all have the same node count (above 1),
+    their Laplacians are stacked and solved together, which pays numpy's per-call cost once
+    (per-matrix results are bit-identical to solving one at a time); the spectra are then
+    cached on each skeleton as the property would cache them. Otherwise each is the property.
+    """
+    todo = [s for s in skeletons if "laplacian_spectrum" not in s.__dict__]
+    n = todo[0].n_nodes if todo else 0
+    if len(todo) > 1 and n > 1 and all(s.n_nodes == n for s in todo):
+        lap = np.zeros((len(todo), n, n))
+        for s, out in zip(todo, lap):
+            s._laplacian_into(out)
+        ev = np.maximum(np.linalg.eigvalsh(lap), 0.0)
+        ev.flags.writeable = False
+        for s, spectrum in zip(todo, ev):
+            s.__dict__["laplacian_spectrum"] = spectrum
+    return [s.laplacian_spectrum for s in skeletons]

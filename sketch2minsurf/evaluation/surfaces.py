@@ -128,6 +128,14 @@ class DecodePredictionsParams:
         if not isinstance(self.decoder, Mapping):
             raise ValueError(f"params decode_predictions.decoder must be a mapping of decoder settings, got {self.decoder!r}")
         reject_unknown_keys(DecodeConfig, self.decoder, "params decode_predictions.decoder: unknown key(s)")
+        default = DecodeConfig().to_dict()
+        for k, v in self.decoder.items():  # the decoder trusts its config: refuse wrong types here
+            want = type(default[k])
+            ok = isinstance(v, bool) if want is bool else (
+                isinstance(v, (int, float)) and not isinstance(v, bool) and (want is float or isinstance(v, int)))
+            if not ok:
+                raise ValueError(f"params decode_predictions.decoder.{k} = {v!r}: must be {want.__name__} "
+                                 f"(the decoder's default is {default[k]!r})")
         return DecodeConfig(**{**(FAST_DECODER if fast else {}), **dict(self.decoder)})
 
     def settings(self) -> dict[str, Any]:
@@ -315,6 +323,15 @@ def decode_row(eval_dir: str | Path, out_dir: str | Path, params: Any = None, *,
     log_mlflow : bool
         Add the rates and the sheet to the run ``run.json`` names (skipped with a warning when it
         has no run id).
+
+    Returns
+    -------
+    dict
+        What ``summary.json`` holds: ``manifold_rate``, ``watertight_rate``, ``decode_failure_rate``
+        over the parsed predictions whose skeleton was decoded (``rated``; all parsed ones unless
+        ``max_skeletons`` cut the list; 0 when there are none), ``parsed``, ``distinct``,
+        ``attempted``, ``decoded`` (distinct skeletons without a decode error), per test set rates,
+        timings and settings; plus ``mlflow_run_id`` when it was logged.
     """
     from tqdm import tqdm
 

@@ -1,26 +1,42 @@
 """Pretraining the tiny VLM from scratch, so that each ablation row can fine-tune it with LoRA.
 
-What was measured before this module existed: a from-scratch tiny Qwen2-VL trained on the
-descriptions alone learns the output format and ignores the picture (the vision tower's output
-collapses to one vector; the loss is the same with a shuffled image). The language model can
-lower its loss on the format faster than the vision tower can learn to see, so nothing ever
-pushes the vision side to carry information.
+What was measured before: a from-scratch tiny Qwen2-VL trained on the descriptions learns the
+output format and ignores the picture (the vision tower's output collapses to one vector; the
+loss is the same with a shuffled image). The language model lowers its loss on the format
+faster than the vision tower learns to see, so nothing pushes the vision side to carry
+information, and by the time it could, the language model has learnt to look elsewhere.
 
-So the vision tower gets its own dense, image-grounded signal for the whole of pretraining: a
-linear head on the merged vision tokens (one per 28 x 28 pixel cell) predicts, per cell, whether
-a node lies in it, whether a solid or a virtual edge crosses it, and the node's size and depth.
-These targets come straight from the ground-truth skeleton through the camera frame of SPEC
-section 2, so they cost nothing to make. The total loss is ``LM CE + dense_weight x dense MSE``;
-the head is thrown away after pretraining (the saved model is the plain architecture).
+What this module does about it:
+
+- **A dense, image-grounded task for the vision tower.** A linear head on the merged vision
+  tokens (one per 28 x 28 pixel cell, the tokens the language model reads) predicts per cell
+  whether a node lies in it and whether a solid or a virtual edge crosses it (logistic loss),
+  the node's camera x, y, size and depth (squared error, where a node is), the cell centre's x
+  and y, and the picture's node count (squared error, everywhere). The targets come straight
+  from the ground-truth skeleton through the camera frame of SPEC section 2. The head is
+  thrown away afterwards (the saved model is the plain architecture; its weights are kept
+  beside it for diagnostics, :func:`dense_head_of`).
+- **The vision tower first.** ``vision_steps`` steps train the tower and the head on the dense
+  task alone (no language model forward, so they are cheap), so that the image tokens already
+  differ from picture to picture when the language model starts.
+- **Then everything together**, ``LM CE + dense_weight x dense loss``, the vision tower at
+  ``vision_lr_scale`` times the learning rate, and the answer's first token, which holds the
+  node count (the factor of every score), weighted ``count_weight`` in the cross-entropy.
+- **Where a token lies.** The Qwen vision towers have no absolute position embedding, so the
+  processor adds coordinate channels (:mod:`.processor`, ``base_model.model.coordinate_channels``).
 
 Recipe (:func:`pretrain_tiny`):
 
 1. train the BPE tokenizer on the union of training descriptions and prompts;
 2. build the tiny model and its processor;
-3. train all weights for ``steps`` (or until ``max_minutes``), batch ``batch_size``, AdamW with
-   a cosine schedule, the dense head on a forward hook of the vision tower;
-4. save the model folder (safetensors) with ``s2ms_model.json``.
+3. the vision phase: ``vision_steps`` AdamW steps (cosine) on the dense loss, ``vision_batch_size``
+   images each;
+4. the joint phase: ``steps`` AdamW steps (cosine), batch ``batch_size``; both phases stop at
+   ``max_minutes`` together;
+5. save the model folder (safetensors) with ``s2ms_model.json``, the dense head and
+   ``pretrain.json`` (the loss curves of both phases).
 """
+
 
 from __future__ import annotations
 
@@ -35,23 +51,36 @@ import numpy as np
 
 from .tiny import TinyModelConfig
 
-__all__ = ["PretrainParams", "BaseModelParams", "dense_targets", "pretrain_tiny", "DENSE_CHANNELS"]
+__all__ = ["PretrainParams", "BaseModelParams", "dense_targets", "dense_loss", "dense_head_of", "pretrain_tiny", "DENSE_CHANNELS",
+           "DENSE_HEAD"]
 
-#: node presence, solid edge, virtual edge, node size (x10), node depth
-DENSE_CHANNELS = 5
+#: Per-cell channels of :func:`dense_targets`: node presence, solid edge, virtual edge (the three
+#: binary ones, trained with a logistic loss), the node's camera x and y, size (x10) and depth
+#: (trained where a node is), the cell centre's x and y, and the image's node count / 10 (trained
+#: everywhere: they put absolute position and the count into every image token).
+DENSE_CHANNELS = 10
+_BINARY = slice(0, 3)
+_AT_NODE = slice(3, 7)
+_EVERYWHERE = slice(7, 10)
+#: The dense head's weights, written beside the model (which does not load them).
+DENSE_HEAD = "dense_head.safetensors"
 
 
 @dataclass(frozen=True)
 class PretrainParams:
     """``base_model.pretrain``: the from-scratch training of the tiny model."""
 
-    steps: int = field(default=550, metadata={"help": "optimiser steps (the cosine schedule's length)"})
-    max_minutes: float = field(default=10.0, metadata={"help": "stop early after this wall time"})
-    batch_size: int = field(default=8, metadata={"help": "records per step"})
+    steps: int = field(default=550, metadata={"help": "joint optimiser steps (the cosine schedule's length)"})
+    max_minutes: float = field(default=10.0, metadata={"help": "stop early after this wall time (both phases)"})
+    batch_size: int = field(default=8, metadata={"help": "records per joint step"})
     learning_rate: float = field(default=2e-3, metadata={"help": "peak learning rate (from scratch)"})
-    warmup_steps: int = field(default=20, metadata={"help": "linear warm-up"})
+    warmup_steps: int = field(default=20, metadata={"help": "linear warm-up of each phase"})
     weight_decay: float = field(default=0.01, metadata={"help": "AdamW weight decay"})
     dense_weight: float = field(default=2.0, metadata={"help": "weight of the vision tower's dense loss; 0 turns it off"})
+    vision_steps: int = field(default=0, metadata={"help": "dense-only steps of the vision tower before the joint phase"})
+    vision_batch_size: int = field(default=16, metadata={"help": "images per dense-only step"})
+    vision_lr_scale: float = field(default=1.0, metadata={"help": "the vision tower's learning rate in the joint phase, relative"})
+    count_weight: float = field(default=1.0, metadata={"help": "weight of the answer's first token (it holds the node count) in the LM loss"})
     max_length: int = field(default=1024, metadata={"help": "longest sequence"})
     seed: int = field(default=0, metadata={"help": "init and data order"})
     num_threads: int = field(default=2, metadata={"help": "torch CPU threads"})
@@ -60,6 +89,10 @@ class PretrainParams:
     def __post_init__(self) -> None:
         if self.steps < 1 or self.batch_size < 1 or self.learning_rate <= 0 or self.dense_weight < 0:
             raise ValueError("params base_model.pretrain: steps >= 1, batch_size >= 1, learning_rate > 0, dense_weight >= 0 needed")
+        if self.vision_steps < 0 or self.vision_batch_size < 1 or self.vision_lr_scale < 0:
+            raise ValueError("params base_model.pretrain: vision_steps >= 0, vision_batch_size >= 1, vision_lr_scale >= 0 needed")
+        if self.vision_steps and not self.dense_weight:
+            raise ValueError("params base_model.pretrain: vision_steps train the dense head alone; set dense_weight > 0 or vision_steps: 0")
 
 
 @dataclass(frozen=True)
@@ -83,8 +116,12 @@ class BaseModelParams:
 def dense_targets(gt, grid: int) -> np.ndarray:
     """Per-cell targets ``(grid * grid, DENSE_CHANNELS)`` of a camera-frame skeleton, row-major cells."""
     t = np.zeros((grid, grid, DENSE_CHANNELS), dtype=np.float32)
+    centres = (np.arange(grid, dtype=np.float32) + 0.5) / grid * 2.0 - 1.0
+    t[..., 7] = centres[None, :]  # camera x grows to the right
+    t[..., 8] = -centres[:, None]  # and y upwards, row 0 being the top
     if gt is None:
         return t.reshape(-1, DENSE_CHANNELS)
+    t[..., 9] = gt.n_nodes / 10.0
     pos = gt.positions
     # camera x in [-1, 1] spans the image width; y = 1 is the top row (SPEC section 2).
     col = np.clip((pos[:, 0] + 1.0) / 2.0 * grid, 0, grid - 1e-6)
@@ -93,8 +130,7 @@ def dense_targets(gt, grid: int) -> np.ndarray:
     for i in range(gt.n_nodes):
         r, c = int(row[i]), int(col[i])
         t[r, c, 0] = 1.0
-        t[r, c, 3] = sizes[i] * 10.0
-        t[r, c, 4] = pos[i, 2]
+        t[r, c, 3:7] = pos[i, 0], pos[i, 1], sizes[i] * 10.0, pos[i, 2]
     from sketch2minsurf.skeleton import SOLID
 
     for (a, b), ty in zip(gt.edges.tolist(), gt.edge_types.tolist()):
@@ -106,20 +142,80 @@ def dense_targets(gt, grid: int) -> np.ndarray:
     return t.reshape(-1, DENSE_CHANNELS)
 
 
+def dense_loss(pred, target):
+    """``(total, parts)``: logistic loss on the binary channels, squared error on the others
+    (the per-node ones only in cells holding a node)."""
+    import torch.nn.functional as F
+
+    binary = F.binary_cross_entropy_with_logits(pred[:, _BINARY], target[:, _BINARY])
+    mask = target[:, :1]
+    at_node = (((pred[:, _AT_NODE] - target[:, _AT_NODE]) ** 2) * mask).sum() / (mask.sum() * 4).clamp(min=1.0)
+    everywhere = F.mse_loss(pred[:, _EVERYWHERE], target[:, _EVERYWHERE])
+    parts = {"binary": float(binary.detach()), "at_node": float(at_node.detach()), "everywhere": float(everywhere.detach())}
+    return binary + at_node + everywhere, parts
+
+
+def dense_head_of(model_dir: str | Path):
+    """The dense head saved by :func:`pretrain_tiny` in ``model_dir`` (a ``torch.nn.Linear``)."""
+    import torch
+    from safetensors.torch import load_file
+
+    path = Path(model_dir) / DENSE_HEAD
+    if not path.is_file():
+        raise ValueError(f"{path}: missing; the model folder was not written by pretrain_tiny (dvc repro base_model)")
+    sd = load_file(str(path))
+    head = torch.nn.Linear(sd["weight"].shape[1], sd["weight"].shape[0])
+    head.load_state_dict(sd)
+    return head.eval()
+
+
 def _texts(records) -> list[str]:
     # Real frequencies: the prompt comes with every record, so BPE compresses it hardest.
     return [r.target for r in records] + [r.prompt for r in records]
 
 
+def _lm_loss(logits, labels, first_weight: float = 1.0):
+    """Token-mean next-token cross-entropy over the answer span, its first token weighted ``first_weight``."""
+    import torch
+    import torch.nn.functional as F
+
+    logits, labels = logits[:, :-1].float(), labels[:, 1:]
+    mask = labels != -100
+    ce = F.cross_entropy(logits.transpose(1, 2), labels.clamp(min=0), reduction="none") * mask
+    if first_weight != 1.0:
+        first = mask & (mask.cumsum(1) == 1)
+        ce = ce * torch.where(first, first_weight, 1.0)
+    return ce.sum() / mask.sum().clamp(min=1)
+
+
+def _cosine(step: int, warmup: int, total: int) -> float:
+    return min(1.0, (step + 1) / max(1, warmup)) * 0.5 * (1 + math.cos(math.pi * min(1.0, step / max(1, total))))
+
+
+class _Batches:
+    """Record batches in a seeded, reshuffled-every-epoch order."""
+
+    def __init__(self, n: int, rng: np.random.Generator):
+        self.n, self.rng = n, rng
+        self.order, self.k = rng.permutation(n), 0
+
+    def take(self, size: int) -> np.ndarray:
+        if self.k + size > self.n:
+            self.order, self.k = self.rng.permutation(self.n), 0
+        out = self.order[self.k:self.k + size]
+        self.k += size
+        return out
+
+
 def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Path, progress: bool = True) -> dict[str, Any]:
-    """Steps 1-4 of the module docstring on ``records`` (with ground truth); returns the summary."""
+    """Steps 1-5 of the module docstring on ``records`` (with ground truth); returns the summary."""
     import torch
     from tqdm import tqdm
 
-    from sketch2minsurf.skeleton import atomic_write_text
+    from sketch2minsurf.io import atomic_write_text
     from sketch2minsurf.training.data import S2MSCollator
 
-    from .tiny import build_tiny, make_processor, save_tiny, vision_tokens_module
+    from .tiny import build_tiny, image_features, make_processor, save_tiny, vision_modules, vision_tokens_module
     from .tokenizer import train_tokenizer
 
     p = params.pretrain
@@ -131,41 +227,76 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     # 1-2. Tokenizer, model, processor.
     tok = train_tokenizer(_texts(records), params.model.vocab_size)
     model = build_tiny(params.model, tok, seed=p.seed)
-    processor = make_processor(tok, params.model.image_size, params.model.arch)
+    processor = make_processor(tok, params.model.image_size, params.model.arch, params.model.coordinate_channels)
     collate = S2MSCollator(processor, p.max_length, cache=True)
     grid = params.model.image_size // 28
     head = torch.nn.Linear(params.model.hidden_size, DENSE_CHANNELS)
     captured: list[torch.Tensor] = []
     vis_module, vis_rows = vision_tokens_module(model)
     hook = vis_module.register_forward_hook(lambda m, i, o: captured.append(vis_rows(o)))
-    opt = torch.optim.AdamW(list(model.parameters()) + list(head.parameters()), lr=p.learning_rate, weight_decay=p.weight_decay)
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda s: min(1.0, (s + 1) / max(1, p.warmup_steps)) * 0.5 * (1 + math.cos(math.pi * min(1.0, s / p.steps)))
-    )
-    # 3. Train.
+    vision_params = [x for m in vision_modules(model) for x in m.parameters()]
+    vision_ids = {id(x) for x in vision_params}
+    other_params = [x for x in model.parameters() if id(x) not in vision_ids]
+    targets: dict[int, torch.Tensor] = {}
+
+    def dense_of(idx: Sequence[int]) -> torch.Tensor:
+        for i in idx:
+            if i not in targets:
+                targets[i] = torch.from_numpy(dense_targets(records[i].gt, grid))
+        return torch.cat([targets[i] for i in idx for _ in records[i].images])
+
     model.train()
     t0 = time.time()
     log: list[dict[str, float]] = []
-    bar = tqdm(range(p.steps), desc="pretrain", disable=not progress)
-    order = rng.permutation(len(records))
-    k = 0
-    step = 0
-    for step in bar:
-        if k + p.batch_size > len(order):
-            order, k = rng.permutation(len(records)), 0
-        batch_recs = [records[i] for i in order[k:k + p.batch_size]]
-        k += p.batch_size
+    over_time = False
+    # 3. The vision tower alone on the dense task.
+    vision_done = 0
+    if p.vision_steps:
+        opt = torch.optim.AdamW(vision_params + list(head.parameters()), lr=p.learning_rate, weight_decay=p.weight_decay)
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _cosine(s, p.warmup_steps, p.vision_steps))
+        batches = _Batches(len(records), rng)
+        bar = tqdm(range(p.vision_steps), desc="pretrain vision", disable=not progress)
+        for step in bar:
+            idx = batches.take(min(p.vision_batch_size, len(records)))
+            pixels = [collate.encode(records[i])["extra"] for i in idx]
+            captured.clear()
+            image_features(model, {k: torch.cat([px[k] for px in pixels]) for k in pixels[0]})
+            dense, parts = dense_loss(head(captured[0]), dense_of(idx))
+            opt.zero_grad(set_to_none=True)
+            dense.backward()
+            torch.nn.utils.clip_grad_norm_(vision_params, 1.0)
+            opt.step()
+            sched.step()
+            vision_done = step + 1
+            if step % p.log_every == 0 or step == p.vision_steps - 1:
+                log.append({"phase": "vision", "step": step, "dense_loss": float(dense.detach()), **parts, "lr": sched.get_last_lr()[0]})
+                bar.set_postfix(dense=f"{float(dense.detach()):.4f}")
+            if (time.time() - t0) / 60.0 > p.max_minutes:
+                over_time = True
+                break
+    # 4. Everything together: LM cross-entropy + dense_weight x dense loss.
+    opt = torch.optim.AdamW(
+        [{"params": other_params + list(head.parameters()), "lr": p.learning_rate},
+         {"params": vision_params, "lr": p.learning_rate * p.vision_lr_scale}],
+        weight_decay=p.weight_decay,
+    )
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _cosine(s, p.warmup_steps, p.steps))
+    batches = _Batches(len(records), rng)
+    bar = tqdm(range(p.steps), desc="pretrain", disable=not progress or over_time)
+    step = -1
+    for step in ([] if over_time else bar):
+        idx = batches.take(min(p.batch_size, len(records)))
+        batch_recs = [records[i] for i in idx]
         batch = collate(batch_recs)
         labels = batch.pop("labels")
         batch.pop("s2ms_gt")
         captured.clear()
-        out = model(**batch, labels=labels)
-        loss = out.loss
-        dense = torch.zeros(())
+        out = model(**batch)
+        lm = _lm_loss(out.logits, labels, p.count_weight)
+        loss = lm
+        dense, parts = torch.zeros(()), {}
         if p.dense_weight > 0 and captured:
-            n_img = [len(r.images) for r in batch_recs]
-            tgt = torch.from_numpy(np.concatenate([dense_targets(r.gt, grid) for r, n in zip(batch_recs, n_img) for _ in range(n)]))
-            dense = torch.nn.functional.mse_loss(head(captured[0]), tgt)
+            dense, parts = dense_loss(head(captured[0]), dense_of(idx))
             loss = loss + p.dense_weight * dense
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -173,18 +304,23 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
         opt.step()
         sched.step()
         if step % p.log_every == 0 or step == p.steps - 1:
-            log.append({"step": step, "lm_loss": float(out.loss), "dense_loss": float(dense), "lr": sched.get_last_lr()[0]})
-            bar.set_postfix(lm=f"{float(out.loss):.3f}", dense=f"{float(dense):.4f}")
+            log.append({"phase": "joint", "step": step, "lm_loss": float(lm.detach()), "dense_loss": float(dense.detach()), **parts,
+                        "lr": sched.get_last_lr()[0]})
+            bar.set_postfix(lm=f"{float(lm.detach()):.3f}", dense=f"{float(dense.detach()):.4f}")
         if (time.time() - t0) / 60.0 > p.max_minutes:
             break
     hook.remove()
-    # 4. Save.
+    # 5. Save.
     model.eval()
     summary = {
-        "steps_done": step + 1, "minutes": (time.time() - t0) / 60.0, "records": len(records),
+        "vision_steps_done": vision_done, "steps_done": step + 1, "minutes": (time.time() - t0) / 60.0, "records": len(records),
         "params": {"model": asdict(params.model), "pretrain": asdict(p)},
         "n_parameters": sum(x.numel() for x in model.parameters()), "log": log,
     }
     save_tiny(model, processor, out_dir, {"kind": "tiny", **summary["params"]})
+    # The dense head is no part of the model; kept beside it for diagnostics (dense_head_of).
+    from safetensors.torch import save_file
+
+    save_file({k: v.detach().contiguous() for k, v in head.state_dict().items()}, str(Path(out_dir) / DENSE_HEAD))
     atomic_write_text(Path(out_dir) / "pretrain.json", json.dumps(summary, indent=2) + "\n")
     return summary

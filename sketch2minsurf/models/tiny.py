@@ -7,7 +7,9 @@ Two architectures are offered, so that the architecture comparison runs on a CPU
 - ``llava``: LLaVA, a non-Qwen family (CLIP vision tower, MLP projector, a plain-RoPE Qwen2
   language model), with 28-pixel patches so that it sees as many image tokens as the others.
 
-The Qwen models read images through :class:`~sketch2minsurf.models.processor.S2MSVLProcessor`,
+The Qwen models read images through :class:`~sketch2minsurf.models.processor.S2MSVLProcessor`
+(with ``coordinate_channels``: luminance and the pixel's x and y as the three channels, since
+their vision towers know only relative positions),
 LLaVA through the stock ``LlavaProcessor``; the image is resized to ``image_size`` square
 (``image_size`` a multiple of 28), so a picture is ``(image_size / 28) ** 2`` tokens. :func:`save_tiny` writes a folder that :func:`load_vlm`
 reads like any local Hugging Face model folder, plus ``s2ms_model.json`` naming the processor
@@ -23,7 +25,8 @@ from typing import Any, Mapping
 
 from ..settings import reject_unknown_keys
 
-__all__ = ["ARCHITECTURES", "TinyModelConfig", "build_tiny", "make_processor", "save_tiny", "MODEL_INFO"]
+__all__ = ["ARCHITECTURES", "TinyModelConfig", "build_tiny", "make_processor", "save_tiny", "MODEL_INFO", "vision_modules",
+           "image_features", "vision_tokens_module"]
 
 ARCHITECTURES = ("qwen2_vl", "qwen2_5_vl", "llava")
 #: Written beside the weights: which processor class to load, and how the model was made.
@@ -46,6 +49,7 @@ class TinyModelConfig:
     vision_layers: int = field(default=4, metadata={"help": "vision tower depth"})
     vision_heads: int = field(default=4, metadata={"help": "vision attention heads"})
     max_position_embeddings: int = field(default=4096, metadata={"help": "longest sequence"})
+    coordinate_channels: bool = field(default=True, metadata={"help": "Qwen archs: luminance + x, y ramps as the image's channels"})
 
     def __post_init__(self) -> None:
         if self.arch not in ARCHITECTURES:
@@ -145,8 +149,9 @@ def build_tiny(cfg: TinyModelConfig, tokenizer, seed: int = 0):
     return model
 
 
-def make_processor(tokenizer, image_size: int, arch: str = "qwen2_vl"):
-    """The architecture's processor, resizing every image to ``image_size`` square."""
+def make_processor(tokenizer, image_size: int, arch: str = "qwen2_vl", coordinate_channels: bool = False):
+    """The architecture's processor, resizing every image to ``image_size`` square; the Qwen ones
+    optionally with coordinate channels (LLaVA's CLIP tower has absolute position embeddings)."""
     if arch == "llava":
         from transformers import LlavaProcessor
         from transformers.models.clip.image_processing_pil_clip import CLIPImageProcessorPil
@@ -161,7 +166,7 @@ def make_processor(tokenizer, image_size: int, arch: str = "qwen2_vl"):
 
     px = image_size * image_size
     ip = Qwen2VLImageProcessorPil(min_pixels=px, max_pixels=px, patch_size=14, merge_size=2, temporal_patch_size=2)
-    return S2MSVLProcessor(ip, tokenizer, chat_template=tokenizer.chat_template)
+    return S2MSVLProcessor(ip, tokenizer, chat_template=tokenizer.chat_template, coordinate_channels=coordinate_channels)
 
 
 def save_tiny(model, processor, out_dir: str | Path, info: Mapping[str, Any]) -> None:
@@ -182,6 +187,25 @@ def vision_tokens_module(model):
     if hasattr(inner, "visual"):  # Qwen: the patch merger's output, as pooler_output
         return inner.visual, lambda out: out.pooler_output
     return inner.multi_modal_projector, lambda out: out.reshape(-1, out.shape[-1])  # LLaVA: (images, tokens, hidden)
+
+
+def vision_modules(model) -> list:
+    """The vision side's modules (tower and projector), for their own learning rate in pretraining."""
+    inner = model.model
+    if hasattr(inner, "visual"):  # Qwen: the patch merger is part of ``visual``
+        return [inner.visual]
+    return [inner.vision_tower, inner.multi_modal_projector]
+
+
+def image_features(model, pixels: Mapping[str, Any]):
+    """Run the vision side alone on the processor's pixel tensors (``pixel_values`` and, for Qwen,
+    ``image_grid_thw``); the image-token rows reach :func:`vision_tokens_module`'s hook."""
+    inner = model.model
+    if hasattr(inner, "visual"):
+        return inner.get_image_features(pixel_values=pixels["pixel_values"], image_grid_thw=pixels["image_grid_thw"])
+    cfg = model.config
+    return inner.get_image_features(pixel_values=pixels["pixel_values"], vision_feature_layer=cfg.vision_feature_layer,
+                                    vision_feature_select_strategy=cfg.vision_feature_select_strategy)
 
 
 def config_dict(cfg: TinyModelConfig) -> dict[str, Any]:

@@ -33,7 +33,7 @@ def test_build_save_load_same_logits(arch, tiny_data, tmp_path):
     tok = train_tokenizer([r.target for r in recs] + [recs[0].prompt], 300)
     cfg = TinyModelConfig(**{**TINY_MODEL, "arch": arch})
     model = build_tiny(cfg, tok).eval()
-    proc = make_processor(tok, cfg.image_size, arch)
+    proc = make_processor(tok, cfg.image_size, arch, cfg.coordinate_channels)
     assert not hasattr(proc, "video_processor") or proc.video_processor is None
     save_tiny(model, proc, tmp_path / "m", {"kind": "test"})
     assert list((tmp_path / "m").glob("*.safetensors"))
@@ -46,6 +46,30 @@ def test_build_save_load_same_logits(arch, tiny_data, tmp_path):
     # Image tokens: (56 / 28)^2 = 4 per image, wrapped in vision start/end.
     assert int((batch["input_ids"] == tok.convert_tokens_to_ids("<|image_pad|>")).sum()) == 2 * 4
     torch.testing.assert_close(a, b)
+
+
+def test_coordinate_channels_put_position_into_pixels_and_survive_saving(tmp_path):
+    from PIL import Image
+
+    from sketch2minsurf.models.processor import S2MSVLProcessor
+
+    tok = train_tokenizer(["{\"x\":[0.1,-0.2]}"] * 4, 300)
+    white = Image.new("L", (112, 112), 255)
+    text = ["<|vision_start|><|image_pad|><|vision_end|>"]
+
+    def channels(proc):  # (patches, channel) means of the flattened (C, T, 14, 14) patches
+        return proc(text=text, images=[white], return_tensors="pt")["pixel_values"].reshape(-1, 3, 2, 14, 14).mean((2, 3, 4))
+
+    plain = channels(make_processor(tok, 56, "qwen2_vl"))
+    assert torch.allclose(plain, plain[:1].expand_as(plain))  # a white picture: every patch alike
+    coords = make_processor(tok, 56, "qwen2_vl", coordinate_channels=True)
+    coords.save_pretrained(tmp_path / "p")
+    loaded = S2MSVLProcessor.from_pretrained(tmp_path / "p", local_files_only=True)
+    assert loaded.coordinate_channels
+    c = channels(loaded)
+    assert torch.allclose(c[:, 0], plain[:, 0])  # luminance kept in red
+    # Patches come in 2 x 2 merge groups, row-major: x grows within a group's row, y down the groups.
+    assert c[1, 1] > c[0, 1] and c[4, 1] > c[1, 1] and c[2, 2] > c[0, 2] and c[8, 2] > c[2, 2]
 
 
 def test_load_refuses_pickled_weights_and_non_folders(tiny_model_dir, tmp_path):

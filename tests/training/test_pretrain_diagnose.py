@@ -19,7 +19,9 @@ def test_dense_targets_mark_nodes_and_edges():
     t = dense_targets(sk, 4).reshape(4, 4, DENSE_CHANNELS)
     assert t[0, 0, 0] == 1 and t[0, 3, 0] == 1 and t[..., 0].sum() == 2  # top-left and top-right cells
     assert t[0, :, 2].all() and not t[1:, :, 2].any() and not t[..., 1].any()  # a virtual edge along the top row
-    assert t[0, 0, 4] == pytest.approx(0.3) and t[0, 3, 3] == pytest.approx(2.0)
+    assert t[0, 0, 3:7] == pytest.approx([-0.9, 0.9, 1.0, 0.3]) and t[0, 3, 5] == pytest.approx(2.0)  # x, y, size x10, z
+    assert not t[1:, :, 3:7].any()  # per-node values only where a node is
+    assert t[2, 1, 7:9] == pytest.approx([-0.25, -0.25]) and (t[..., 9] == 0.2).all()  # cell centre; node count / 10
 
 
 def test_pretrain_saves_a_loadable_model_and_diagnose_reports(tiny_data, tmp_path):
@@ -43,9 +45,46 @@ def test_pretrain_saves_a_loadable_model_and_diagnose_reports(tiny_data, tmp_pat
     assert 0.0 <= rep["blind_score_test"] <= 1.0 and set(rep["passed"]) == {"parse_rate>=0.9", "beats_blind", "true_below_shuffled"}
 
 
+def test_lm_loss_is_the_models_loss_and_weights_the_first_answer_token(tiny_model_dir, tiny_data):
+    from sketch2minsurf.models.load import load_vlm
+    from sketch2minsurf.models.pretrain import _lm_loss
+    from sketch2minsurf.training.data import S2MSCollator
+
+    model, proc = load_vlm(tiny_model_dir, dtype="float32")
+    batch = S2MSCollator(proc, 512)(load_records(tiny_data[0] / "train.jsonl")[:2])
+    labels = batch.pop("labels")
+    batch.pop("s2ms_gt")
+    with torch.no_grad():
+        out = model(**batch, labels=labels)
+    torch.testing.assert_close(_lm_loss(out.logits, labels), out.loss)
+    # The first answer token of each row, alone: weight 3 adds 2 x its cross-entropy.
+    lab1 = labels.clone()
+    first = (lab1 != -100).int().argmax(1)
+    ce_first = torch.nn.functional.cross_entropy(out.logits[torch.arange(2), first - 1], labels[torch.arange(2), first], reduction="sum")
+    n = int((labels[:, 1:] != -100).sum())
+    torch.testing.assert_close(_lm_loss(out.logits, labels, 3.0), out.loss + 2 * ce_first / n)
+
+
+def test_vision_phase_trains_the_dense_head_first(tiny_data, tmp_path):
+    from sketch2minsurf.models.pretrain import dense_head_of, pretrain_tiny
+
+    ds, renders = tiny_data
+    recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
+    params = BaseModelParams.from_dict({"model": dict(TINY_MODEL), "pretrain": {
+        "steps": 1, "vision_steps": 6, "vision_batch_size": 4, "batch_size": 2, "log_every": 1, "learning_rate": 5e-3,
+        "warmup_steps": 1, "count_weight": 4.0, "vision_lr_scale": 0.5}})
+    summary = pretrain_tiny(params, recs, tmp_path / "tiny", progress=False)
+    vision = [x for x in summary["log"] if x["phase"] == "vision"]
+    assert summary["vision_steps_done"] == 6 and len(vision) == 6 and summary["steps_done"] == 1
+    assert vision[-1]["dense_loss"] < vision[0]["dense_loss"]  # the dense task is learnable
+    assert dense_head_of(tmp_path / "tiny").weight.shape == (DENSE_CHANNELS, TINY_MODEL["hidden_size"])
+
+
 def test_bad_pretrain_params_name_the_fix():
     with pytest.raises(ValueError, match="unknown key"):
         BaseModelParams.from_dict({"pretrain": {"stepz": 3}})
+    with pytest.raises(ValueError, match="dense_weight > 0"):
+        BaseModelParams.from_dict({"pretrain": {"vision_steps": 5, "dense_weight": 0}})
     with pytest.raises(ValueError, match="allowed: model, pretrain"):
         BaseModelParams.from_dict({"tokenizer": {}})
 

@@ -108,10 +108,6 @@ class RowParams:
         if self.arch is not None and (not isinstance(self.arch, str) or not self.arch):
             raise ValueError(f"params {where}.arch: {self.arch!r} must be a non-empty string or left out")
 
-    @property
-    def method(self) -> str:
-        return "model"
-
 
 @dataclass(frozen=True)
 class BaselineParams:

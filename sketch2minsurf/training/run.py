@@ -113,7 +113,8 @@ def run_stage(name: str, stage: StageParams, params: TrainParams, *, base_model:
 
     from .data import S2MSCollator, S2MSDataset
     from .s2ms_trainer import S2MSTrainer
-    from .tracking import S2MSTrackingCallback, _mlflow, flatten, open_run
+    from .callback import S2MSTrackingCallback
+    from .tracking import _mlflow, flatten, open_run
 
     out = Path(out_dir)
     done = out / "run.json"

@@ -3,6 +3,8 @@
 The run id is kept in the stage folder while the stage runs, so a stage killed mid-way and
 started again logs into the *same* run (its curves continue from the checkpoint's step), and is
 written into the stage's DVC output when it ends. Telemetry is off before mlflow is imported.
+Nothing here imports torch or transformers (the evaluation and decode stages log through it);
+the Trainer callback lives in :mod:`.callback`.
 """
 
 from __future__ import annotations
@@ -12,9 +14,7 @@ import os
 from pathlib import Path
 from typing import Any, Mapping
 
-from transformers import TrainerCallback
-
-__all__ = ["open_run", "ensure_experiment", "flatten", "dataset_hash", "S2MSTrackingCallback"]
+__all__ = ["open_run", "ensure_experiment", "flatten", "dataset_hash"]
 
 
 def _mlflow():
@@ -84,27 +84,3 @@ def open_run(uri: str, experiment: str, artifacts: str, run_id_file: Path, run_n
     run_id_file.parent.mkdir(parents=True, exist_ok=True)
     run_id_file.write_text(run.info.run_id + "\n")
     return run
-
-
-class S2MSTrackingCallback(TrainerCallback):
-    """Logs the Trainer's curves and the S2MS statistics (mean Accuracy, factor, CE) to the active run."""
-
-    def __init__(self, enabled: bool = True):
-        self.enabled = enabled
-        self.trainer = None
-        self.history: list[dict[str, float]] = []
-
-    def on_log(self, args, state, control, logs=None, **kwargs):
-        if not self.enabled:
-            return
-        mlflow = _mlflow()
-        metrics = {k: float(v) for k, v in (logs or {}).items() if isinstance(v, (int, float))}
-        stats = getattr(self.trainer, "s2ms_stats", None) if self.trainer is not None else None
-        if stats and stats["samples"]:
-            metrics["accuracy"] = stats["accuracy"] / stats["samples"]
-            metrics["s2ms_factor"] = stats["factor"] / stats["samples"]
-            metrics["ce"] = stats["ce"] / max(1, stats["tokens"])
-            self.trainer.s2ms_stats = None
-        if metrics:
-            mlflow.log_metrics(metrics, step=int(state.global_step))
-            self.history.append({"step": int(state.global_step), **metrics})

@@ -199,10 +199,13 @@ evaluate:
   test_sets: [line, overlay, sketch, sketch_overlay, scan]
   max_images: 10
   samples: 1
-  batch_size: 16
-  max_new_tokens: 768
+  batch_size: 25
+  # The longest training description is 209 tokens of the tiny model's tokenizer (v3/v4).
+  max_new_tokens: 320
   seed: 0
-  num_threads: 2
+  # One thread: the tiny model's matrices are too small to share, and with two threads a busy
+  # machine made generation 30 times slower (10 images: 1.6 s against 49 s at load 7).
+  num_threads: 1
   tracking: {uri: "sqlite:///mlruns/mlflow.db", artifacts: mlruns/artifacts, experiment: s2ms-eval}
 
 # Surfaces from the predictions (stage decode_predictions@<row>): each distinct parsed skeleton of

@@ -128,7 +128,7 @@ def structural_metrics(pred: Skeleton, gt: Skeleton) -> dict[str, float]:
     check_ground_truth(gt)
     # 1. Normalising by G's box is a translation and a uniform scale, so distances between
     #    normalised points are plain distances divided by G's largest extent.
-    extent = gt.bbox[1] or 1.0
+    extent = gt._extent or 1.0
     # 2. Hungarian matching on Euclidean distance
     dist = cdist(pred.positions, gt.positions)
     dist /= extent

@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -414,6 +415,13 @@ class Skeleton:
         return lo, float(np.maximum.reduce(np.maximum.reduce(self.positions, axis=0) - lo))
 
     @_cached
+    def _extent(self) -> float:
+        """Largest extent of the node positions along x, y or z (``bbox[1]``, computed from
+        Python floats: at 16 nodes that is quicker than numpy's reductions, and exact)."""
+        xs, ys, zs = self.positions.T.tolist()
+        return max(max(xs) - min(xs), max(ys) - min(ys), max(zs) - min(zs))
+
+    @_cached
     def adjacency(self) -> np.ndarray:
         """(n, n) int8 matrix of edge codes: 0 none, 1 solid, 2 virtual; symmetric."""
         n = self.n_nodes
@@ -432,21 +440,24 @@ class Skeleton:
         if n == 1:
             ev = np.zeros(1)
         else:
-            lap = np.zeros((n, n))
-            self._laplacian_into(lap)
+            lap = self._laplacian_flat().reshape(n, n)
             # The spectrum of a Laplacian is >= 0; clipping the round-off keeps it sorted when
             # the metrics pad it with zeros in front.
             ev = np.maximum(np.linalg.eigvalsh(lap), 0.0)
         ev.flags.writeable = False
         return ev
 
-    def _laplacian_into(self, out: np.ndarray) -> None:
-        """Write the combinatorial Laplacian of the union graph into ``out``, (n, n) zeros."""
-        if self.n_edges:
-            a, b = self.edges.T
-            out[a, b] = -1.0
-            out[b, a] = -1.0
-            out.flat[:: self.n_nodes + 1] = np.bincount(self.edges.ravel(), minlength=self.n_nodes)
+    def _laplacian_flat(self) -> np.ndarray:
+        """The combinatorial Laplacian of the union graph, row-major flattened to n * n.
+
+        One ``bincount`` builds it: each edge (a, b) adds -1 at (a, b) and (b, a) and +1 at
+        (a, a) and (b, b), the four flat indices coming from one product with a small integer
+        matrix. The entries are the same exact small integers as building the matrix cell by
+        cell, at half the numpy calls.
+        """
+        n = self.n_nodes
+        m = self.n_edges
+        return np.bincount((self.edges @ _laplacian_index(n)).ravel(), _laplacian_weights(m), n * n)
 
     def edges_of_type(self, code: int) -> np.ndarray:
         """(k, 2) edges of one type code."""
@@ -512,6 +523,20 @@ class Skeleton:
         return f"Skeleton({self.n_nodes} nodes, {ns} solid, {self.n_edges - ns} virtual edges)"
 
 
+@lru_cache(maxsize=1024)
+def _laplacian_index(n: int) -> np.ndarray:
+    """(2, 4) ints: edge (a, b) @ this = flat indices of (a, b), (b, a), (a, a), (b, b)."""
+    return np.array([[n, 1, n + 1, 0], [1, n, 0, n + 1]], dtype=np.int64)
+
+
+@lru_cache(maxsize=1024)
+def _laplacian_weights(m: int) -> np.ndarray:
+    """The bincount weights matching :func:`_laplacian_index` for m edges: -1, -1, 1, 1 each."""
+    w = np.tile(np.array([-1.0, -1.0, 1.0, 1.0]), m)
+    w.flags.writeable = False
+    return w
+
+
 def laplacian_spectra(*skeletons: Skeleton) -> list[np.ndarray]:
     """:attr:`Skeleton.laplacian_spectrum` of each skeleton, with one batched LAPACK call.
 
@@ -523,9 +548,7 @@ def laplacian_spectra(*skeletons: Skeleton) -> list[np.ndarray]:
     todo = [s for s in skeletons if "laplacian_spectrum" not in s.__dict__]
     n = todo[0].n_nodes if todo else 0
     if len(todo) > 1 and n > 1 and all(s.n_nodes == n for s in todo):
-        lap = np.zeros((len(todo), n, n))
-        for s, out in zip(todo, lap):
-            s._laplacian_into(out)
+        lap = np.array([s._laplacian_flat() for s in todo]).reshape(len(todo), n, n)
         ev = np.maximum(np.linalg.eigvalsh(lap), 0.0)
         ev.flags.writeable = False
         for s, spectrum in zip(todo, ev):

@@ -172,3 +172,49 @@ def test_parser_never_raises_on_json_shaped_junk(value, noise, cut):
         assert r.status in {"ok", "parse_failed", "invalid"}
         if r.ok:
             assert r.skeleton.n_nodes >= 1
+
+
+def _same_parse(a, b) -> bool:
+    if (a.status, a.reason) != (b.status, b.reason):
+        return False
+    if a.skeleton is None or b.skeleton is None:
+        return a.skeleton is b.skeleton
+    x, y = a.skeleton, b.skeleton
+    return (np.array_equal(x.positions, y.positions) and np.array_equal(x.sizes, y.sizes, equal_nan=True)
+            and np.array_equal(x.edges, y.edges) and np.array_equal(x.edge_types, y.edge_types)
+            and x.operators == y.operators)
+
+
+@settings(max_examples=60)
+@pytest.mark.parametrize("version", sorted(VERSIONS))
+@given(s=skeletons(max_nodes=16))
+def test_fast_paths_agree_with_the_general_parser(version, s):
+    # The compact text is read by orjson and the adjacency straight from the text; the
+    # indented one by orjson and bytes(); with text in front, by the exact stdlib decoder.
+    d = description_dict(s, version)
+    compact = describe(s, version)
+    r = parse(compact, version)
+    assert r.ok
+    assert _same_parse(r, parse(json.dumps(d, indent=1), version))
+    assert _same_parse(r, parse("Answer: " + compact, version))
+
+
+@pytest.mark.parametrize(
+    "adjacency",
+    [
+        "[[0,10],[10,0]]",  # two digits per entry
+        "[[12,[11]],[0,0]]",  # as many digits as a 2 x 2 matrix, but a nested row
+        "[[0,[1]],[1,0]]",
+        "[[0,1],[1,0],[1,1]]",
+        "[[0,1,0],[1,0,0]]",
+        "[[0,true],[true,0]]",
+        "[[0,1.0],[1,0]]",
+        "[[0,-1],[1,0]]",
+        "[[0,2],[2,0]]",
+    ],
+)
+def test_the_compact_matrix_reader_steps_aside_for_anything_unusual(adjacency):
+    body = '"x":[0.0,1.0],"y":[0.0,0.0],"z":[0.0,0.0]'
+    compact = '{"adjacency":' + adjacency + "," + body + "}"
+    spaced = '{"adjacency": ' + adjacency.replace(",", ", ") + ", " + body + "}"
+    assert _same_parse(parse(compact), parse(spaced)), (parse(compact), parse(spaced))

@@ -132,3 +132,16 @@ def test_atomic_writes_get_ordinary_permissions(tmp_path):
         os.umask(umask)
     assert stat.S_IMODE(out.stat().st_mode) == 0o644
     assert out.read_bytes() == b"x"
+
+
+@given(skeletons(min_nodes=2, max_nodes=12), skeletons(min_nodes=2, max_nodes=12))
+def test_batched_spectra_are_the_ones_computed_alone(a, b):
+    from sketch2minsurf.skeleton import laplacian_spectra
+
+    fresh = [Skeleton(s.positions, s.sizes, s.edges, s.edge_types, s.operators) for s in (a, b, b)]
+    alone = [Skeleton(s.positions, s.sizes, s.edges, s.edge_types, s.operators).laplacian_spectrum for s in (a, b, b)]
+    got = laplacian_spectra(*fresh)
+    for g, want, s in zip(got, alone, fresh):
+        assert np.array_equal(g, want)  # bit for bit, batched or not
+        assert s.laplacian_spectrum is g and not g.flags.writeable
+    assert a._extent == a.bbox[1] and b._extent == b.bbox[1]

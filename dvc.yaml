@@ -129,10 +129,15 @@ stages:
         - sketch2minsurf/evaluation
         - sketch2minsurf/models
         - sketch2minsurf/training/data.py
+        - sketch2minsurf/training/params.py
         - sketch2minsurf/training/tracking.py
         - sketch2minsurf/scoring.py
         - sketch2minsurf/metrics.py
         - sketch2minsurf/description.py
+        - sketch2minsurf/frames.py
+        - sketch2minsurf/skeleton.py
+        - sketch2minsurf/prompts.py
+        - sketch2minsurf/io.py
         - data/train/${item.training}
         - data/datasets/${item.version}
         - data/renders
@@ -157,12 +162,22 @@ stages:
         --dataset data/datasets/${item.version} --renders data/renders --out data/eval/${key}
       deps:
         - tasks/baseline.py
+        - tasks/evaluate.py
         - tasks/_cli.py
         - sketch2minsurf/evaluation
         - sketch2minsurf/baselines.py
         - sketch2minsurf/decoder
         - sketch2minsurf/scoring.py
         - sketch2minsurf/metrics.py
+        - sketch2minsurf/description.py
+        - sketch2minsurf/frames.py
+        - sketch2minsurf/skeleton.py
+        - sketch2minsurf/subjects.py
+        - sketch2minsurf/prompts.py
+        - sketch2minsurf/io.py
+        - sketch2minsurf/training/data.py
+        - sketch2minsurf/training/params.py
+        - sketch2minsurf/training/tracking.py
         - data/datasets/${item.version}
         - data/renders
       params:
@@ -175,6 +190,7 @@ stages:
             cache: false
         - data/eval/${key}/surfaces/surfaces.jsonl
         - data/eval/${key}/surfaces/sheet.png
+        - data/eval/${key}/surfaces/meshes
       metrics:
         - data/eval/${key}/metrics.json:
             cache: false
@@ -194,6 +210,13 @@ stages:
         - tasks/_cli.py
         - sketch2minsurf/evaluation/surfaces.py
         - sketch2minsurf/evaluation/sheets.py
+        - sketch2minsurf/evaluation/tracking.py
+        - sketch2minsurf/evaluation/params.py
+        - sketch2minsurf/training/tracking.py
+        - sketch2minsurf/subjects.py
+        - sketch2minsurf/frames.py
+        - sketch2minsurf/skeleton.py
+        - sketch2minsurf/io.py
         - sketch2minsurf/decoder
         - data/eval/${key}/predictions.jsonl
         - data/eval/${key}/run.json
@@ -203,6 +226,7 @@ stages:
       outs:
         - data/surfaces/${key}/surfaces.jsonl
         - data/surfaces/${key}/sheet.png
+        - data/surfaces/${key}/meshes
       metrics:
         - data/surfaces/${key}/summary.json:
             cache: false

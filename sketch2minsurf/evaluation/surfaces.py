@@ -442,7 +442,10 @@ def log_to_run(run_json: str | Path, summary: Mapping[str, Any], sheet: str | Pa
         return None
     from .tracking import reopen_row_run
 
-    metrics = {k: float(summary[k]) for k in ("manifold_rate", "watertight_rate", "decode_failure_rate")}
+    # With no parsed prediction there is nothing to rate: the table then shows the rates as
+    # not measured instead of as zeros (summary.json keeps 0.0 with `parsed: 0`).
+    metrics = ({k: float(summary[k]) for k in ("manifold_rate", "watertight_rate", "decode_failure_rate")}
+               if summary.get("parsed") else {"parsed_predictions": 0.0})
     artifacts = [sheet] if sheet is not None and Path(sheet).is_file() else []
     return reopen_row_run(path, metrics, artifacts, artifact_path="sheets")
 

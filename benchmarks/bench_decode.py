@@ -25,10 +25,17 @@ decoder from a copy on ``PYTHONPATH``, each run pinned to its own core):
   0.11 s wall); build alone at the default grid 0.61 s CPU; build at render resolution 64
   0.047 s CPU, within the 0.05 s target.
 
-The 0.5 s full-decode target is NOT met (1.98 s CPU). Relaxation is still more than half of it,
-the build is mostly pymeshlab's isotropic remeshing (three passes; fewer or coarser passes
-change the rendered images that ``tests/test_baselines.py`` reads, so they were not kept), and
-the shell is mostly pymeshlab's self-intersection count. See ``benchmarks/RESULTS-decoder.md``.
+Second round (09:22 UTC, load average 7 from other sessions, old and new side by side on their
+own cores; old = commit 604cdad, new = main at fd24341): full decode 1.45 s -> 1.14 s CPU
+(5.68 -> 3.90 s wall), relax stage 2.87 -> 1.66 s wall; builds unchanged (0.44 s CPU default
+grid, 0.038 s at render resolution). The constrained stop rule now uses the free rule's area
+tolerance (about half the flow steps on grid16, areas within 0.03 %).
+
+The 0.5 s full-decode target is NOT met (1.14 s CPU; 0.96-1.0 s in quieter runs). Relaxation
+is about 42 % of it, pymeshlab's isotropic remeshing 31 % (one pass at 1.35 cells is 15 %
+cheaper but made decodes of generator subjects fail their checks), pymeshlab's
+self-intersection counts 13 %. A coarser default grid fails the decoder's accuracy tests. See
+``benchmarks/RESULTS-decoder.md``.
 """
 
 from __future__ import annotations

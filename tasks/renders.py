@@ -202,6 +202,9 @@ def _pool_use(results: list[dict[str, Any]], wall: float, workers: int) -> dict[
     share spent runnable but waiting for a core that another program held; ``idle`` the rest
     (start-up, the parent's serial parts, the last tasks' tail, I/O). On a machine of its own the
     stage's ``idle`` is its real inefficiency; ``contention`` is the price of sharing the machine.
+    The waits are summed over a worker's threads (the software rasteriser has its own), so two
+    threads waiting at once count twice: the shares can add up to a little over 1, and ``idle``
+    is then 0.
     """
     cpu = sum(r.get("cpu_seconds") or 0.0 for r in results)
     waits = [r.get("wait_seconds") for r in results]

@@ -198,3 +198,38 @@ def test_render_command(tmp_path):
     assert bad.exit_code == 2 and "error: unknown mode" in bad.output
     missing = runner.invoke(app, ["render", str(tmp_path / "nope.json"), "-o", str(out)])
     assert missing.exit_code == 2 and "no such file" in missing.output
+
+
+def test_png_bytes_keep_every_pixel():
+    # The encoder's settings (zlib level 1, run-length strategy) are lossless on line art and
+    # on noise alike.
+    from io import BytesIO
+
+    from PIL import Image
+
+    rng = np.random.default_rng(0)
+    noise = rng.integers(0, 256, (750, 750), dtype=np.uint8)
+    art = np.full((750, 750), 255, np.uint8)
+    art[100:110, 50:700] = 0
+    for img in (noise, art):
+        back = np.asarray(Image.open(BytesIO(png_bytes(img))))
+        assert back.dtype == np.uint8 and np.array_equal(back, img)
+
+
+def test_render_subject_reports_its_cpu_and_the_pool_split(tmp_path):
+    from tasks.renders import RendersParams, _pool_use, render_subject
+
+    s = generate_subject(1, 0)
+    subj = {"id": "s0", "split": "test", "index": 0, "seed": 1, "family": s.family, "hash": "h",
+            "n_nodes": s.skeleton.n_nodes, "skeleton": s.skeleton.to_dict()}
+    p = RendersParams.from_dict({"decode_resolution": [24, 40]}).to_dict()
+    rec = render_subject({"subject": subj, "params": p, "modes": ["shaded"], "out": str(tmp_path)})
+    assert "error" not in rec, rec.get("error")
+    assert 0 < rec["cpu_seconds"] and rec["seconds"] > 0
+    assert rec["wait_seconds"] is None or rec["wait_seconds"] >= 0
+    assert (tmp_path / rec["images"]["shaded"]).exists()
+    # Two workers for 10 s: 12 CPU-s computing, 6 s waiting for a core, so 2 s of 20 idle.
+    use = _pool_use([{"cpu_seconds": 7.0, "wait_seconds": 2.0}, {"cpu_seconds": 5.0, "wait_seconds": 4.0}], 10.0, 2)
+    assert use == {"cpu_seconds": 12.0, "utilisation": 0.6, "wait_seconds": 6.0, "contention": 0.3, "idle": 0.1}
+    # Without run-queue figures (not Linux) only the CPU share is reported.
+    assert _pool_use([{"cpu_seconds": 4.0, "wait_seconds": None}], 10.0, 2) == {"cpu_seconds": 4.0, "utilisation": 0.2}

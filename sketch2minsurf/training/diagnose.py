@@ -63,23 +63,18 @@ def teacher_forced_loss(model, proc, records, image_override=None, batch_size: i
 
 
 def generate_descriptions(model, proc, records, max_new_tokens: int = 1024, sample: bool = False,
-                          temperature: float = 1.0, top_p: float = 0.95, progress: bool = True) -> list[str]:
-    """One generated description per record (one at a time: M-RoPE positions need no padding)."""
-    import torch
-    from PIL import Image
-    from tqdm import tqdm
+                          temperature: float = 1.0, top_p: float = 0.95, progress: bool = True,
+                          batch_size: int = 16) -> list[str]:
+    """One generated description per record, in left-padded batches (greedy unless ``sample``).
 
-    from .data import conversation
+    The evaluation stage's generator (:func:`sketch2minsurf.evaluation.generate.generate_texts`);
+    greedy batched output equals one-at-a-time output (tested there).
+    """
+    from sketch2minsurf.evaluation.generate import generate_texts
 
-    out = []
-    for r in tqdm(records, desc="generate", disable=not progress):
-        text = proc.apply_chat_template(conversation(len(r.images), r.prompt), tokenize=False, add_generation_prompt=True)
-        enc = proc(text=[text], images=[Image.open(p).convert("RGB") for p in r.images], return_tensors="pt").to(model.device)
-        kw = dict(do_sample=True, temperature=temperature, top_p=top_p) if sample else dict(do_sample=False)
-        with torch.no_grad():
-            ids = model.generate(**enc, max_new_tokens=max_new_tokens, **kw)
-        out.append(proc.tokenizer.decode(ids[0, enc["input_ids"].shape[1]:], skip_special_tokens=True))
-    return out
+    texts = generate_texts(model, proc, records, batch_size=batch_size, max_new_tokens=max_new_tokens,
+                           temperature=temperature if sample else 0.0, top_p=top_p, seed=None, progress=progress)
+    return [t[0] for t in texts]
 
 
 def learning_check(base_model: str | Path, dataset_dir: str | Path, renders_dir: str | Path, *, adapter: str | Path | None = None,

@@ -236,42 +236,68 @@ def _upper_indices(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarr
 
 
 @lru_cache(maxsize=MAX_NODES + 1)
-def _matrix_template(n: int) -> bytes:
+def _matrix_template(n: int) -> tuple[bytes, np.ndarray]:
     """How an n x n matrix of one-digit entries looks in a compact description, each digit
-    written as ``0``: ``[[0,0],[0,0]]`` for n = 2."""
+    written as ``0`` (``[[0,0],[0,0]]`` for n = 2), and where in it the digits of the strict
+    upper triangle are, row by row: entry (i, j) is at 2 + i (2n + 2) + 2j."""
     row = b"[" + b",".join([b"0"] * n) + b"]"
-    return b"[" + b",".join([row] * n) + b"]"
+    iu, ju, _, _ = _upper_indices(n)
+    at = 2 + iu * (2 * n + 2) + 2 * ju
+    at.flags.writeable = False
+    return b"[" + b",".join([row] * n) + b"]", at
 
 
 # bytes.translate tables: every entry digit 0, 1, 2 -> "0" (to compare with the template), and
-# "0", "1", "2" -> codes 0, 1, 2 with the brackets and commas deleted.
+# "0", "1", "2" -> codes 0, 1, 2.
 _AS_TEMPLATE = bytes.maketrans(b"12", b"00")
 _AS_CODES = bytes.maketrans(b"012", b"\x00\x01\x02")
 _ADJ_KEY = '"adjacency":[['
 
 
-def _compact_upper(text: str, n: int, flat: np.ndarray) -> np.ndarray | None:
-    """The strict upper triangle of the adjacency matrix read straight from the text, or None.
+def _compact_description(text: str) -> tuple[dict[str, Any], int, np.ndarray] | None:
+    """Fastest path, for a description written as :func:`describe` writes it: the object with
+    its adjacency matrix read straight from the text, as ``(obj, n, upper)``, or None.
 
-    Only for text that :func:`_fast_object` accepted (one JSON object, no strings but its keys,
-    so ``"adjacency"`` occurs once, as the key). When the value is written compactly, as
-    :func:`describe` writes it, and every entry is the single digit 0, 1 or 2, its bytes match
-    :func:`_matrix_template` once the digits are blanked: then the digits are the entries, in
-    row-major order, and converting them is one translation instead of n^2 Python ints. Any
-    other spelling (spaces, other numbers, nested lists) returns None for the general path.
+    The matrix starts at ``"adjacency":[[``, and n follows from the length of its first row.
+    When every entry is the single digit 0, 1 or 2 with no spaces, its bytes match
+    :func:`_matrix_template` once the digits are blanked, so it is a complete n x n JSON
+    array whose digits sit where the template says: one translation and one gather convert
+    them, instead of n^2 Python ints.
+    orjson then reads the rest of the text with the matrix replaced by ``0`` (a valid JSON
+    value in its place); in ``obj``, ``"adjacency"`` maps to that 0, and ``upper`` is the
+    strict upper triangle. The guards of :func:`_fast_object` apply to the whole text: no
+    backslash, and two quotes per key, so the text holds no strings but the object's keys,
+    ``"adjacency"`` is one of them and is not repeated. Any other spelling (spaces, other
+    numbers, nested lists, text around the object) returns None for the general paths.
     """
-    k = text.find(_ADJ_KEY)
+    if _orjson is None or "\\" in text:
+        return None
+    t = text.strip()
+    if not (t.startswith("{") and t.endswith("}")):
+        return None
+    k = t.find(_ADJ_KEY)
     if k < 0:
         return None
     start = k + len(_ADJ_KEY) - 2
-    template = _matrix_template(n)
-    raw = text[start:start + len(template)]
+    n = (t.find("]", start) - start - 1) // 2  # the first row is "[d,d,...,d]", 2n + 1 long
+    if not 0 < n <= MAX_NODES:
+        return None
+    template, at = _matrix_template(n)
+    end = start + len(template)
+    raw = t[start:end]
     if not raw.isascii():
         return None
     b = raw.encode("ascii")
     if b.translate(_AS_TEMPLATE) != template:
         return None
-    return np.frombuffer(b.translate(_AS_CODES, b"[],"), dtype=np.uint8).take(flat)
+    rest = t[:start] + "0" + t[end:]
+    try:
+        obj = _orjson.loads(rest)
+    except _orjson.JSONDecodeError:
+        return None
+    if not isinstance(obj, dict) or rest.count('"') != 2 * len(obj):  # the matrix has no quote
+        return None
+    return obj, n, np.frombuffer(b.translate(_AS_CODES), dtype=np.uint8).take(at)
 
 
 def _vector(obj: dict[str, Any], key: str, n: int) -> np.ndarray:
@@ -309,9 +335,11 @@ def _sizes(obj: dict[str, Any], n: int) -> np.ndarray | None:
     return None if np.isnan(out).all() else out
 
 
-def _from_object(obj: dict[str, Any], frame: str, text: str | None = None) -> ParseResult:
-    """The skeleton of a parsed description; ``text`` is given when ``obj`` is the whole text
-    (the orjson fast path), which lets the adjacency be read from it directly."""
+def _from_object(obj: dict[str, Any], frame: str, orjson_read: bool = False,
+                 compact: tuple[int, np.ndarray] | None = None) -> ParseResult:
+    """The skeleton of a parsed description. ``orjson_read``: orjson read the numbers (it
+    reads no number that is not finite). ``compact``: ``(n, upper)`` of a matrix that
+    :func:`_compact_description` read from the text (``obj["adjacency"]`` is then a stand-in)."""
     keys = obj.keys()
     if not keys <= _KEY_SET:
         unknown = [k for k in obj if k not in _KEY_SET]
@@ -319,15 +347,18 @@ def _from_object(obj: dict[str, Any], frame: str, text: str | None = None) -> Pa
     if not _XYZ <= keys:
         missing = [k for k in ("x", "y", "z") if k not in obj]
         raise _Reject(f"missing key {missing[0]!r}")
-    adj_in = obj["adjacency"]
-    if not isinstance(adj_in, list) or not adj_in:
-        raise _Reject("adjacency must be a non-empty N x N matrix")
-    n = len(adj_in)
-    if n > MAX_NODES:
-        raise _Reject(f"too many nodes ({n}; at most {MAX_NODES})")
-    iu, ju, pairs, flat_upper = _upper_indices(n)
-    # Fastest path: the compact matrix read from the text itself (see _compact_upper).
-    upper = None if text is None else _compact_upper(text, n, flat_upper)
+    if compact is not None:
+        n, upper = compact
+        iu, ju, pairs, flat_upper = _upper_indices(n)
+    else:
+        adj_in = obj["adjacency"]
+        if not isinstance(adj_in, list) or not adj_in:
+            raise _Reject("adjacency must be a non-empty N x N matrix")
+        n = len(adj_in)
+        if n > MAX_NODES:
+            raise _Reject(f"too many nodes ({n}; at most {MAX_NODES})")
+        iu, ju, pairs, flat_upper = _upper_indices(n)
+        upper = None
     # Fast path: ``bytes`` accepts only ints in 0..255 and is several times quicker than
     # np.array on nested lists; when every byte is 0, 1 or 2 (diagonal included) every entry
     # is valid. Anything else takes the general path below, which also words the reason.
@@ -388,9 +419,9 @@ def _from_object(obj: dict[str, Any], frame: str, text: str | None = None) -> Pa
         pos = table[:3].T.copy()  # (n, 3), C order
         sizes = table[3] if has_size else None
         # The node rules in one go; a failure is worded by the skeleton's own checks. orjson
-        # (text given) reads no number that is not finite; otherwise a finite sum means finite
-        # entries (an overflowing sum only sends us the slow way). The sizes are plain numbers.
-        checked = (text is not None or math.isfinite(float(_add(table, axis=None)))) and (
+        # reads no number that is not finite; otherwise a finite sum means finite entries (an
+        # overflowing sum only sends us the slow way). The sizes are plain numbers here.
+        checked = (orjson_read or math.isfinite(float(_add(table, axis=None)))) and (
             sizes is None or min(cols[3]) >= 0)
     else:
         pos = np.stack([_vector(obj, "x", n), _vector(obj, "y", n), _vector(obj, "z", n)], axis=1)
@@ -426,9 +457,12 @@ def parse(text: Any, version: str | None = None) -> ParseResult:
             return ParseResult("parse_failed", None, f"expected text, got {type(text).__name__}", frame)
         if len(text) > MAX_TEXT:
             return ParseResult("parse_failed", None, f"text too long ({len(text)} characters; at most {MAX_TEXT})", frame)
+        compact = _compact_description(text)
+        if compact is not None:
+            return _from_object(compact[0], frame, True, compact[1:])
         fast = _fast_object(text)
         if fast is not None:
-            return _from_object(fast, frame, text)
+            return _from_object(fast, frame, True)
         return _from_object(_scan_objects(text), frame)
     except _Reject as e:
         return ParseResult("parse_failed", None, str(e), frame)

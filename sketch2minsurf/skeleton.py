@@ -215,7 +215,7 @@ class Skeleton:
     def _set(self, pos: np.ndarray, sz: np.ndarray, e: np.ndarray, types8: np.ndarray,
              ops: tuple[str | None, ...]) -> None:
         for a in (pos, sz, e, types8):
-            a.flags.writeable = False
+            a.setflags(write=False)  # quicker than assigning flags.writeable
         self.positions: np.ndarray = pos
         self.sizes: np.ndarray = sz
         self.edges: np.ndarray = e

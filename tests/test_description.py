@@ -218,3 +218,29 @@ def test_the_compact_matrix_reader_steps_aside_for_anything_unusual(adjacency):
     compact = '{"adjacency":' + adjacency + "," + body + "}"
     spaced = '{"adjacency": ' + adjacency.replace(",", ", ") + ", " + body + "}"
     assert _same_parse(parse(compact), parse(spaced)), (parse(compact), parse(spaced))
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        '{"adjacency":[[0,1],[1,0]],"x":[0.0,1.0],"x":[0.0,1.0],"y":[0.0,0.0],"z":[0.0,0.0]}',
+        '{"q":{"adjacency":[[0]]},"adjacency":[[0,1],[1,0]],"x":[0.0,1.0],"y":[0.0,0.0],"z":[0.0,0.0]}',
+        '{"adjacency":[[0,1],[1,0]],"x":[0.0,1.0],"y":[0.0,0.0],"z":[0.0,0.0]} and more',
+        '{"adjacency":[[0,1],[1,0]],"x":[0.0,1.0],"y":[0.0,0.0],"z":[0.0,0.0]}{"adjacency":[[0]]}',
+        '{"adjacency":[[0,1],[1,0]],"x":[0.0,1e400],"y":[0.0,0.0],"z":[0.0,0.0]}',
+        '{"adjacency":[[0,1],[1,0]],"x":[0.0,NaN],"y":[0.0,0.0],"z":[0.0,0.0]}',
+        '{"adjacency":[[0,1],[1,0]],"x":[0.0,1.0],"y":[0.0,0.0],"z":[0.0,0.0],"size":[0.1,-1]}',
+        '{"node_count":3,"adjacency":[[0,1],[1,0]],"x":[0.0,1.0],"y":[0.0,0.0],"z":[0.0,0.0]}',
+        '{"adjacency":[[0,1],[1,0]],"x":[0.0,1.0],"y":[0.0,0.0],"z":[0.0,0.0],"size":[0.1,null]}',
+        '{"adjacency":[[0,1],[1,0]],"x":[0.0,true],"y":[0.0,0.0],"z":[0.0,0.0],"size":[true,false]}',
+        '{"adjacency":[[0,1],[1,0]],"\\u0078":[0.0,1.0],"x":[0.0,1.0],"y":[0.0,0.0],"z":[0.0,0.0]}',
+        '{"adjacency":[[0]],"x":[0.5],"y":[0.5],"z":[0.5]}',
+        '{"adjacency":[[0,1],[1,0]],"x":[0.0,1.0],"y":[0.0,0.0]}',
+        '{"adjacency":[[0,1],[1,0]],"x":[0.0,1.0],"y":[0.0,0.0],"z":[0.0,0.0],"colour":1}',
+    ],
+)
+def test_the_compact_matrix_reader_agrees_on_whole_texts(text):
+    # One space after the key sends the same text past the compact reader.
+    spaced = text.replace('"adjacency":[[', '"adjacency": [[')
+    assert spaced != text
+    assert _same_parse(parse(text), parse(spaced)), (parse(text), parse(spaced))

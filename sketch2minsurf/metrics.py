@@ -74,12 +74,12 @@ def _padded(spectrum: np.ndarray, k: int) -> np.ndarray:
     return spectrum if spectrum.size == k else np.concatenate([np.zeros(k - spectrum.size), spectrum])
 
 
-def _topology_similarity(pred: Skeleton, gt: Skeleton) -> float:
-    if pred.n_nodes == gt.n_nodes:
+def _topology_similarity(pred: Skeleton, gt: Skeleton, n_pred: int, n_gt: int) -> float:
+    if n_pred == n_gt:
         # one LAPACK call for both spectra when neither is cached yet (see laplacian_spectra)
         lp, lg = laplacian_spectra(pred, gt)
     else:
-        k = max(pred.n_nodes, gt.n_nodes)
+        k = max(n_pred, n_gt)
         lp = _padded(pred.laplacian_spectrum, k)
         lg = _padded(gt.laplacian_spectrum, k)
     denom = math.sqrt(max(float(lp @ lp), float(lg @ lg)))
@@ -106,13 +106,13 @@ def _nodesize_acc(pred: Skeleton, gt: Skeleton, rows: np.ndarray | None, cols: n
 def _true_positives(pred: Skeleton, gt: Skeleton, rows: np.ndarray | None, cols: np.ndarray) -> tuple[int, int]:
     """Solid and virtual predicted edges whose ends are matched to G nodes joined by an edge of
     the same type (``rows`` as in :func:`_nodesize_acc`)."""
-    if not pred.n_edges or not gt.n_edges:
+    if not len(pred.edges) or not len(gt.edges):
         return 0, 0
     if rows is None:
         ends = cols[pred.edges]  # pred node k is matched to G node cols[k]
         types = pred.edge_types
     else:  # more predicted nodes than true ones: drop edges with an unmatched end
-        partner = np.full(pred.n_nodes, -1, dtype=np.int64)
+        partner = np.full(len(pred.positions), -1, dtype=np.int64)
         partner[rows] = cols
         ends = partner[pred.edges]
         kept = _min(ends, axis=1) >= 0
@@ -135,15 +135,16 @@ def structural_metrics(pred: Skeleton, gt: Skeleton) -> dict[str, float]:
     rows, cols = linear_sum_assignment(dist)
     # 3.-4. node count and typed-edge F1. Pair k is (rows[k], cols[k]); linear_sum_assignment
     #       returns rows in order, so when the prediction is the smaller side rows is 0..n-1.
-    node_num = 1.0 if pred.n_nodes == gt.n_nodes else 0.0
-    in_order = pred.n_nodes <= gt.n_nodes
+    n_pred, n_gt = len(pred.positions), len(gt.positions)
+    node_num = 1.0 if n_pred == n_gt else 0.0
+    in_order = n_pred <= n_gt
     tp_solid, tp_virtual = _true_positives(pred, gt, None if in_order else rows, cols)
     (ps, pv), (gs, gv) = pred.type_counts, gt.type_counts
     se = _f1(tp_solid, ps, gs)
     ve = _f1(tp_virtual, pv, gv)
     connect = 0.5 * (se + ve)
     # 5.-7. spectra, positions, sizes
-    topo = _topology_similarity(pred, gt)
+    topo = _topology_similarity(pred, gt, n_pred, n_gt)
     d = dist[rows, cols]
     position = 1.0 / (1.0 + float(d @ d) / d.size)
     nodesize = _nodesize_acc(pred, gt, None if in_order else rows, cols)

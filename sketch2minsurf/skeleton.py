@@ -455,9 +455,8 @@ class Skeleton:
         matrix. The entries are the same exact small integers as building the matrix cell by
         cell, at half the numpy calls.
         """
-        n = self.n_nodes
-        m = self.n_edges
-        return np.bincount((self.edges @ _laplacian_index(n)).ravel(), _laplacian_weights(m), n * n)
+        n = len(self.positions)
+        return np.bincount((self.edges @ _laplacian_index(n)).ravel(), _laplacian_weights(len(self.edges)), n * n)
 
     def edges_of_type(self, code: int) -> np.ndarray:
         """(k, 2) edges of one type code."""
@@ -546,11 +545,12 @@ def laplacian_spectra(*skeletons: Skeleton) -> list[np.ndarray]:
     cached on each skeleton as the property would cache them. Otherwise each is the property.
     """
     todo = [s for s in skeletons if "laplacian_spectrum" not in s.__dict__]
-    n = todo[0].n_nodes if todo else 0
-    if len(todo) > 1 and n > 1 and all(s.n_nodes == n for s in todo):
-        lap = np.array([s._laplacian_flat() for s in todo]).reshape(len(todo), n, n)
-        ev = np.maximum(np.linalg.eigvalsh(lap), 0.0)
-        ev.flags.writeable = False
-        for s, spectrum in zip(todo, ev):
-            s.__dict__["laplacian_spectrum"] = spectrum
+    if len(todo) > 1:
+        n = len(todo[0].positions)
+        if n > 1 and all(len(s.positions) == n for s in todo):
+            ev = np.linalg.eigvalsh(np.concatenate([s._laplacian_flat() for s in todo]).reshape(len(todo), n, n))
+            np.maximum(ev, 0.0, out=ev)  # as the property clips the round-off
+            ev.setflags(write=False)
+            for s, spectrum in zip(todo, ev):
+                s.__dict__["laplacian_spectrum"] = spectrum
     return [s.laplacian_spectrum for s in skeletons]

@@ -107,6 +107,8 @@ def main() -> None:
     ]
     print(f"# {platform.processor() or platform.machine()}, python {platform.python_version()}, "
           f"numpy {np.__version__}, {args.nodes}-node skeletons, median of {args.repeats}")
+    # the machine is shared: the load at the end of the run says how quiet it was
+    print("# load average (1, 5, 15 min): " + " ".join(f"{v:.2f}" for v in os.getloadavg()))
     print(f"# mean description length: {statistics.mean(len(t) for t in texts):.0f} characters")
     print(f"{'':40s} {'per second (wall)':>20s} {'per CPU second':>16s}")
     for name, count, (wall, cpu) in rows:

@@ -544,6 +544,19 @@ def laplacian_spectra(*skeletons: Skeleton) -> list[np.ndarray]:
     (per-matrix results are bit-identical to solving one at a time); the spectra are then
     cached on each skeleton as the property would cache them. Otherwise each is the property.
     """
+    if len(skeletons) == 2:  # the metrics' case, a pair, without the general bookkeeping
+        a, b = skeletons
+        cache_a, cache_b = a.__dict__, b.__dict__
+        n = len(a.positions)
+        if (n > 1 and n == len(b.positions) and "laplacian_spectrum" not in cache_a
+                and "laplacian_spectrum" not in cache_b):
+            ev = np.linalg.eigvalsh(np.concatenate((a._laplacian_flat(), b._laplacian_flat())).reshape(2, n, n))
+            np.maximum(ev, 0.0, out=ev)  # as the property clips the round-off
+            ev.setflags(write=False)
+            spectrum_a, spectrum_b = ev
+            cache_a["laplacian_spectrum"] = spectrum_a
+            cache_b["laplacian_spectrum"] = spectrum_b
+            return [spectrum_a, spectrum_b]
     todo = [s for s in skeletons if "laplacian_spectrum" not in s.__dict__]
     if len(todo) > 1:
         n = len(todo[0].positions)

@@ -145,3 +145,10 @@ def test_batched_spectra_are_the_ones_computed_alone(a, b):
         assert np.array_equal(g, want)  # bit for bit, batched or not
         assert s.laplacian_spectrum is g and not g.flags.writeable
     assert a._extent == a.bbox[1] and b._extent == b.bbox[1]
+    # the pair path of the metrics: two skeletons with the same node count
+    other = b if b.n_nodes == a.n_nodes else a.permuted(list(range(a.n_nodes))[::-1])
+    pair = [Skeleton(s.positions, s.sizes, s.edges, s.edge_types, s.operators) for s in (a, other)]
+    got = laplacian_spectra(*pair)
+    for g, s in zip(got, pair):
+        want = Skeleton(s.positions, s.sizes, s.edges, s.edge_types, s.operators).laplacian_spectrum
+        assert np.array_equal(g, want) and s.laplacian_spectrum is g and not g.flags.writeable

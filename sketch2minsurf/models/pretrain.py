@@ -274,12 +274,16 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
             if (time.time() - t0) / 60.0 > p.max_minutes:
                 over_time = True
                 break
-    # 4. Everything together: LM cross-entropy + dense_weight x dense loss.
-    opt = torch.optim.AdamW(
-        [{"params": other_params + list(head.parameters()), "lr": p.learning_rate},
-         {"params": vision_params, "lr": p.learning_rate * p.vision_lr_scale}],
-        weight_decay=p.weight_decay,
-    )
+    # 4. Everything together: LM cross-entropy + dense_weight x dense loss. With
+    #    vision_lr_scale 0 the vision tower stays as phase 3 left it (no backward through it,
+    #    which makes a joint step about a quarter cheaper) and the dense loss is not computed.
+    frozen = p.vision_lr_scale == 0
+    for x in vision_params:
+        x.requires_grad_(not frozen)
+    groups = [{"params": other_params + ([] if frozen else list(head.parameters())), "lr": p.learning_rate}]
+    if not frozen:
+        groups.append({"params": vision_params, "lr": p.learning_rate * p.vision_lr_scale})
+    opt = torch.optim.AdamW(groups, weight_decay=p.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _cosine(s, p.warmup_steps, p.steps))
     batches = _Batches(len(records), rng)
     bar = tqdm(range(p.steps), desc="pretrain", disable=not progress or over_time)
@@ -295,7 +299,7 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
         lm = _lm_loss(out.logits, labels, p.count_weight)
         loss = lm
         dense, parts = torch.zeros(()), {}
-        if p.dense_weight > 0 and captured:
+        if p.dense_weight > 0 and captured and not frozen:
             dense, parts = dense_loss(head(captured[0]), dense_of(idx))
             loss = loss + p.dense_weight * dense
         opt.zero_grad(set_to_none=True)
@@ -310,6 +314,8 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
         if (time.time() - t0) / 60.0 > p.max_minutes:
             break
     hook.remove()
+    for x in vision_params:
+        x.requires_grad_(True)
     # 5. Save.
     model.eval()
     summary = {

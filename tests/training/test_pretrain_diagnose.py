@@ -80,6 +80,23 @@ def test_vision_phase_trains_the_dense_head_first(tiny_data, tmp_path):
     assert dense_head_of(tmp_path / "tiny").weight.shape == (DENSE_CHANNELS, TINY_MODEL["hidden_size"])
 
 
+def test_frozen_vision_tower_keeps_its_weights_in_the_joint_phase(tiny_data, tmp_path):
+    from sketch2minsurf.models.load import load_vlm
+    from sketch2minsurf.models.pretrain import _texts, pretrain_tiny
+    from sketch2minsurf.models.tiny import TinyModelConfig, build_tiny
+    from sketch2minsurf.models.tokenizer import train_tokenizer
+
+    ds, renders = tiny_data
+    recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
+    params = BaseModelParams.from_dict({"model": dict(TINY_MODEL), "pretrain": {"steps": 2, "batch_size": 2, "vision_lr_scale": 0.0}})
+    pretrain_tiny(params, recs, tmp_path / "tiny", progress=False)
+    trained, _ = load_vlm(tmp_path / "tiny", dtype="float32")
+    fresh = build_tiny(TinyModelConfig(**TINY_MODEL), train_tokenizer(_texts(recs), TINY_MODEL["vocab_size"]), seed=0)
+    for (name, a), b in zip(trained.model.visual.state_dict().items(), fresh.model.visual.state_dict().values()):
+        torch.testing.assert_close(a, b, msg=name)
+    assert not torch.equal(trained.lm_head.weight, fresh.lm_head.weight)
+
+
 def test_bad_pretrain_params_name_the_fix():
     with pytest.raises(ValueError, match="unknown key"):
         BaseModelParams.from_dict({"pretrain": {"stepz": 3}})

@@ -130,3 +130,21 @@ def test_every_metric_stays_in_the_unit_interval(p, g):
     for k in METRIC_KEYS:
         assert 0.0 <= m[k] <= 1.0, (k, m[k])
     assert m["score"] <= m["node_num_acc"]
+
+
+@given(skeletons(min_nodes=2, max_nodes=12), st.booleans())
+def test_metrics_do_not_depend_on_what_is_cached(s, same_count):
+    # Cold pairs take the batched spectra; warm ones and unequal counts take the cached ones.
+    g = s.with_positions(s.positions + np.random.default_rng(2).normal(0, 0.05, s.positions.shape))
+    p = s if same_count else Skeleton(s.positions[:-1], s.sizes[:-1])
+
+    def copy(k):
+        return Skeleton(k.positions, k.sizes, k.edges, k.edge_types, k.operators)
+
+    cold = structural_metrics(copy(p), copy(g))
+    warm_p, warm_g = copy(p), copy(g)
+    _ = warm_p.laplacian_spectrum, warm_g.laplacian_spectrum, warm_g.adjacency
+    assert structural_metrics(warm_p, warm_g) == cold  # bit for bit
+    assert structural_metrics(warm_p, copy(g)) == cold
+    one = copy(g)
+    assert structural_metrics(one, one) == structural_metrics(copy(g), copy(g))

@@ -116,7 +116,7 @@ train:
   learning_rate: 5.0e-4
   scheduler: cosine
   warmup_ratio: 0.0
-  batch_size: 4
+  batch_size: 2
   grad_accum: 1
   max_length: 1024
   dtype: auto
@@ -162,8 +162,8 @@ train_rows:
 # two-stage training within each architecture (not architectures with each other).
 base_models:
   tiny: {}
-  tiny_qwen2_5_vl: {model: {arch: qwen2_5_vl}, pretrain: {max_minutes: 2.0}}
-  tiny_llava: {model: {arch: llava}, pretrain: {max_minutes: 2.0}}
+  tiny_qwen2_5_vl: {model: {arch: qwen2_5_vl}, pretrain: {max_minutes: 1.0}}
+  tiny_llava: {model: {arch: llava}, pretrain: {max_minutes: 1.0}}
 
 # The rows of the paper's tables, in the paper's order: which training a row evaluates (a key of
 # train_rows; its dataset version repeated as `version`, checked against the training) and how
@@ -197,9 +197,9 @@ baselines:
 # image with the row's temperature and top-p.
 evaluate:
   test_sets: [line, overlay, sketch, sketch_overlay, scan]
-  max_images: 10
+  max_images: 8
   samples: 1
-  batch_size: 25
+  batch_size: 40
   # The longest training description is 209 tokens of the tiny model's tokenizer (v3/v4).
   max_new_tokens: 320
   seed: 0

@@ -87,6 +87,7 @@ base_model:
     vision_layers: 4
     vision_heads: 4
     max_position_embeddings: 4096
+    coordinate_channels: true     # Qwen archs: luminance + pixel x, y ramps as the three channels
   pretrain:
     # The learning check's budget: ten minutes of this machine (the cap stops it; 449 of 550
     # steps ran in the recorded check).
@@ -96,7 +97,11 @@ base_model:
     learning_rate: 2.0e-3
     warmup_steps: 20
     weight_decay: 0.01
-    dense_weight: 2.0             # the vision tower's dense node/edge targets; 0 turns them off
+    dense_weight: 1.0             # the vision tower's dense targets (nodes, edges, position, count); 0 turns them off
+    vision_steps: 0               # dense-only steps of the vision tower before the joint phase
+    vision_batch_size: 16
+    vision_lr_scale: 1.0          # vision tower's lr in the joint phase, relative; 0 freezes it
+    count_weight: 1.0             # CE weight of the answer's first token (it holds node_count)
     max_length: 1024
     seed: 0
     num_threads: 2

@@ -76,7 +76,7 @@ class PretrainParams:
     learning_rate: float = field(default=2e-3, metadata={"help": "peak learning rate (from scratch)"})
     warmup_steps: int = field(default=20, metadata={"help": "linear warm-up of each phase"})
     weight_decay: float = field(default=0.01, metadata={"help": "AdamW weight decay"})
-    dense_weight: float = field(default=2.0, metadata={"help": "weight of the vision tower's dense loss; 0 turns it off"})
+    dense_weight: float = field(default=1.0, metadata={"help": "weight of the vision tower's dense loss; 0 turns it off"})
     vision_steps: int = field(default=0, metadata={"help": "dense-only steps of the vision tower before the joint phase"})
     vision_batch_size: int = field(default=16, metadata={"help": "images per dense-only step"})
     vision_lr_scale: float = field(default=1.0, metadata={"help": "the vision tower's learning rate in the joint phase, relative"})

@@ -89,10 +89,10 @@ base_model:
     max_position_embeddings: 4096
     coordinate_channels: true     # Qwen archs: luminance + pixel x, y ramps as the three channels
   pretrain:
-    # The learning check's budget: ten minutes of this machine (the cap stops it; 449 of 550
-    # steps ran in the recorded check).
+    # Eight minutes of this machine at most (the cap stops it before the last steps), so that the
+    # whole default `dvc repro` fits in 30 minutes.
     steps: 550
-    max_minutes: 10.0
+    max_minutes: 8.0
     batch_size: 8
     learning_rate: 2.0e-3
     warmup_steps: 20
@@ -202,9 +202,9 @@ baselines:
 # image with the row's temperature and top-p.
 evaluate:
   test_sets: [line, overlay, sketch, sketch_overlay, scan]
-  max_images: 8
+  max_images: 6
   samples: 1
-  batch_size: 40
+  batch_size: 30
   # The longest training description is 209 tokens of the tiny model's tokenizer (v3/v4).
   max_new_tokens: 320
   seed: 0

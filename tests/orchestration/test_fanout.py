@@ -55,7 +55,8 @@ def test_render_fanout_matches_the_stage(tmp_path: Path, prefect_env: dict[str, 
     assert res == {"rendered": len(stage), "failed": 0} and set(dask) == set(stage) and len(stage) == 3
     for sid, r in stage.items():
         d = dask[sid]
-        assert {k: v for k, v in d.items() if k != "seconds"} == {k: v for k, v in r.items() if k != "seconds"}
+        timing = {"seconds", "cpu_seconds", "wait_seconds"}  # measured per run, the rest is content
+        assert {k: v for k, v in d.items() if k not in timing} == {k: v for k, v in r.items() if k not in timing}
         for rel in r["images"].values():
             assert (tmp_path / "dask" / rel).read_bytes() == (tmp_path / "stage" / rel).read_bytes(), rel
 

@@ -6,8 +6,7 @@ curvature relaxation, the thickened shell and the checks of the report; ``write_
 raises :class:`DecodeError` (a ``ValueError``) with a message naming the nodes or edges.
 """
 
-from importlib import import_module
-from typing import Any
+from sketch2minsurf._lazy import lazy_getattr
 
 # Names load on first use (PEP 562): `s2ms score` registers the decode command without paying
 # for trimesh, pymeshlab and scikit-image until a decode really runs.
@@ -20,12 +19,7 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        value = getattr(import_module(f".{_LAZY[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 __all__ = [

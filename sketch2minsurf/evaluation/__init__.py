@@ -4,8 +4,7 @@ Names load on first use (PEP 562), so importing the package (or a sibling module
 surface decoding of predictions) imports neither torch nor transformers.
 """
 
-from importlib import import_module
-from typing import Any
+from sketch2minsurf._lazy import lazy_getattr
 
 _LAZY = {
     "EvaluateParams": "params", "RowParams": "params", "BaselineParams": "params",
@@ -15,12 +14,7 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        value = getattr(import_module(f".{_LAZY[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 __all__ = sorted(_LAZY)

@@ -9,8 +9,7 @@ loads neither MLflow nor matplotlib.
 
 from __future__ import annotations
 
-from importlib import import_module
-from typing import Any
+from sketch2minsurf._lazy import lazy_getattr
 
 _NAMES = {
     "read_rows": "store", "EvalRow": "store", "StoreRead": "store",
@@ -21,7 +20,4 @@ _NAMES = {
 __all__ = sorted(_NAMES)
 
 
-def __getattr__(name: str) -> Any:
-    if name in _NAMES:
-        return getattr(import_module(f".{_NAMES[name]}", __name__), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _NAMES)

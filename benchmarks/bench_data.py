@@ -18,6 +18,11 @@ computing (CPU seconds), waiting for a core while runnable (the run-queue time o
 idle (start-up, the parent's serial parts, the tail of the last tasks, I/O). Only "idle" is the
 pool's own waste; "waiting" is the price of a shared machine.
 
+Measured 2026-12-14 11:50-11:56 UTC, ``--subjects 3000 --workers 2 --profile 0``, main at db58f06,
+nothing else running (load average 1.2-2.3, the run itself): 3,000 subjects with all six modes in
+325.8 s wall (5.6 min; target 10 min), 0.213 CPU-s per subject, utilisation 0.98, idle 0.00,
+waiting for a core 0.13; one subject failed (DecodeError, pipes touching) and was reported.
+
 Measured 2026-12-14 09:24-09:28 UTC, ``--subjects 150 --workers 2 --profile 0``, old (commit
 604cdad) and new (main at fd24341) side by side, load average 6-8.5 from other sessions: CPU
 per subject 0.295 -> 0.275 s (the PNG encoder's RLE strategy, the sketch widths computed at

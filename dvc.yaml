@@ -1,6 +1,9 @@
 # The data part of the DAG (SPEC section 8). Every path lives here; stage code takes paths as
 # arguments. Commands call `python`: run `dvc repro` with the project's .venv active
 # (`source .venv/bin/activate`, or PATH=.venv/bin:$PATH).
+# Stages that read rendered images depend on data/renders/index.jsonl, which records the SHA-256
+# of every image, rather than on the data/renders folder: any change to an image changes the
+# index, and DVC does not walk ~20,000 files once per stage (a no-op `dvc repro` gets faster).
 stages:
   subjects:
     cmd: python -m tasks.subjects --params params.yaml --out data/subjects
@@ -52,7 +55,7 @@ stages:
         - sketch2minsurf/skeleton.py
         - sketch2minsurf/description.py
         - sketch2minsurf/frames.py
-        - data/renders
+        - data/renders/index.jsonl
       params:
         - dataset.common
         - dataset.versions.${key}
@@ -81,7 +84,7 @@ stages:
         - data/datasets/v2
         - data/datasets/v3
         - data/datasets/v4
-        - data/renders
+        - data/renders/index.jsonl
       params:
         - base_model
         - base_models.${key}
@@ -108,7 +111,7 @@ stages:
         - sketch2minsurf/prompts.py
         - data/models/${item.base_model}
         - data/datasets/${item.version}
-        - data/renders
+        - data/renders/index.jsonl
       params:
         - train
         - train_rows.${key}
@@ -140,7 +143,7 @@ stages:
         - sketch2minsurf/io.py
         - data/train/${item.training}
         - data/datasets/${item.version}
-        - data/renders
+        - data/renders/index.jsonl
       params:
         - evaluate
         - rows.${key}
@@ -179,7 +182,7 @@ stages:
         - sketch2minsurf/training/params.py
         - sketch2minsurf/training/tracking.py
         - data/datasets/${item.version}
-        - data/renders
+        - data/renders/index.jsonl
       params:
         - evaluate
         - decode_predictions

@@ -11,7 +11,9 @@
 3. renders the split's modes and writes ``images/<split>/<id>_<mode>.png``.
 
 It writes ``index.jsonl`` (one line per rendered subject: id, split, family, hash, camera,
-camera-frame skeleton, image paths relative to ``out_dir``), ``failures.jsonl`` (seed, index
+camera-frame skeleton, image paths relative to ``out_dir`` and the SHA-256 of each PNG, so that
+the index is a manifest of every image: the stages that read images depend on it, not on the
+~20,000 files), ``failures.jsonl`` (seed, index
 and reason of each subject that did not decode or render) and ``summary.json``. More failures
 than ``max_failed_fraction`` of a split fails the stage, so a broken decoder cannot silently
 shrink the datasets.
@@ -24,6 +26,7 @@ Run by ``dvc.yaml``::
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import sys
@@ -154,7 +157,8 @@ def _timing(t0: float, c0: float, q0: float | None) -> dict[str, Any]:
 def render_subject(job: dict[str, Any]) -> dict[str, Any]:
     """Camera, decode and images for one subject; never raises: a failure comes back as a record
     with ``error`` (the type and message) so the parent can report it with the subject's seed."""
-    from sketch2minsurf.render import grid_resolution, render_mesh, sample_camera, save_png
+    from sketch2minsurf.io import atomic_write_bytes
+    from sketch2minsurf.render import grid_resolution, png_bytes, render_mesh, sample_camera
     from sketch2minsurf.skeleton import Skeleton
 
     subj, p = job["subject"], job["params"]
@@ -169,11 +173,13 @@ def render_subject(job: dict[str, Any]) -> dict[str, Any]:
         mesh, res, tries = _decode(sk, res, int(p["decode_retries"]), bool(p["decode_remesh"]))
         style = RenderStyle.from_dict(p["style"])
         images = render_mesh(mesh, job["modes"], seed=int(rng.integers(2**31)), style=style)
-        paths = {}
+        paths, digests = {}, {}
         for mode, img in images.items():
             rel = f"images/{subj['split']}/{subj['id']}_{mode}.png"
-            save_png(Path(job["out"]) / rel, img)
+            data = png_bytes(img)
+            atomic_write_bytes(Path(job["out"]) / rel, data)
             paths[mode] = rel
+            digests[mode] = hashlib.sha256(data).hexdigest()
     except Exception as e:  # noqa: BLE001 - reported per subject, counted against the threshold
         return {**base, "error": f"{type(e).__name__}: {' '.join(str(e).split())}", **_timing(t0, c0, q0)}
     return {
@@ -181,6 +187,9 @@ def render_subject(job: dict[str, Any]) -> dict[str, Any]:
         "camera": cam.to_dict(),
         "skeleton": sk.to_dict(),
         "images": paths,
+        # The PNGs' content hashes make index.jsonl a faithful manifest of the images, so the
+        # stages that read them depend on this one file instead of walking ~20,000 images.
+        "sha256": digests,
         "faces": int(len(mesh.faces)),
         "resolution": res,
         "decode_tries": tries,

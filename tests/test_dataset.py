@@ -155,6 +155,20 @@ def test_rendered_nodes_lie_on_the_surface(built):
         assert nodes_on_surface(Skeleton.from_dict(e["skeleton"]), shaded).all(), e["id"]
 
 
+def test_renders_index_is_a_manifest_of_the_images(built):
+    # Downstream stages depend on index.jsonl alone, so it must change whenever an image does.
+    import hashlib
+
+    images = sorted((built / "renders" / "images").rglob("*.png"))
+    listed = {}
+    for e in _records(built / "renders" / "index.jsonl"):
+        assert e["sha256"].keys() == e["images"].keys(), e["id"]
+        listed.update({e["images"][m]: e["sha256"][m] for m in e["images"]})
+    assert sorted(listed) == sorted(p.relative_to(built / "renders").as_posix() for p in images)
+    for rel, digest in listed.items():
+        assert hashlib.sha256((built / "renders" / rel).read_bytes()).hexdigest() == digest, rel
+
+
 def test_renders_are_deterministic(built, tmp_path):
     p = tiny_params()
     p["renders"]["modes"] = {"train": [], "val": [], "test": ["line", "sketch", "scan"]}

@@ -66,7 +66,7 @@ def render_one(job: dict[str, Any]) -> dict[str, Any]:
 def render_jobs(subjects: Path, out: Path, params_file: Path, limit: int | None = None) -> list[dict[str, Any]]:
     """One job per subject, as the renders stage builds them from its params section."""
     from tasks.renders import SPLITS, RendersParams
-    from tasks.subjects import load_section
+    from tasks._cli import load_section
 
     params = RendersParams.from_dict(load_section(str(params_file), "renders"))
     pdict = params.to_dict()

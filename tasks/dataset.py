@@ -236,7 +236,7 @@ def _card_md(card: Mapping[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from tasks.subjects import load_section
+    from tasks._cli import load_section
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--version", required=True, choices=sorted(VERSIONS))

@@ -55,12 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
 
     def body() -> None:
-        from tasks.subjects import load_section
+        from tasks._cli import read_params
 
-        load_section(a.params, "decode_predictions")  # a missing file or section names the fix
-        import yaml
-
-        data = yaml.safe_load(Path(a.params).read_text(encoding="utf-8")) or {}
+        data = read_params(a.params, "decode_predictions")
         summary = decode_predictions(data, a.row, a.eval, a.dataset, a.out, log_mlflow=not a.no_mlflow)
         keys = ("manifold_rate", "watertight_rate", "decode_failure_rate", "parsed", "distinct", "decoded", "seconds")
         print(json.dumps({k: summary.get(k) for k in keys}), file=sys.stderr)

@@ -19,21 +19,12 @@ import argparse
 from pathlib import Path
 from typing import Any, Mapping
 
-from tasks._cli import run_stage
+from tasks._cli import read_params, run_stage
 
 
 def load_params(path: str | Path) -> dict[str, Any]:
     """The whole params file; a missing file or ``evaluate`` section names the fix."""
-    import yaml
-
-    p = Path(path)
-    try:
-        data = yaml.safe_load(p.read_text(encoding="utf-8")) or {}
-    except FileNotFoundError:
-        raise ValueError(f"{p}: no such params file; pass --params PATH") from None
-    if not isinstance(data, Mapping) or "evaluate" not in data:
-        raise ValueError(f"{p}: no 'evaluate' section; add one (see the project's params.yaml)")
-    return dict(data)
+    return read_params(path, "evaluate")
 
 
 def evaluate(data: Mapping[str, Any], row: str, train_dir: str | Path, dataset_dir: str | Path, renders_dir: str | Path,

@@ -47,11 +47,9 @@ def link_model(path: str | Path, out_dir: str | Path) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import yaml
-
     from sketch2minsurf.models.pretrain import BaseModelParams
     from sketch2minsurf.settings import overlay
-    from tasks.subjects import load_section
+    from tasks._cli import read_params
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--params", required=True, help="params.yaml with a 'base_model' section")
@@ -62,9 +60,10 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
 
     def body() -> None:
-        section = load_section(a.params, "base_model")
+        data = read_params(a.params, "base_model")
+        section = data["base_model"] or {}
         if a.model:
-            models = (yaml.safe_load(Path(a.params).read_text()) or {}).get("base_models") or {}
+            models = data.get("base_models") or {}
             if a.model not in models:
                 raise ValueError(f"{a.params}: no base_models.{a.model}; known: {', '.join(models) or '(none)'}")
             entry = dict(models[a.model] or {})

@@ -295,7 +295,7 @@ def make_renders(
 
 
 def main(argv: list[str] | None = None) -> int:
-    from tasks.subjects import load_section
+    from tasks._cli import load_section
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--params", required=True, help="params.yaml to read the 'renders' section from")

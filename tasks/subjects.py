@@ -22,12 +22,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-import yaml
-
 from sketch2minsurf.skeleton import atomic_write_text
-from sketch2minsurf.subjects import SubjectConfig, SubjectError, generate_subjects
+from sketch2minsurf.subjects import SubjectConfig, generate_subjects
 from sketch2minsurf.settings import reject_unknown_keys
-from tasks._cli import run_stage
+from tasks._cli import load_section, run_stage
 
 SPLITS = ("test", "val", "train")  # drawing order: test first, so it never depends on the rest
 
@@ -56,18 +54,6 @@ class SubjectsParams:
 
     def split_seed(self, split: str) -> int:
         return self.seed * 10 + SPLITS.index(split) + 1
-
-
-def load_section(params_path: str | Path, section: str) -> dict[str, Any]:
-    """One top-level section of a params file; a missing file or section names the fix."""
-    path = Path(params_path)
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
-    except FileNotFoundError:
-        raise ValueError(f"{path}: no such params file; pass --params PATH") from None
-    if section not in data:
-        raise ValueError(f"{path}: no '{section}' section; add one (see the project's params.yaml)")
-    return data[section] or {}
 
 
 def make_subjects(params: SubjectsParams, out_dir: str | Path, progress: bool = True) -> dict[str, Any]:

@@ -44,7 +44,7 @@ def train_row(params, base_model: str | Path, dataset_dir: str | Path, renders_d
 
 
 def main(argv: list[str] | None = None) -> int:
-    import yaml
+    from tasks._cli import read_params
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--params", required=True)
@@ -57,9 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
 
     def body() -> None:
-        data = yaml.safe_load(Path(a.params).read_text()) or {}
-        if "train" not in data:
-            raise ValueError(f"{a.params}: no 'train' section; add one (see the project's params.yaml)")
+        data = read_params(a.params, "train")
         params = row_params(data["train"], data.get("train_rows"), a.row)
         train_row(params, a.base_model, a.dataset, a.renders, a.out, a.lock, a.row)
 

@@ -102,6 +102,7 @@ base_model:
     vision_batch_size: 16
     vision_lr_scale: 1.0          # vision tower's lr in the joint phase, relative; 0 freezes it
     count_weight: 1.0             # CE weight of the answer's first token (it holds node_count)
+    count_class_weight: 0.0       # node count as a class in every image token (dense loss); 1.0 measured no better (docs/learning-check.md)
     max_length: 1024
     seed: 0
     num_threads: 2

@@ -12,7 +12,9 @@ What this module does about it:
   tokens (one per 28 x 28 pixel cell, the tokens the language model reads) predicts per cell
   whether a node lies in it and whether a solid or a virtual edge crosses it (logistic loss),
   the node's camera x, y, size and depth (squared error, where a node is), the cell centre's x
-  and y, and the picture's node count (squared error, everywhere). The targets come straight
+  and y, and the picture's node count (squared error, everywhere, and as one of
+  ``COUNT_CLASSES`` classes with a cross-entropy in every cell, weighted ``count_class_weight``,
+  so that each image token carries the count as one direction per value). The targets come straight
   from the ground-truth skeleton through the camera frame of SPEC section 2. The head is
   thrown away afterwards (the saved model is the plain architecture; its weights are kept
   beside it for diagnostics, :func:`dense_head_of`).
@@ -51,17 +53,22 @@ import numpy as np
 
 from .tiny import TinyModelConfig
 
-__all__ = ["PretrainParams", "BaseModelParams", "dense_targets", "dense_loss", "dense_head_of", "pretrain_tiny", "DENSE_CHANNELS",
+__all__ = ["PretrainParams", "BaseModelParams", "dense_targets", "dense_loss", "dense_counts", "dense_head_of", "COUNT_CLASSES", "pretrain_tiny", "DENSE_CHANNELS",
            "DENSE_HEAD"]
 
 #: Per-cell channels of :func:`dense_targets`: node presence, solid edge, virtual edge (the three
 #: binary ones, trained with a logistic loss), the node's camera x and y, size (x10) and depth
 #: (trained where a node is), the cell centre's x and y, and the image's node count / 10 (trained
-#: everywhere: they put absolute position and the count into every image token).
-DENSE_CHANNELS = 10
+#: everywhere: they put absolute position and the count into every image token), then the node
+#: count as a class (``COUNT_CLASSES`` one-hot channels, the same in every cell, trained with a
+#: cross-entropy in every cell): every image token then carries the count as one direction per
+#: value, which the language model can read with any attention over the image tokens.
+COUNT_CLASSES = 17  # 0 .. 16 nodes; more are clipped to 16
+DENSE_CHANNELS = 10 + COUNT_CLASSES
 _BINARY = slice(0, 3)
 _AT_NODE = slice(3, 7)
 _EVERYWHERE = slice(7, 10)
+_CLASSES = slice(10, 10 + COUNT_CLASSES)
 #: The dense head's weights, written beside the model (which does not load them).
 DENSE_HEAD = "dense_head.safetensors"
 
@@ -81,6 +88,7 @@ class PretrainParams:
     vision_batch_size: int = field(default=16, metadata={"help": "images per dense-only step"})
     vision_lr_scale: float = field(default=1.0, metadata={"help": "the vision tower's learning rate in the joint phase, relative"})
     count_weight: float = field(default=1.0, metadata={"help": "weight of the answer's first token (it holds the node count) in the LM loss"})
+    count_class_weight: float = field(default=0.0, metadata={"help": "weight of the node-count class (every image token) in the dense loss"})
     max_length: int = field(default=1024, metadata={"help": "longest sequence"})
     seed: int = field(default=0, metadata={"help": "init and data order"})
     num_threads: int = field(default=2, metadata={"help": "torch CPU threads"})
@@ -89,8 +97,8 @@ class PretrainParams:
     def __post_init__(self) -> None:
         if self.steps < 1 or self.batch_size < 1 or self.learning_rate <= 0 or self.dense_weight < 0:
             raise ValueError("params base_model.pretrain: steps >= 1, batch_size >= 1, learning_rate > 0, dense_weight >= 0 needed")
-        if self.vision_steps < 0 or self.vision_batch_size < 1 or self.vision_lr_scale < 0:
-            raise ValueError("params base_model.pretrain: vision_steps >= 0, vision_batch_size >= 1, vision_lr_scale >= 0 needed")
+        if self.vision_steps < 0 or self.vision_batch_size < 1 or self.vision_lr_scale < 0 or self.count_class_weight < 0:
+            raise ValueError("params base_model.pretrain: vision_steps >= 0, vision_batch_size >= 1, vision_lr_scale >= 0, count_class_weight >= 0 needed")
         if self.vision_steps and not self.dense_weight:
             raise ValueError("params base_model.pretrain: vision_steps train the dense head alone; set dense_weight > 0 or vision_steps: 0")
 
@@ -122,6 +130,7 @@ def dense_targets(gt, grid: int) -> np.ndarray:
     if gt is None:
         return t.reshape(-1, DENSE_CHANNELS)
     t[..., 9] = gt.n_nodes / 10.0
+    t[..., 10 + min(gt.n_nodes, COUNT_CLASSES - 1)] = 1.0
     pos = gt.positions
     # camera x in [-1, 1] spans the image width; y = 1 is the top row (SPEC section 2).
     col = np.clip((pos[:, 0] + 1.0) / 2.0 * grid, 0, grid - 1e-6)
@@ -142,17 +151,30 @@ def dense_targets(gt, grid: int) -> np.ndarray:
     return t.reshape(-1, DENSE_CHANNELS)
 
 
-def dense_loss(pred, target):
+def dense_loss(pred, target, class_weight: float = 1.0):
     """``(total, parts)``: logistic loss on the binary channels, squared error on the others
-    (the per-node ones only in cells holding a node)."""
+    (the per-node ones only in cells holding a node), and ``class_weight`` x the cross-entropy
+    of every cell's node-count class."""
     import torch.nn.functional as F
 
     binary = F.binary_cross_entropy_with_logits(pred[:, _BINARY], target[:, _BINARY])
     mask = target[:, :1]
     at_node = (((pred[:, _AT_NODE] - target[:, _AT_NODE]) ** 2) * mask).sum() / (mask.sum() * 4).clamp(min=1.0)
     everywhere = F.mse_loss(pred[:, _EVERYWHERE], target[:, _EVERYWHERE])
+    total = binary + at_node + everywhere
     parts = {"binary": float(binary.detach()), "at_node": float(at_node.detach()), "everywhere": float(everywhere.detach())}
-    return binary + at_node + everywhere, parts
+    if target.shape[1] > _CLASSES.start:
+        count = F.cross_entropy(pred[:, _CLASSES], target[:, _CLASSES])
+        total = total + class_weight * count
+        parts["count_class"] = float(count.detach())
+    return total, parts
+
+
+def dense_counts(pred, cells: int):
+    """Per-image node counts read from the dense head's output ``(images x cells, DENSE_CHANNELS)``:
+    ``(the count class of the cells' mean logits, the count channel's mean x 10 unrounded)``."""
+    classes = pred[:, _CLASSES].reshape(-1, cells, COUNT_CLASSES).mean(1).argmax(-1)
+    return classes, pred[:, 9].reshape(-1, cells).mean(1) * 10.0
 
 
 def dense_head_of(model_dir: str | Path):
@@ -261,7 +283,7 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
             pixels = [collate.encode(records[i])["extra"] for i in idx]
             captured.clear()
             image_features(model, {k: torch.cat([px[k] for px in pixels]) for k in pixels[0]})
-            dense, parts = dense_loss(head(captured[0]), dense_of(idx))
+            dense, parts = dense_loss(head(captured[0]), dense_of(idx), p.count_class_weight)
             opt.zero_grad(set_to_none=True)
             dense.backward()
             torch.nn.utils.clip_grad_norm_(vision_params, 1.0)
@@ -300,7 +322,7 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
         loss = lm
         dense, parts = torch.zeros(()), {}
         if p.dense_weight > 0 and captured and not frozen:
-            dense, parts = dense_loss(head(captured[0]), dense_of(idx))
+            dense, parts = dense_loss(head(captured[0]), dense_of(idx), p.count_class_weight)
             loss = loss + p.dense_weight * dense
         opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -5,7 +5,8 @@
 1. **parse rate**: the share of generated descriptions (greedy by default) that parse into a
    valid skeleton;
 2. **score against the best blind answer**: the model's mean score, and the mean score of the
-   one training skeleton that scores best when given for every image
+   one training skeleton that scores best when given for every image (and, for both, the share
+   of right node counts, the score's factor)
    (:func:`sketch2minsurf.baselines.best_blind_skeleton`, chosen on the training set, in the
    version's frame); a model that ignores its input cannot beat it;
 3. **true against shuffled images**: the teacher-forced target loss with each record's own
@@ -108,18 +109,23 @@ def learning_check(base_model: str | Path, dataset_dir: str | Path, renders_dir:
     # 1. Parse rate and 2. score of generated descriptions.
     texts = generate_descriptions(model, proc, test, max_new_tokens=max_new_tokens, progress=progress)
     results = [parse(t, version) for t in texts]
-    scores = [score_sample(pr, r.gt).metrics["score"] for pr, r in zip(results, test)]
+    metrics = [score_sample(pr, r.gt).metrics for pr, r in zip(results, test)]
+    scores = [m["score"] for m in metrics]
     parse_ok = float(np.mean([pr.ok for pr in results]))
 
     # 2. The best blind answer, chosen on the training skeletons in the version's frame.
     blind, blind_train = best_blind_skeleton([to_frame(r.gt, spec.frame) for r in train], seed=seed)
     blind_pr = ParseResult("ok", blind, None, spec.frame)
-    blind_test = float(np.mean([score_sample(blind_pr, r.gt).metrics["score"] for r in test]))
+    blind_metrics = [score_sample(blind_pr, r.gt).metrics for r in test]
+    blind_test = float(np.mean([m["score"] for m in blind_metrics]))
     distinct = len(set(texts))
     return {
         "version": version, "test_file": test_file, "n_test": len(test), "adapter": str(adapter or ""),
         "parse_rate": parse_ok, "mean_score": float(np.mean(scores)),
         "blind_score_test": blind_test, "blind_score_train": float(blind_train),
+        # The score's factor: a wrong node count scores 0, so this is what the model must read.
+        "node_num_acc": float(np.mean([m["node_num_acc"] for m in metrics])),
+        "blind_node_num_acc": float(np.mean([m["node_num_acc"] for m in blind_metrics])),
         "loss_true_images": loss_true, "loss_shuffled_images": loss_shuf,
         "distinct_outputs": distinct, "seconds": time.time() - t0,
         "margins": {"score": score_margin, "loss_relative": loss_margin},

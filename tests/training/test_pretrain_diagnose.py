@@ -22,6 +22,26 @@ def test_dense_targets_mark_nodes_and_edges():
     assert t[0, 0, 3:7] == pytest.approx([-0.9, 0.9, 1.0, 0.3]) and t[0, 3, 5] == pytest.approx(2.0)  # x, y, size x10, z
     assert not t[1:, :, 3:7].any()  # per-node values only where a node is
     assert t[2, 1, 7:9] == pytest.approx([-0.25, -0.25]) and (t[..., 9] == 0.2).all()  # cell centre; node count / 10
+    assert (t[..., 12] == 1).all() and t[..., 10:].sum() == 16  # the count class (2 nodes), one-hot in every cell
+
+
+def test_dense_loss_trains_the_count_class_and_dense_counts_reads_it():
+    from sketch2minsurf.models.pretrain import COUNT_CLASSES, dense_counts, dense_loss
+
+    sk = Skeleton.from_dict({"nodes": [{"x": 0.1 * i, "y": 0.0, "z": 0.0, "size": 0.1} for i in range(3)], "edges": []})
+    target = torch.from_numpy(dense_targets(sk, 2))  # 4 cells, 3 nodes
+    pred = target.clone()
+    pred[:, 10:] = -5.0
+    pred[:, 10 + 3] = 5.0  # confident and right
+    right = dense_loss(pred, target)[1]["count_class"]
+    pred[:, 10 + 3], pred[:, 10 + 5] = -5.0, 5.0  # confident and wrong
+    wrong = dense_loss(pred, target)[1]["count_class"]
+    assert right < 0.01 < 5.0 < wrong
+    assert dense_loss(pred, target, class_weight=0.0)[0] < dense_loss(pred, target)[0]
+    classes, channel = dense_counts(torch.cat([pred, target]), 4)  # two images of 4 cells
+    assert classes.tolist() == [5, 3] and channel.tolist() == pytest.approx([3.0, 3.0])
+    many = Skeleton.from_dict({"nodes": [{"x": -0.9 + 0.09 * i, "y": 0.0, "z": 0.0, "size": 0.1} for i in range(20)], "edges": []})
+    assert dense_targets(many, 2)[:, 10 + COUNT_CLASSES - 1].all()  # more nodes than classes: the last class
 
 
 def test_pretrain_saves_a_loadable_model_and_diagnose_reports(tiny_data, tmp_path):
@@ -42,6 +62,7 @@ def test_pretrain_saves_a_loadable_model_and_diagnose_reports(tiny_data, tmp_pat
     rep = learning_check(tmp_path / "tiny", ds, renders, test_file="test_line.jsonl", limit=3, max_new_tokens=8, progress=False)
     assert rep["n_test"] == 3 and 0.0 <= rep["parse_rate"] <= 1.0
     assert rep["loss_true_images"] > 0 and rep["loss_shuffled_images"] > 0
+    assert 0.0 <= rep["node_num_acc"] <= rep["parse_rate"] and rep["blind_node_num_acc"] * 3 == pytest.approx(round(rep["blind_node_num_acc"] * 3))
     assert 0.0 <= rep["blind_score_test"] <= 1.0 and set(rep["passed"]) == {"parse_rate>=0.9", "beats_blind", "true_below_shuffled"}
 
 
@@ -72,11 +93,12 @@ def test_vision_phase_trains_the_dense_head_first(tiny_data, tmp_path):
     recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
     params = BaseModelParams.from_dict({"model": dict(TINY_MODEL), "pretrain": {
         "steps": 1, "vision_steps": 6, "vision_batch_size": 4, "batch_size": 2, "log_every": 1, "learning_rate": 5e-3,
-        "warmup_steps": 1, "count_weight": 4.0, "vision_lr_scale": 0.5}})
+        "warmup_steps": 1, "count_weight": 4.0, "vision_lr_scale": 0.5, "count_class_weight": 1.0}})
     summary = pretrain_tiny(params, recs, tmp_path / "tiny", progress=False)
     vision = [x for x in summary["log"] if x["phase"] == "vision"]
     assert summary["vision_steps_done"] == 6 and len(vision) == 6 and summary["steps_done"] == 1
     assert vision[-1]["dense_loss"] < vision[0]["dense_loss"]  # the dense task is learnable
+    assert all(x["count_class"] > 0 for x in vision)  # the node-count class is part of the dense loss
     assert dense_head_of(tmp_path / "tiny").weight.shape == (DENSE_CHANNELS, TINY_MODEL["hidden_size"])
 
 

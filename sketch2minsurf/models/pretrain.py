@@ -9,7 +9,7 @@ information, and by the time it could, the language model has learnt to look els
 What this module does about it:
 
 - **A dense, image-grounded task for the vision tower.** A linear head on the merged vision
-  tokens (one per 28 x 28 pixel cell, the tokens the language model reads) predicts per cell
+  tokens (one per 28 x 28 pixel cell, 32 x 32 for fast_vlm: the tokens the language model reads) predicts per cell
   whether a node lies in it and whether a solid or a virtual edge crosses it (logistic loss),
   the node's camera x, y, size and depth (squared error, where a node is), the cell centre's x
   and y, and the picture's node count (squared error, everywhere, and as one of
@@ -237,7 +237,7 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     from sketch2minsurf.io import atomic_write_text
     from sketch2minsurf.training.data import S2MSCollator
 
-    from .tiny import build_tiny, image_features, make_processor, save_tiny, vision_modules, vision_tokens_module
+    from .tiny import build_tiny, image_features, processor_for, save_tiny, token_grid, vision_modules, vision_tokens_module
     from .tokenizer import train_tokenizer
 
     p = params.pretrain
@@ -249,9 +249,9 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     # 1-2. Tokenizer, model, processor.
     tok = train_tokenizer(_texts(records), params.model.vocab_size)
     model = build_tiny(params.model, tok, seed=p.seed)
-    processor = make_processor(tok, params.model.image_size, params.model.arch, params.model.coordinate_channels)
+    processor = processor_for(params.model, tok)
     collate = S2MSCollator(processor, p.max_length, cache=True)
-    grid = params.model.image_size // 28
+    grid = token_grid(params.model)
     head = torch.nn.Linear(params.model.hidden_size, DENSE_CHANNELS)
     captured: list[torch.Tensor] = []
     vis_module, vis_rows = vision_tokens_module(model)
@@ -302,6 +302,9 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     frozen = p.vision_lr_scale == 0
     for x in vision_params:
         x.requires_grad_(not frozen)
+    if frozen:  # and its batch-norm statistics (fast_vlm's ResNet) too
+        for m in vision_modules(model):
+            m.eval()
     groups = [{"params": other_params + ([] if frozen else list(head.parameters())), "lr": p.learning_rate}]
     if not frozen:
         groups.append({"params": vision_params, "lr": p.learning_rate * p.vision_lr_scale})

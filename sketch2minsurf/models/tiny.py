@@ -5,13 +5,20 @@ Two architectures are offered, so that the architecture comparison runs on a CPU
 - ``qwen2_vl``: Qwen2-VL (ViT with 2-D rotary patches, 2 x 2 patch merger, M-RoPE language model);
 - ``qwen2_5_vl``: Qwen2.5-VL (window attention in the vision tower, SwiGLU, RMSNorm);
 - ``llava``: LLaVA, a non-Qwen family (CLIP vision tower, MLP projector, a plain-RoPE Qwen2
-  language model), with 28-pixel patches so that it sees as many image tokens as the others.
+  language model), with 28-pixel patches so that it sees as many image tokens as the others;
+- ``fast_vlm``: FastVLM's wiring (transformers' ``FastVlmForConditionalGeneration``: the vision
+  tower's last feature map, flattened, through a 2-layer MLP projector into a plain-RoPE Qwen2
+  language model) with a small from-scratch **ResNet** (``ResNetConfig``, basic blocks) as the
+  tower: a convolutional prior, which counts the nodes of a sketch where the from-scratch ViTs
+  do not (``docs/learning-check.md``). Its stride is ``4 x 2 ** (len(conv_widths) - 1)`` (32
+  with four stages), so a 224-pixel picture is 7 x 7 = 49 tokens.
 
 The Qwen models read images through :class:`~sketch2minsurf.models.processor.S2MSVLProcessor`
 (with ``coordinate_channels``: luminance and the pixel's x and y as the three channels, since
 their vision towers know only relative positions),
-LLaVA through the stock ``LlavaProcessor``; the image is resized to ``image_size`` square
-(``image_size`` a multiple of 28), so a picture is ``(image_size / 28) ** 2`` tokens. :func:`save_tiny` writes a folder that :func:`load_vlm`
+LLaVA and FastVLM through the stock ``LlavaProcessor``; the image is resized to ``image_size`` square
+(``image_size`` a multiple of 28), so a picture is ``token_grid(cfg) ** 2`` tokens (``image_size / 28``
+on a side, ``image_size / stride`` for ``fast_vlm``). :func:`save_tiny` writes a folder that :func:`load_vlm`
 reads like any local Hugging Face model folder, plus ``s2ms_model.json`` naming the processor
 class (``AutoProcessor`` cannot find a video-less processor by itself).
 """
@@ -26,9 +33,9 @@ from typing import Any, Mapping
 from ..settings import reject_unknown_keys
 
 __all__ = ["ARCHITECTURES", "TinyModelConfig", "build_tiny", "make_processor", "save_tiny", "MODEL_INFO", "vision_modules",
-           "image_features", "vision_tokens_module"]
+           "image_features", "vision_tokens_module", "token_grid", "token_stride", "processor_for"]
 
-ARCHITECTURES = ("qwen2_vl", "qwen2_5_vl", "llava")
+ARCHITECTURES = ("qwen2_vl", "qwen2_5_vl", "llava", "fast_vlm")
 #: Written beside the weights: which processor class to load, and how the model was made.
 MODEL_INFO = "s2ms_model.json"
 
@@ -50,6 +57,9 @@ class TinyModelConfig:
     vision_heads: int = field(default=4, metadata={"help": "vision attention heads"})
     max_position_embeddings: int = field(default=4096, metadata={"help": "longest sequence"})
     coordinate_channels: bool = field(default=True, metadata={"help": "Qwen archs: luminance + x, y ramps as the image's channels"})
+    conv_stem: int = field(default=16, metadata={"help": "fast_vlm: channels of the ResNet stem (7 x 7 conv, stride 2, max-pool)"})
+    conv_widths: tuple[int, ...] = field(default=(32, 48, 64, 96), metadata={"help": "fast_vlm: ResNet stage widths; each stage after the first halves the grid"})
+    conv_depth: int = field(default=1, metadata={"help": "fast_vlm: basic blocks (two 3 x 3 convs) per stage"})
 
     def __post_init__(self) -> None:
         if self.arch not in ARCHITECTURES:
@@ -64,12 +74,30 @@ class TinyModelConfig:
             )
         if self.vision_width % self.vision_heads or (self.vision_width // self.vision_heads) % 4:
             raise ValueError("base_model.model: vision_width / vision_heads must be a whole multiple of 4")
+        if isinstance(self.conv_widths, list):
+            object.__setattr__(self, "conv_widths", tuple(self.conv_widths))
+        if not self.conv_widths or min(self.conv_widths) < 1 or self.conv_stem < 1 or self.conv_depth < 1:
+            raise ValueError("base_model.model: conv_widths (one or more positive widths), conv_stem >= 1 and conv_depth >= 1 needed")
+        if self.arch == "fast_vlm" and self.image_size % token_stride(self):
+            raise ValueError(f"base_model.model: fast_vlm's ResNet has stride {token_stride(self)} (4 x 2 per stage after the first); "
+                             f"image_size {self.image_size} must be a multiple of it (e.g. 224 with 4 stages) or change conv_widths")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | None) -> "TinyModelConfig":
         d = dict(d or {})
         reject_unknown_keys(cls, d, "base_model.model: unknown key(s)")
         return cls(**d)
+
+
+def token_stride(cfg: TinyModelConfig) -> int:
+    """Pixels per image token on a side: 28 (Qwen's 14-pixel patches merged 2 x 2, LLaVA's 28-pixel
+    patches), or fast_vlm's ResNet stride (the stem's 4, then 2 per stage after the first)."""
+    return 4 * 2 ** (len(cfg.conv_widths) - 1) if cfg.arch == "fast_vlm" else 28
+
+
+def token_grid(cfg: TinyModelConfig) -> int:
+    """Image tokens on a side of the square picture (``token_grid ** 2`` per image)."""
+    return cfg.image_size // token_stride(cfg)
 
 
 def _mrope_section(head_dim: int) -> list[int]:
@@ -123,6 +151,18 @@ def build_tiny(cfg: TinyModelConfig, tokenizer, seed: int = 0):
         )
         config = Qwen2VLConfig(text_config=text, vision_config=vision, **common)
         model = Qwen2VLForConditionalGeneration(config)
+    elif cfg.arch == "fast_vlm":
+        from transformers import FastVlmConfig, FastVlmForConditionalGeneration, Qwen2Config, ResNetConfig
+
+        # hidden_size is what FastVLM's projector reads as the tower's output width.
+        vision = ResNetConfig(
+            num_channels=3, embedding_size=cfg.conv_stem, hidden_sizes=list(cfg.conv_widths), depths=[cfg.conv_depth] * len(cfg.conv_widths),
+            layer_type="basic", downsample_in_first_stage=False, hidden_size=cfg.conv_widths[-1],
+        )
+        plain_rope = {**text, "rope_parameters": {"rope_type": "default", "rope_theta": 10000.0}}
+        config = FastVlmConfig(vision_config=vision, text_config=Qwen2Config(**plain_rope), image_token_id=ids["<|image_pad|>"],
+                               image_seq_length=token_grid(cfg) ** 2, tie_word_embeddings=False)
+        model = FastVlmForConditionalGeneration(config)
     elif cfg.arch == "llava":
         from transformers import CLIPVisionConfig, LlavaConfig, LlavaForConditionalGeneration, Qwen2Config
 
@@ -149,9 +189,18 @@ def build_tiny(cfg: TinyModelConfig, tokenizer, seed: int = 0):
     return model
 
 
-def make_processor(tokenizer, image_size: int, arch: str = "qwen2_vl", coordinate_channels: bool = False):
+def make_processor(tokenizer, image_size: int, arch: str = "qwen2_vl", coordinate_channels: bool = False, stride: int = 32):
     """The architecture's processor, resizing every image to ``image_size`` square; the Qwen ones
-    optionally with coordinate channels (LLaVA's CLIP tower has absolute position embeddings)."""
+    optionally with coordinate channels (LLaVA's CLIP tower has absolute position embeddings).
+    ``stride``: fast_vlm's pixels per token (:func:`token_stride`)."""
+    if arch == "fast_vlm":
+        from transformers import LlavaProcessor
+        from transformers.models.clip.image_processing_pil_clip import CLIPImageProcessorPil
+
+        ip = CLIPImageProcessorPil(size={"height": image_size, "width": image_size}, do_center_crop=False)
+        # The whole feature map, no class token: (image_size / stride) ** 2 tokens.
+        return LlavaProcessor(image_processor=ip, tokenizer=tokenizer, patch_size=stride, vision_feature_select_strategy="full",
+                              num_additional_image_tokens=0, chat_template=tokenizer.chat_template)
     if arch == "llava":
         from transformers import LlavaProcessor
         from transformers.models.clip.image_processing_pil_clip import CLIPImageProcessorPil
@@ -167,6 +216,11 @@ def make_processor(tokenizer, image_size: int, arch: str = "qwen2_vl", coordinat
     px = image_size * image_size
     ip = Qwen2VLImageProcessorPil(min_pixels=px, max_pixels=px, patch_size=14, merge_size=2, temporal_patch_size=2)
     return S2MSVLProcessor(ip, tokenizer, chat_template=tokenizer.chat_template, coordinate_channels=coordinate_channels)
+
+
+def processor_for(cfg: TinyModelConfig, tokenizer):
+    """:func:`make_processor` for the model ``cfg`` describes."""
+    return make_processor(tokenizer, cfg.image_size, cfg.arch, cfg.coordinate_channels, stride=token_stride(cfg))
 
 
 def save_tiny(model, processor, out_dir: str | Path, info: Mapping[str, Any]) -> None:
@@ -186,7 +240,7 @@ def vision_tokens_module(model):
     inner = model.model
     if hasattr(inner, "visual"):  # Qwen: the patch merger's output, as pooler_output
         return inner.visual, lambda out: out.pooler_output
-    return inner.multi_modal_projector, lambda out: out.reshape(-1, out.shape[-1])  # LLaVA: (images, tokens, hidden)
+    return inner.multi_modal_projector, lambda out: out.reshape(-1, out.shape[-1])  # LLaVA, FastVLM: (images, tokens, hidden)
 
 
 def vision_modules(model) -> list:

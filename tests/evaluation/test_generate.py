@@ -59,17 +59,17 @@ def test_training_folder_is_read_and_checked(train_dir, tmp_path):
         load_training(tmp_path)
 
 
-@pytest.mark.parametrize("arch", ["qwen2_5_vl", "llava"])
+@pytest.mark.parametrize("arch", ["qwen2_5_vl", "llava", "fast_vlm"])
 def test_left_padding_is_exact_for_the_other_architectures(arch, tiny_data, records, tmp_path):
-    from tiny_fixtures import TINY_MODEL
+    from tiny_fixtures import TINY_MODEL, tiny_model
 
-    from sketch2minsurf.models.tiny import TinyModelConfig, build_tiny, make_processor, save_tiny
+    from sketch2minsurf.models.tiny import TinyModelConfig, build_tiny, processor_for, save_tiny
     from sketch2minsurf.models.tokenizer import train_tokenizer
 
     recs = load_records(tiny_data[0] / "train.jsonl")
     tok = train_tokenizer([r.target for r in recs] + [recs[0].prompt], TINY_MODEL["vocab_size"])
-    cfg = TinyModelConfig(**TINY_MODEL, arch=arch)
-    save_tiny(build_tiny(cfg, tok, seed=1), make_processor(tok, cfg.image_size, arch), tmp_path, {"kind": "tiny-test"})
+    cfg = TinyModelConfig(**tiny_model(arch))
+    save_tiny(build_tiny(cfg, tok, seed=1), processor_for(cfg, tok), tmp_path, {"kind": "tiny-test"})
     net, proc = load_model(tmp_path, dtype="float32")
     assert net.config.model_type == arch
     kw = dict(max_new_tokens=10, progress=False)

@@ -9,11 +9,11 @@ import pytest
 import torch
 
 from sketch2minsurf.models.load import load_vlm
-from sketch2minsurf.models.tiny import ARCHITECTURES, TinyModelConfig, build_tiny, make_processor, save_tiny
+from sketch2minsurf.models.tiny import ARCHITECTURES, TinyModelConfig, build_tiny, make_processor, processor_for, save_tiny, token_grid
 from sketch2minsurf.models.tokenizer import train_tokenizer
 from sketch2minsurf.training.data import S2MSCollator, load_ground_truth, load_records
 
-from tiny_fixtures import TINY_MODEL
+from tiny_fixtures import TINY_MODEL, tiny_model
 
 
 def test_tokenizer_round_trips_descriptions(tiny_data):
@@ -31,20 +31,22 @@ def test_build_save_load_same_logits(arch, tiny_data, tmp_path):
     ds, renders = tiny_data
     recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
     tok = train_tokenizer([r.target for r in recs] + [recs[0].prompt], 300)
-    cfg = TinyModelConfig(**{**TINY_MODEL, "arch": arch})
+    cfg = TinyModelConfig(**tiny_model(arch))
     model = build_tiny(cfg, tok).eval()
-    proc = make_processor(tok, cfg.image_size, arch, cfg.coordinate_channels)
+    proc = processor_for(cfg, tok)
     assert not hasattr(proc, "video_processor") or proc.video_processor is None
     save_tiny(model, proc, tmp_path / "m", {"kind": "test"})
     assert list((tmp_path / "m").glob("*.safetensors"))
     loaded, proc2 = load_vlm(tmp_path / "m", dtype="float32")
-    assert type(proc2).__name__ == ("LlavaProcessor" if arch == "llava" else "S2MSVLProcessor")
+    assert type(proc2).__name__ == ("LlavaProcessor" if arch in ("llava", "fast_vlm") else "S2MSVLProcessor")
+    assert loaded.config.model_type == arch
     batch = S2MSCollator(proc2, 512)(recs[:2])
     batch.pop("labels"), batch.pop("s2ms_gt")
     with torch.no_grad():
         a, b = model(**batch).logits, loaded.eval()(**batch).logits
-    # Image tokens: (56 / 28)^2 = 4 per image, wrapped in vision start/end.
-    assert int((batch["input_ids"] == tok.convert_tokens_to_ids("<|image_pad|>")).sum()) == 2 * 4
+    # Image tokens: (56 / 28)^2 = 4 per image (fast_vlm: (56 / 8)^2 = 49), wrapped in vision start/end.
+    assert token_grid(cfg) == (7 if arch == "fast_vlm" else 2)
+    assert int((batch["input_ids"] == tok.convert_tokens_to_ids("<|image_pad|>")).sum()) == 2 * token_grid(cfg) ** 2
     torch.testing.assert_close(a, b)
 
 
@@ -84,12 +86,36 @@ def test_load_refuses_pickled_weights_and_non_folders(tiny_model_dir, tmp_path):
 
 
 def test_bad_model_config_names_the_fix():
-    with pytest.raises(ValueError, match="allowed: qwen2_vl, qwen2_5_vl, llava"):
+    with pytest.raises(ValueError, match="allowed: qwen2_vl, qwen2_5_vl, llava, fast_vlm"):
         TinyModelConfig(arch="llama")
     with pytest.raises(ValueError, match="multiple of 28"):
         TinyModelConfig(image_size=100)
     with pytest.raises(ValueError, match="unknown key"):
         TinyModelConfig.from_dict({"layerz": 3})
+    with pytest.raises(ValueError, match="stride 32 .* image_size 252 must be a multiple"):
+        TinyModelConfig(arch="fast_vlm", image_size=252)
+    with pytest.raises(ValueError, match="conv_widths"):
+        TinyModelConfig.from_dict({"arch": "fast_vlm", "conv_widths": []})
+
+
+def test_fast_vlm_is_a_resnet_tower_with_a_qwen2_language_model(tmp_path):
+    """The default fast_vlm: a stride-32 ResNet whose 7 x 7 feature map is the 49 image tokens;
+    LoRA (all-linear) reaches the projector and the language model, not the convolutions."""
+    from peft import LoraConfig, get_peft_model
+
+    tok = train_tokenizer(['{"node_count":3,"x":[0.1,-0.2]}'] * 4, 300)
+    cfg = TinyModelConfig.from_dict({**TINY_MODEL, "image_size": 224, "arch": "fast_vlm", "conv_widths": [32, 48, 64, 96]})
+    model = build_tiny(cfg, tok).eval()
+    assert type(model.model.vision_tower).__name__ == "ResNetModel" and type(model.model.language_model).__name__ == "Qwen2Model"
+    assert model.model.multi_modal_projector.linear_1.in_features == 96
+    feats = model.model.get_image_features(pixel_values=torch.randn(2, 3, 224, 224)).pooler_output
+    assert feats.shape == (2, 49, TINY_MODEL["hidden_size"]) and token_grid(cfg) == 7
+    n_tower = sum(p.numel() for p in model.model.vision_tower.parameters())
+    assert 100_000 < n_tower < 400_000  # about the size of the CNN that counted (docs/learning-check.md)
+    lora = get_peft_model(model, LoraConfig(r=2, lora_alpha=4, target_modules="all-linear"))
+    names = [n for n, _ in lora.named_modules() if n.endswith("lora_A")]
+    assert any("multi_modal_projector" in n for n in names) and any("language_model" in n for n in names)
+    assert not any("vision_tower" in n for n in names)
 
 
 def test_saved_info_names_processor(tiny_model_dir):

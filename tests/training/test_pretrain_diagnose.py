@@ -10,7 +10,7 @@ from sketch2minsurf.models.pretrain import DENSE_CHANNELS, BaseModelParams, dens
 from sketch2minsurf.skeleton import Skeleton
 from sketch2minsurf.training.data import load_ground_truth, load_records
 
-from tiny_fixtures import TINY_MODEL
+from tiny_fixtures import TINY_MODEL, tiny_model
 
 
 def test_dense_targets_mark_nodes_and_edges():
@@ -102,19 +102,23 @@ def test_vision_phase_trains_the_dense_head_first(tiny_data, tmp_path):
     assert dense_head_of(tmp_path / "tiny").weight.shape == (DENSE_CHANNELS, TINY_MODEL["hidden_size"])
 
 
-def test_frozen_vision_tower_keeps_its_weights_in_the_joint_phase(tiny_data, tmp_path):
+@pytest.mark.parametrize("arch", ["qwen2_vl", "fast_vlm"])
+def test_frozen_vision_tower_keeps_its_weights_in_the_joint_phase(arch, tiny_data, tmp_path):
+    """Weights and, for fast_vlm's ResNet, the batch-norm running statistics too."""
     from sketch2minsurf.models.load import load_vlm
     from sketch2minsurf.models.pretrain import _texts, pretrain_tiny
-    from sketch2minsurf.models.tiny import TinyModelConfig, build_tiny
+    from sketch2minsurf.models.tiny import TinyModelConfig, build_tiny, vision_modules
     from sketch2minsurf.models.tokenizer import train_tokenizer
 
     ds, renders = tiny_data
     recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
-    params = BaseModelParams.from_dict({"model": dict(TINY_MODEL), "pretrain": {"steps": 2, "batch_size": 2, "vision_lr_scale": 0.0}})
+    params = BaseModelParams.from_dict({"model": tiny_model(arch), "pretrain": {"steps": 2, "batch_size": 2, "vision_lr_scale": 0.0}})
     pretrain_tiny(params, recs, tmp_path / "tiny", progress=False)
     trained, _ = load_vlm(tmp_path / "tiny", dtype="float32")
-    fresh = build_tiny(TinyModelConfig(**TINY_MODEL), train_tokenizer(_texts(recs), TINY_MODEL["vocab_size"]), seed=0)
-    for (name, a), b in zip(trained.model.visual.state_dict().items(), fresh.model.visual.state_dict().values()):
+    fresh = build_tiny(TinyModelConfig(**tiny_model(arch)), train_tokenizer(_texts(recs), TINY_MODEL["vocab_size"]), seed=0)
+    tower = vision_modules(trained)[0].state_dict()
+    assert arch != "fast_vlm" or any(k.endswith("running_mean") for k in tower)
+    for (name, a), b in zip(tower.items(), vision_modules(fresh)[0].state_dict().values()):
         torch.testing.assert_close(a, b, msg=name)
     assert not torch.equal(trained.lm_head.weight, fresh.lm_head.weight)
 
@@ -128,7 +132,7 @@ def test_bad_pretrain_params_name_the_fix():
         BaseModelParams.from_dict({"tokenizer": {}})
 
 
-@pytest.mark.parametrize("arch", ["qwen2_5_vl", "llava"])
+@pytest.mark.parametrize("arch", ["qwen2_5_vl", "llava", "fast_vlm"])
 def test_other_architectures_pretrain_and_fine_tune(arch, tiny_data, tracking, tmp_path):
     from sketch2minsurf.models.pretrain import pretrain_tiny
     from sketch2minsurf.training.params import TrainParams
@@ -136,7 +140,7 @@ def test_other_architectures_pretrain_and_fine_tune(arch, tiny_data, tracking, t
 
     ds, renders = tiny_data
     recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
-    params = BaseModelParams.from_dict({"model": {**TINY_MODEL, "arch": arch}, "pretrain": {"steps": 2, "batch_size": 2}})
+    params = BaseModelParams.from_dict({"model": tiny_model(arch), "pretrain": {"steps": 2, "batch_size": 2}})
     summary = pretrain_tiny(params, recs, tmp_path / arch, progress=False)
     assert all(x["dense_loss"] > 0 for x in summary["log"])  # the dense head found the vision tokens
     p = TrainParams.from_dict({"recipe": "single", "single": {"beta": 0.5, "steps": 1}, "batch_size": 2, "grad_accum": 1,

@@ -14,6 +14,13 @@ from sketch2minsurf.skeleton import Skeleton
 
 TINY_MODEL = dict(image_size=56, vocab_size=320, hidden_size=32, layers=2, heads=2, kv_heads=1,
                   intermediate_size=64, vision_width=32, vision_layers=1, vision_heads=2)
+#: fast_vlm's ResNet for the tests: two stages, stride 8, so a 56-pixel picture is 7 x 7 tokens.
+TINY_CONV = dict(conv_stem=4, conv_widths=(8, 16))
+
+
+def tiny_model(arch: str = "qwen2_vl") -> dict:
+    """TINY_MODEL for ``arch`` (fast_vlm with TINY_CONV's tower)."""
+    return {**TINY_MODEL, "arch": arch, **(TINY_CONV if arch == "fast_vlm" else {})}
 
 
 def _skeleton(rng: np.random.Generator, n: int) -> Skeleton:

@@ -75,7 +75,7 @@ dataset:
 # it would a pretrained VLM. Sized for this machine's two CPU cores.
 base_model:
   model:
-    arch: qwen2_vl                # or qwen2_5_vl, llava (architecture comparison)
+    arch: qwen2_vl                # or qwen2_5_vl, llava (architecture comparison), fast_vlm (a ResNet vision tower)
     image_size: 224               # 8 x 8 = 64 image tokens
     vocab_size: 2048
     hidden_size: 128
@@ -88,6 +88,9 @@ base_model:
     vision_heads: 4
     max_position_embeddings: 4096
     coordinate_channels: true     # Qwen archs: luminance + pixel x, y ramps as the three channels
+    conv_stem: 16                 # fast_vlm only: ResNet stem channels (7 x 7 conv, stride 2, max-pool)
+    conv_widths: [32, 48, 64, 96] # fast_vlm only: stage widths; stride 4 x 2^(stages - 1) = 32, 7 x 7 tokens at 224 px
+    conv_depth: 1                 # fast_vlm only: basic blocks per stage
   pretrain:
     # Eight minutes of this machine at most (the cap stops it before the last steps), so that the
     # whole default `dvc repro` fits in 30 minutes.

@@ -291,7 +291,8 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
             sched.step()
             vision_done = step + 1
             if step % p.log_every == 0 or step == p.vision_steps - 1:
-                log.append({"phase": "vision", "step": step, "dense_loss": float(dense.detach()), **parts, "lr": sched.get_last_lr()[0]})
+                log.append({"phase": "vision", "step": step, "dense_loss": float(dense.detach()), **parts, "lr": sched.get_last_lr()[0],
+                            "seconds": round(time.time() - t0, 2)})
                 bar.set_postfix(dense=f"{float(dense.detach()):.4f}")
             if (time.time() - t0) / 60.0 > p.max_minutes:
                 over_time = True
@@ -334,7 +335,7 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
         sched.step()
         if step % p.log_every == 0 or step == p.steps - 1:
             log.append({"phase": "joint", "step": step, "lm_loss": float(lm.detach()), "dense_loss": float(dense.detach()), **parts,
-                        "lr": sched.get_last_lr()[0]})
+                        "lr": sched.get_last_lr()[0], "seconds": round(time.time() - t0, 2)})
             bar.set_postfix(lm=f"{float(lm.detach()):.3f}", dense=f"{float(dense.detach()):.4f}")
         if (time.time() - t0) / 60.0 > p.max_minutes:
             break

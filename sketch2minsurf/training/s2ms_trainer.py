@@ -67,10 +67,28 @@ def s2ms_factors(accuracy: Sequence[float], beta: float) -> list[float]:
     return [1.0 + beta * (1.0 - a) for a in accuracy]
 
 
+def freeze_frozen_batch_norms(model) -> int:
+    """Put every batch norm whose parameters are all frozen into eval mode; the number of them.
+
+    LoRA leaves a convolutional vision tower (the tiny ``fast_vlm``'s ResNet) frozen, but the
+    Trainer's ``model.train()`` would make its batch norms normalise by the statistics of the
+    current (small) batch, so training would see other image features than inference. In eval
+    mode they use the running statistics of pretraining, as generation does."""
+    from torch.nn.modules.batchnorm import _BatchNorm
+
+    n = 0
+    for m in model.modules():
+        if isinstance(m, _BatchNorm) and m.training and not any(p.requires_grad for p in m.parameters()):
+            m.eval()
+            n += 1
+    return n
+
+
 class S2MSTrainer(Trainer):
     """Trainer with the S2MS loss; ``args`` is an :class:`~.s2ms_config.S2MSConfig`."""
 
     def compute_loss(self, model, inputs, return_outputs=False, num_items_in_batch=None):
+        freeze_frozen_batch_norms(model)  # after the Trainer's model.train(); no-op without batch norms
         inputs = dict(inputs)
         labels = inputs.pop("labels")
         gts = inputs.pop("s2ms_gt", None) or [None] * labels.size(0)

@@ -116,6 +116,13 @@ def test_fast_vlm_is_a_resnet_tower_with_a_qwen2_language_model(tmp_path):
     names = [n for n, _ in lora.named_modules() if n.endswith("lora_A")]
     assert any("multi_modal_projector" in n for n in names) and any("language_model" in n for n in names)
     assert not any("vision_tower" in n for n in names)
+    from sketch2minsurf.training.s2ms_trainer import freeze_frozen_batch_norms
+
+    lora.train()
+    norms = [m for m in lora.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    assert norms and all(m.training for m in norms)
+    assert freeze_frozen_batch_norms(lora) == len(norms)
+    assert not any(m.training for m in norms) and all(m.training for n, m in lora.named_modules() if n.endswith("lora_A"))
 
 
 def test_saved_info_names_processor(tiny_model_dir):

@@ -20,8 +20,7 @@ import argparse
 from pathlib import Path
 from typing import Any, Mapping
 
-from tasks._cli import run_stage
-from tasks.evaluate import load_params
+from tasks._cli import read_params, run_stage
 
 
 def score_baseline(data: Mapping[str, Any], key: str, dataset_dir: str | Path, renders_dir: str | Path,
@@ -66,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
 
     def body() -> None:
-        res = baseline(load_params(a.params), a.baseline, a.dataset, a.renders, a.out)
+        res = baseline(read_params(a.params, "evaluate"), a.baseline, a.dataset, a.renders, a.out)
         o = res["metrics"]["overall"]
         s = res["surfaces"]
         print(f"{a.out}: score {o['score']:.4f} +- {o['score_std']:.4f} over test sets, "

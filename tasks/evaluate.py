@@ -22,11 +22,6 @@ from typing import Any, Mapping
 from tasks._cli import read_params, run_stage
 
 
-def load_params(path: str | Path) -> dict[str, Any]:
-    """The whole params file; a missing file or ``evaluate`` section names the fix."""
-    return read_params(path, "evaluate")
-
-
 def evaluate(data: Mapping[str, Any], row: str, train_dir: str | Path, dataset_dir: str | Path, renders_dir: str | Path,
              out_dir: str | Path, progress: bool = True) -> dict[str, Any]:
     from sketch2minsurf.evaluation.evaluate import evaluate_row
@@ -49,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
 
     def body() -> None:
-        res = evaluate(load_params(a.params), a.row, a.train, a.dataset, a.renders, a.out)
+        res = evaluate(read_params(a.params, "evaluate"), a.row, a.train, a.dataset, a.renders, a.out)
         o = res["metrics"]["overall"]
         print(f"{a.out}: score {o['score']:.4f} +- {o['score_std']:.4f} over test sets, "
               f"parse failures {o['parse_failure_rate']:.1%}, run {res['run']['mlflow_run_id']}")

@@ -54,12 +54,12 @@ def report_settings(params_path: str | Path | None = "params.yaml", tracking_uri
     repository root, where DVC runs the stages); one given as an option, to the working folder.
     The params file may be missing only when both ``tracking_uri`` and ``experiment`` are given.
     """
-    import yaml
+    from ..settings import read_params
 
     data: dict[str, Any] = {}
     path = Path(params_path) if params_path is not None else None
     if path is not None and path.is_file():
-        data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+        data = read_params(path)
     elif tracking_uri is None or experiment is None:
         raise ValueError(f"{path}: no such params file; pass --params PATH, or both --tracking-uri and --experiment")
     evaluate = data.get("evaluate") or {}

@@ -225,3 +225,11 @@ def test_bold_ties_and_uniform_columns():
     g = Table("g", "g", [Column("a", "a", best="max")], rows=[[0.2], [0.3], [0.9], [0.1]], row_keys=list("wxyz"),
               groups=[0, 0, 1, 1], bold_scope="group")
     assert g.bold() == [[False], [True], [True], [False]]
+
+
+def test_broken_params_file_is_one_line(tmp_path):
+    # `s2ms table` reads params.yaml with the stages' reader: a syntax error is one line, exit 2.
+    bad = tmp_path / "params.yaml"
+    bad.write_text("evaluate: {tracking: [\n")
+    err = one_line_error(runner.invoke(app, ["table", "--params", str(bad)]))
+    assert "not valid YAML at line" in err and str(bad) in err

@@ -72,11 +72,13 @@ dataset:
 
 # The tiny default VLM (stage base_model, SPEC section 8): built from config and pretrained from
 # scratch on the pooled training sets of v1-v4, so every ablation row fine-tunes it with LoRA as
-# it would a pretrained VLM. Sized for this machine's two CPU cores.
+# it would a pretrained VLM. Sized for this machine's two CPU cores. The default is transformers'
+# FastVLM wiring with a small ResNet tower: the from-scratch ViT of the Qwen architectures does
+# not learn to count nodes in this budget, the ResNet does (docs/learning-check.md).
 base_model:
   model:
-    arch: qwen2_vl                # or qwen2_5_vl, llava (architecture comparison), fast_vlm (a ResNet vision tower)
-    image_size: 224               # 8 x 8 = 64 image tokens
+    arch: fast_vlm                # or qwen2_vl, qwen2_5_vl, llava (the architecture comparison)
+    image_size: 224               # fast_vlm: 7 x 7 = 49 image tokens; Qwen: 8 x 8 = 64
     vocab_size: 2048
     hidden_size: 128
     layers: 4
@@ -92,20 +94,21 @@ base_model:
     conv_widths: [32, 48, 64, 96] # fast_vlm only: stage widths; stride 4 x 2^(stages - 1) = 32, 7 x 7 tokens at 224 px
     conv_depth: 1                 # fast_vlm only: basic blocks per stage
   pretrain:
-    # Eight minutes of this machine at most (the cap stops it before the last steps), so that the
-    # whole default `dvc repro` fits in 30 minutes.
-    steps: 550
-    max_minutes: 8.0
+    # First the tower alone on the dense targets (vision_steps), then the language model on the
+    # descriptions with the tower frozen: about ten minutes of this machine's two cores. The cap
+    # is a safety stop for a busy machine, above the time the steps take.
+    steps: 800
+    max_minutes: 14.0
     batch_size: 8
     learning_rate: 2.0e-3
     warmup_steps: 20
     weight_decay: 0.01
     dense_weight: 1.0             # the vision tower's dense targets (nodes, edges, position, count); 0 turns them off
-    vision_steps: 0               # dense-only steps of the vision tower before the joint phase
+    vision_steps: 500             # dense-only steps of the vision tower before the joint phase
     vision_batch_size: 16
-    vision_lr_scale: 1.0          # vision tower's lr in the joint phase, relative; 0 freezes it
-    count_weight: 1.0             # CE weight of the answer's first token (it holds node_count)
-    count_class_weight: 0.0       # node count as a class in every image token (dense loss); 1.0 measured no better (docs/learning-check.md)
+    vision_lr_scale: 0.0          # vision tower's lr in the joint phase, relative; 0 freezes it
+    count_weight: 4.0             # CE weight of the answer's first token (it holds node_count)
+    count_class_weight: 1.0       # node count as a class in every image token (dense loss)
     max_length: 1024
     seed: 0
     num_threads: 2
@@ -158,7 +161,9 @@ train_rows:
   v4_1: {base_model: tiny, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.0, steps: 3}}
   v4_2: {base_model: tiny, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.6, steps: 3}}
   # The architecture comparison (the paper's second table): single-stage against two-stage on v4,
-  # per tiny architecture; qwen2_vl (the default model) is rows v3.2 and v4.2.
+  # per tiny architecture; fast_vlm (the default model) is rows v3.2 and v4.2.
+  qwen2_vl_single: {base_model: tiny_qwen2_vl, version: v4, recipe: single, single: {steps: 6}}
+  qwen2_vl_two_stage: {base_model: tiny_qwen2_vl, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.6, steps: 3}}
   qwen2_5_vl_single: {base_model: tiny_qwen2_5_vl, version: v4, recipe: single, single: {steps: 6}}
   qwen2_5_vl_two_stage: {base_model: tiny_qwen2_5_vl, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.6, steps: 3}}
   llava_single: {base_model: tiny_llava, version: v4, recipe: single, single: {steps: 6}}
@@ -168,11 +173,13 @@ train_rows:
 # `base_model` (a tiny architecture pretrained here), or `path:` a local Hugging Face VLM folder
 # (a real VLM on a GPU node; nothing is pretrained then). The default model `tiny` gets the full
 # pretraining budget; the other tiny architectures a shorter one, enough to compare single- and
-# two-stage training within each architecture (not architectures with each other).
+# two-stage training within each architecture (not architectures with each other): one minute
+# of joint training from the first step, without the default's separate vision phase.
 base_models:
   tiny: {}
-  tiny_qwen2_5_vl: {model: {arch: qwen2_5_vl}, pretrain: {max_minutes: 1.0}}
-  tiny_llava: {model: {arch: llava}, pretrain: {max_minutes: 1.0}}
+  tiny_qwen2_vl: {model: {arch: qwen2_vl}, pretrain: &short {max_minutes: 1.0, vision_steps: 0, vision_lr_scale: 1.0, count_weight: 1.0, count_class_weight: 0.0}}
+  tiny_qwen2_5_vl: {model: {arch: qwen2_5_vl}, pretrain: *short}
+  tiny_llava: {model: {arch: llava}, pretrain: *short}
 
 # The rows of the paper's tables, in the paper's order: which training a row evaluates (a key of
 # train_rows; its dataset version repeated as `version`, checked against the training) and how
@@ -187,10 +194,12 @@ rows:
   v2_2: {name: v2.2, label: "Reduced dataset", training: v2_2, version: v2, temperature: 1.0, top_p: 0.95, tables: [ablation]}
   v3_0: {name: v3.0, label: "+ Step-by-step prompt (small data)", training: v3_0, version: v2, temperature: 1.0, top_p: 0.95, tables: [ablation]}
   v3_1: {name: v3.1, label: "+ Multimodal integration", training: v3_1, version: v3, temperature: 1.0, top_p: 0.95, tables: [ablation]}
-  v3_2: {name: v3.2, label: "+ Shadow overlay input", training: v3_2, version: v4, temperature: 1.0, top_p: 0.95, tables: [ablation, architecture], arch: qwen2_vl}
+  v3_2: {name: v3.2, label: "+ Shadow overlay input", training: v3_2, version: v4, temperature: 1.0, top_p: 0.95, tables: [ablation, architecture], arch: fast_vlm}
   v4_0: {name: v4.0, label: "+ Two-stage with line drawings", training: v4_0, version: v3, temperature: 1.0, top_p: 0.95, tables: [ablation]}
   v4_1: {name: v4.1, label: "+ Two-stage with shadow overlay", training: v4_1, version: v4, temperature: 1.0, top_p: 0.95, tables: [ablation]}
-  v4_2: {name: v4.2, label: "Best model", training: v4_2, version: v4, temperature: 1.0, top_p: 0.95, tables: [ablation, architecture], arch: qwen2_vl}
+  v4_2: {name: v4.2, label: "Best model", training: v4_2, version: v4, temperature: 1.0, top_p: 0.95, tables: [ablation, architecture], arch: fast_vlm}
+  qwen2_vl_single: {name: qwen2_vl single, label: "tiny Qwen2-VL", training: qwen2_vl_single, version: v4, temperature: 1.0, top_p: 0.95, tables: [architecture], arch: qwen2_vl}
+  qwen2_vl_two_stage: {name: qwen2_vl two-stage, label: "tiny Qwen2-VL (+Reward)", training: qwen2_vl_two_stage, version: v4, temperature: 1.0, top_p: 0.95, tables: [architecture], arch: qwen2_vl}
   qwen2_5_vl_single: {name: qwen2_5_vl single, label: "tiny Qwen2.5-VL", training: qwen2_5_vl_single, version: v4, temperature: 1.0, top_p: 0.95, tables: [architecture], arch: qwen2_5_vl}
   qwen2_5_vl_two_stage: {name: qwen2_5_vl two-stage, label: "tiny Qwen2.5-VL (+Reward)", training: qwen2_5_vl_two_stage, version: v4, temperature: 1.0, top_p: 0.95, tables: [architecture], arch: qwen2_5_vl}
   llava_single: {name: llava single, label: "tiny LLaVA", training: llava_single, version: v4, temperature: 1.0, top_p: 0.95, tables: [architecture], arch: llava}

@@ -111,11 +111,12 @@ def test_architecture_table_groups_single_before_two_stage(built):
     text = (out / "architectures.md").read_text()
     headers, cells, bold = parse_markdown(text, "Model architecture")
     assert [(c[0], c[1]) for c in cells] == [
-        ("qwen2_vl", "v3.2"), ("qwen2_vl (+Reward)", "v4.2"),
+        ("fast_vlm", "v3.2"), ("fast_vlm (+Reward)", "v4.2"),
+        ("qwen2_vl", "qwen2_vl single"), ("qwen2_vl (+Reward)", "qwen2_vl two-stage"),
         ("qwen2_5_vl", "qwen2_5_vl single"), ("qwen2_5_vl (+Reward)", "qwen2_5_vl two-stage"),
         ("llava", "llava single"), ("llava (+Reward)", "llava two-stage")]
     j = headers.index("Evaluation Score")
-    for g in range(3):  # bold is the better of each pair
+    for g in range(4):  # bold is the better of each pair
         a, b = cells[2 * g][j], cells[2 * g + 1][j]
         assert [bold[2 * g][j], bold[2 * g + 1][j]] == [float(a) >= float(b), float(b) >= float(a)]
     assert "\\midrule" in (out / "architectures.tex").read_text().split("\\midrule", 1)[1]  # rule between groups

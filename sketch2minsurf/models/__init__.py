@@ -1,9 +1,10 @@
 """Vision-language models: the tiny default built here, and real VLMs loaded from a local folder.
 
 No weights can be downloaded in this project, so the default model (``tiny``) is built from a
-small config of a real architecture (Qwen2-VL; Qwen2.5-VL and LLaVA for the architecture
-comparison), with a byte-level BPE tokenizer trained on the descriptions and, for the Qwen
-models, a processor that has no video side (the stock one needs torchvision). Real VLMs (Qwen2-VL, Qwen2.5-VL, Qwen3-VL, LLaVA, ...)
+small config of a real architecture (FastVLM with a small ResNet tower, set in params.yaml;
+Qwen2-VL, Qwen2.5-VL and LLaVA for the architecture comparison), with a byte-level BPE
+tokenizer trained on the descriptions and, for the Qwen models, a processor that has no video
+side (the stock one needs torchvision). Real VLMs (Qwen2-VL, Qwen2.5-VL, Qwen3-VL, LLaVA, ...)
 load from a local Hugging Face folder through :func:`load_vlm`, safetensors only.
 
 Importing this package imports neither torch nor transformers; the submodules do.

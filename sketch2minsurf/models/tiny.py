@@ -1,6 +1,7 @@
 """The tiny default VLM: a real transformers architecture built from a small config.
 
-Two architectures are offered, so that the architecture comparison runs on a CPU:
+Four architectures are offered, so that the architecture comparison runs on a CPU
+(params.yaml's default is ``fast_vlm``; this module's dataclass default stays ``qwen2_vl``):
 
 - ``qwen2_vl``: Qwen2-VL (ViT with 2-D rotary patches, 2 x 2 patch merger, M-RoPE language model);
 - ``qwen2_5_vl``: Qwen2.5-VL (window attention in the vision tower, SwiGLU, RMSNorm);

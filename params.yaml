@@ -98,7 +98,7 @@ base_model:
     # descriptions with the tower frozen: about ten minutes of this machine's two cores. The cap
     # is a safety stop for a busy machine, above the time the steps take.
     steps: 800
-    max_minutes: 14.0
+    max_minutes: 20.0
     batch_size: 8
     learning_rate: 2.0e-3
     warmup_steps: 20

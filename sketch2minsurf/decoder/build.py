@@ -9,9 +9,13 @@ cost grows with the tubes' volume, not the grid's.
 
 The closed level set is then cut by the plane at every open end, locally (only faces of that
 tube's prolongation are touched), and the boundary vertices are snapped onto the exact circle of
-radius ``size``. Isotropic remeshing (pymeshlab) evens out the marching-cubes triangles, and a
-final check compares genus, boundary loops and components with the skeleton's, so a wrong surface
-raises instead of being written.
+radius ``size``. A few rounds of tangential smoothing, each followed by a Newton step back onto
+the exact level set (the field's value and gradient are analytic), even out marching cubes'
+slivers and put every vertex on the true surface rather than on marching cubes' flat facets;
+this keeps the connectivity, so it cannot change the topology, and costs a fraction of a
+remesher (pymeshlab's isotropic remeshing remains available as ``remesher="isotropic"``). A
+final check compares genus, boundary loops and components with the skeleton's, so a wrong
+surface raises instead of being written.
 """
 
 from __future__ import annotations
@@ -105,6 +109,210 @@ def tube_field(tubes: Tubes, grid: Grid, blend: float) -> np.ndarray:
         total[lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]] += np.exp(-((dist - r) / r) / blend)
     return total
 
+
+def field_and_gradient(points: np.ndarray, tubes: Tubes, blend: float) -> tuple[np.ndarray, np.ndarray]:
+    """The log field ``F = -log(sum of terms)`` of :func:`tube_field` at ``points`` and its gradient.
+
+    ``F`` is 0 on the surface and, next to a single tube, equals ``(d - r) / (r blend)``; the
+    gradient is exact (the terms are smooth away from the axes), so a Newton step along it puts a
+    point on the level set itself rather than on marching cubes' piecewise-flat copy of it.
+    """
+    allpts = np.asarray(points, float)
+    total = np.zeros(len(allpts))
+    grad = np.zeros_like(allpts)
+    band = _band(tubes, blend)
+    for k in range(len(tubes.edge)):
+        p0, p1 = tubes.start[k], tubes.end[k]
+        # Only the points inside the tube's band, as in tube_field (outside it the term is < e^-6).
+        lo, hi = np.minimum(p0, p1) - band[k], np.maximum(p0, p1) + band[k]
+        inside = np.flatnonzero(((allpts >= lo) & (allpts <= hi)).all(axis=1))
+        if inside.size == 0:
+            continue
+        pts = allpts[inside]
+        d = p1 - p0
+        L = float(np.linalg.norm(d))
+        rel = pts - p0
+        kn, rr = tubes.knots[k], tubes.radii[k]
+        if L > 0:
+            u = d / L
+            s = np.clip(rel @ u, 0.0, L)
+            diff = rel - s[:, None] * u
+            # The profile is flat over the open-end prolongations (knots 0-1 and 2-3) and linear
+            # in between, so its value and slope follow from where s falls in the middle part.
+            width = kn[2] - kn[1]
+            if width > 0:
+                w = (s - kn[1]) / width
+                r = rr[1] + (rr[2] - rr[1]) * np.clip(w, 0.0, 1.0)
+                slope = np.where((w > 0) & (w < 1), (rr[2] - rr[1]) / width, 0.0)
+            else:
+                r = np.where(s <= kn[1], rr[1], rr[2])
+                slope = np.zeros(len(pts))
+        else:
+            u = np.zeros(3)
+            diff = rel
+            r = np.full(len(pts), rr[0])
+            slope = np.zeros(len(pts))
+        dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        term = np.exp(-(dist / r - 1.0) / blend)
+        # grad of (d / r - 1): the radial direction over r, minus d r' / r^2 along the axis.
+        g = diff / (np.maximum(dist, 1e-300) * r)[:, None] - (dist * slope / r**2)[:, None] * u
+        total[inside] += term
+        grad[inside] -= (term / blend)[:, None] * g
+    F = -np.log(total + 1e-30)
+    return F, -grad / np.maximum(total, 1e-300)[:, None]
+
+
+def _newton(v: np.ndarray, ids: np.ndarray, tubes: Tubes, blend: float, cap: float) -> np.ndarray:
+    """One Newton step of ``v[ids]`` towards ``F = 0`` (capped at ``cap``); returns the unit normals."""
+    F, g = field_and_gradient(v[ids], tubes, blend)
+    gg = np.maximum(np.einsum("ij,ij->i", g, g), 1e-300)
+    step = (F / gg)[:, None] * g
+    n = np.sqrt(np.einsum("ij,ij->i", step, step))
+    v[ids] -= step * np.minimum(1.0, cap / np.maximum(n, 1e-300))[:, None]
+    return g / np.sqrt(gg)[:, None]
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (k, 3) arrays (several times faster than ``np.cross`` here)."""
+    return np.column_stack(
+        [a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2], a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]]
+    )
+
+
+def equalise_valence(v: np.ndarray, f: np.ndarray, boundary: np.ndarray, passes: int = 6) -> np.ndarray:
+    """Flip interior edges towards valence 6 (4 on the boundary); returns the new faces.
+
+    Marching cubes leaves vertices with 3 to 8 neighbours, and smoothing keeps them; the
+    relaxation later folds such irregular spots into creases. An edge ``a-b`` between faces
+    ``(a, b, c)`` and ``(b, a, d)`` becomes ``c-d`` when that lowers the summed squared
+    deviation of the four valences from their targets (the edge flip of isotropic remeshing),
+    provided ``c-d`` is not an edge already, no vertex drops below three neighbours, and both
+    new faces keep the orientation of the old pair (a non-convex quad would fold). Each pass
+    flips an independent set (no two flips share a vertex, best gain first), so valences read
+    at the start of the pass stay exact; flips never touch boundary edges, so the topology and
+    the boundary loops stay as they are.
+    """
+    f = np.array(f, dtype=np.int64)
+    n = len(v)
+    target = np.where(boundary, 4, 6)
+    rng = np.random.default_rng(0)
+    m = len(f)
+    for _ in range(passes):
+        # Half-edges a->b of face fi with opposite vertex c, paired by undirected key.
+        a = f.T.ravel()
+        b = f[:, [1, 2, 0]].T.ravel()
+        c = f[:, [2, 0, 1]].T.ravel()
+        fi = np.tile(np.arange(m), 3)
+        key = np.minimum(a, b) * n + np.maximum(a, b)
+        order = np.argsort(key, kind="stable")
+        ks = key[order]
+        pair = np.flatnonzero(ks[1:] == ks[:-1])  # interior edges: two half-edges in a row
+        h1, h2 = order[pair], order[pair + 1]
+        ukeys = ks[np.concatenate([[True], ks[1:] != ks[:-1]])]
+        val = np.bincount(np.concatenate([ukeys // n, ukeys % n]), minlength=n)
+        dev = val - target
+        ea, eb, ec, ed = a[h1], b[h1], c[h1], c[h2]
+        gain = 2 * (dev[ea] + dev[eb] - dev[ec] - dev[ed]) - 4
+        ok = (gain > 0) & (val[ea] > 3) & (val[eb] > 3) & (ec != ed)
+        if not ok.any():
+            break
+        cand = np.flatnonzero(ok)
+        ea, eb, ec, ed, f1, f2 = ea[cand], eb[cand], ec[cand], ed[cand], fi[h1[cand]], fi[h2[cand]]
+        # c-d must not be an edge already.
+        kcd = np.minimum(ec, ed) * n + np.maximum(ec, ed)
+        pos = np.clip(np.searchsorted(ukeys, kcd), 0, len(ukeys) - 1)
+        fresh = ukeys[pos] != kcd
+        # Both new faces (c, a, d) and (b, c, d) must face the way the old pair did.
+        pa, pb, pc, pd = v[ea], v[eb], v[ec], v[ed]
+        n_old = _cross(pb - pa, pc - pa) + _cross(pa - pb, pd - pb)
+        n1 = _cross(pa - pc, pd - pc)
+        n2 = _cross(pc - pb, pd - pb)
+        l_old = np.linalg.norm(n_old, axis=1)
+        good = (
+            fresh
+            & (np.einsum("ij,ij->i", n1, n_old) > 0.5 * np.linalg.norm(n1, axis=1) * l_old)
+            & (np.einsum("ij,ij->i", n2, n_old) > 0.5 * np.linalg.norm(n2, axis=1) * l_old)
+        )
+        if not good.any():
+            break
+        sel = np.flatnonzero(good)
+        # Independent set: an edge flips when its priority is the highest at all four vertices.
+        prio = gain[cand[sel]] + rng.random(len(sel))
+        quad = np.stack([ea[sel], eb[sel], ec[sel], ed[sel]], axis=1)
+        best = np.full(n, -np.inf)
+        np.maximum.at(best, quad.ravel(), np.repeat(prio, 4))
+        win = (best[quad] == prio[:, None]).all(axis=1)
+        sel = sel[win]
+        if sel.size == 0:
+            break
+        f[f1[sel]] = np.stack([ec[sel], ea[sel], ed[sel]], axis=1)
+        f[f2[sel]] = np.stack([eb[sel], ec[sel], ed[sel]], axis=1)
+    return f
+
+
+def project_to_level_set(
+    mesh: trimesh.Trimesh,
+    tubes: Tubes,
+    blend: float,
+    iterations: int = 2,
+    smooth_rounds: int = 0,
+    ends: list[OpenEnd] | None = None,
+    flip_passes: int = 0,
+) -> trimesh.Trimesh:
+    """Move the interior vertices onto the exact level set ``F = 0``, evening the triangles on the way.
+
+    Marching cubes (and a remesher that keeps vertices on its mesh) leaves vertices on flat facets
+    up to about ``h^2 / 8r`` inside the true tube; Newton steps on the field itself remove that
+    error, so a coarser grid gives the same vertex accuracy. Each of the ``smooth_rounds`` first
+    moves every interior vertex towards the centroid of its neighbours, tangentially (the field's
+    gradient is the exact normal), then back onto the level set: marching cubes' slivers, made
+    where the surface passes close to a grid sample, open up into well-shaped triangles while the
+    connectivity (and so the topology) stays as it is. Boundary vertices move along their loop
+    towards the midpoint of their two neighbours and back onto the exact circle of their open
+    end (``ends``), which evens out the short edges the plane cut leaves. ``iterations`` further
+    Newton steps follow. Steps are capped at a quarter of the smallest radius.
+    """
+    v = np.array(mesh.vertices, dtype=np.float64)
+    f = np.asarray(mesh.faces)
+    n = len(v)
+    bverts = boundary_vertices(f, n)
+    interior = np.ones(n, bool)
+    interior[bverts] = False
+    ids = np.flatnonzero(interior)
+    cap = 0.25 * float(tubes.radii.min())
+    if smooth_rounds > 0:
+        import scipy.sparse as sp
+
+        def adjacency(f):
+            e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+            # Every interior edge is listed twice (once per face), every boundary edge once.
+            return sp.csr_matrix((np.ones(2 * len(e)), (e.ravel(), e[:, ::-1].ravel())), shape=(n, n))
+
+        adj = adjacency(f)
+        loop = adj.copy()
+        loop.data[loop.data != 1.0] = 0.0  # boundary edges only: each boundary vertex's two loop neighbours
+        loop.eliminate_zeros()
+        loop = loop[bverts]  # edge flips never touch the boundary, so the loops stay as they are
+        ldeg = np.maximum(np.asarray(loop.sum(axis=1)).ravel(), 1.0)
+        nrm = _newton(v, ids, tubes, blend, cap)
+        for k in range(smooth_rounds):
+            if flip_passes > 0:
+                f = equalise_valence(v, f, ~interior, flip_passes)
+                adj = adjacency(f)
+            if k == 0 or flip_passes > 0:
+                adj.data[:] = 1.0
+                adj_i = adj[ids]
+                deg = np.maximum(np.asarray(adj_i.sum(axis=1)).ravel(), 1.0)
+            d = (adj_i @ v) / deg[:, None] - v[ids]
+            d -= nrm * np.einsum("ij,ij->i", d, nrm)[:, None]
+            if ends and len(bverts):
+                v[bverts] = 0.5 * (v[bverts] + (loop @ v) / ldeg[:, None])
+                v = np.array(snap_boundaries(trimesh.Trimesh(v, f, process=False), ends).vertices)
+            v[ids] += d
+            nrm = _newton(v, ids, tubes, blend, cap)
+    for _ in range(iterations):
+        _newton(v, ids, tubes, blend, cap)
+    return trimesh.Trimesh(v, f, process=False)
 
 def _closed_level_set(tubes: Tubes, grid: Grid, config: DecodeConfig) -> trimesh.Trimesh:
     total = tube_field(tubes, grid, config.blend)
@@ -283,8 +491,10 @@ def build_surface(
     resolution : int, optional
         Grid cells along the longest side of the tubes' bounding box (the skeleton's, padded by
         about 2.5 sizes); the default follows the smallest size (``config.cells_per_radius``
-        cells per radius, clamped to ``[min_resolution, max_resolution]``). The remeshed edge
-        length is ``config.edge_factor`` cells. For a quick picture, pass
+        cells per radius, clamped to ``[min_resolution, max_resolution]``). The default
+        remesher keeps marching cubes' vertices (edges of about one cell) and evens out the
+        triangles on the exact level set; ``remesher="isotropic"`` remeshes with pymeshlab to
+        ``config.edge_factor`` cells instead. For a quick picture, pass
         ``config=DEFAULT_CONFIG.replace(remesh=False)``: the marching-cubes mesh is already
         correct, only less evenly triangulated.
     config : DecodeConfig
@@ -293,7 +503,7 @@ def build_surface(
         Reject bad skeletons first and verify the result's topology (both raise
         :class:`DecodeError`).
     """
-    # 1. Validate, 2. tubes and grid, 3. marching cubes, 4. cut and snap, 5. remesh, 6. verify.
+    # 1. Validate, 2. tubes and grid, 3. marching cubes, 4. cut and snap, 5. even out, 6. verify.
     if check:
         check_skeleton(skeleton, config)
     tubes = make_tubes(skeleton)
@@ -303,9 +513,15 @@ def build_surface(
     if ends:
         mesh = cut_open_ends(mesh, ends, grid.h, tubes)
         mesh = snap_boundaries(mesh, ends)
-    if config.remesh:
+    if config.remesh and config.remesher == "isotropic":
         mesh = remesh(mesh, config.edge_factor * grid.h, config.remesh_iterations)
+        mesh = project_to_level_set(mesh, tubes, config.blend)
         mesh = snap_boundaries(mesh, ends)
+    elif config.remesh:
+        mesh = project_to_level_set(
+            mesh, tubes, config.blend, iterations=1, smooth_rounds=config.smooth_rounds, ends=ends,
+            flip_passes=config.flip_passes,
+        )
     if check:
         got, want = topology(mesh), expected_topology(skeleton)
         wrong = {k: (got[k], v) for k, v in want.items() if got[k] != v}

@@ -22,7 +22,7 @@ class DecodeConfig:
 
     # --- build (implicit multi-tube field, marching cubes) ---
     cells_per_radius: float = field(
-        default=3.0, metadata={"help": "grid cells across the smallest tube radius (default grid)"}
+        default=2.5, metadata={"help": "grid cells across the smallest tube radius (default grid)"}
     )
     min_resolution: int = field(default=48, metadata={"help": "fewest cells along the longest axis"})
     max_resolution: int = field(default=160, metadata={"help": "most cells along the longest axis"})
@@ -30,10 +30,23 @@ class DecodeConfig:
         default=0.25,
         metadata={"help": "width of the smooth union, relative to each tube's radius"},
     )
-    remesh: bool = field(default=True, metadata={"help": "isotropic remeshing after marching cubes"})
-    remesh_iterations: int = field(default=3, metadata={"help": "pymeshlab remeshing passes"})
+    remesh: bool = field(
+        default=True, metadata={"help": "even out the marching-cubes triangles (False: the raw level set)"}
+    )
+    remesher: str = field(
+        default="smooth",
+        metadata={
+            "help": "'smooth': tangential smoothing on the exact level set, the grid sets the density; "
+            "'isotropic': pymeshlab isotropic remeshing to edge_factor cells, then onto the level set"
+        },
+    )
+    smooth_rounds: int = field(default=3, metadata={"help": "smoothing rounds of the 'smooth' remesher"})
+    flip_passes: int = field(
+        default=2, metadata={"help": "valence-equalising edge-flip passes before each smoothing round"}
+    )
+    remesh_iterations: int = field(default=3, metadata={"help": "pymeshlab passes of the 'isotropic' remesher"})
     edge_factor: float = field(
-        default=1.25, metadata={"help": "target edge length of the remeshed surface, in grid cells"}
+        default=1.25, metadata={"help": "'isotropic' remesher's target edge length, in grid cells"}
     )
     clearance: float = field(
         default=0.25,
@@ -73,6 +86,10 @@ class DecodeConfig:
     thickness_factor: float = field(
         default=0.1, metadata={"help": "default shell thickness, times the smallest node size"}
     )
+
+    def __post_init__(self) -> None:
+        if self.remesher not in ("smooth", "isotropic"):
+            raise ValueError(f"remesher must be 'smooth' or 'isotropic', got {self.remesher!r}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -440,7 +440,8 @@ def relax(
             break
         if touching.any():
             cand[touching] = v[touching]
-            d[touching], r[touching], foot[touching] = (x[touching] for x in near(cand))
+            tid = np.flatnonzero(touching)
+            d[tid], r[tid], foot[tid] = near(cand, tid)
         # 6. Skeletal constraint: vertices pushed below it go onto it and join the active set.
         if alpha > 0:
             low = free & ~touching & (d < alpha * r * (1 - 1e-9))

@@ -56,17 +56,21 @@ def smoothed_normals(surface: trimesh.Trimesh, rounds: int) -> np.ndarray:
     return nrm
 
 
-def offset_shell(surface: trimesh.Trimesh, thickness: float, smooth: int = 0) -> trimesh.Trimesh:
-    """Two offset layers at +-thickness/2 along the vertex normals, stitched at the boundary.
+def offset_shell(
+    surface: trimesh.Trimesh, thickness: float, smooth: int = 0, outward: float = 0.5
+) -> trimesh.Trimesh:
+    """Two offset layers along the vertex normals, ``thickness`` apart, stitched at the boundary.
 
     ``smooth`` rounds of one-ring averaging are applied to the normals first (0: plain normals).
+    ``outward`` is the share of the thickness on the normals' side: 0.5 puts the surface in the
+    middle of the shell, 1.0 makes the surface itself the inner layer, 0.0 the outer one.
     """
     v = np.asarray(surface.vertices, float)
     f = np.asarray(surface.faces)
     n = len(v)
     nrm = smoothed_normals(surface, smooth)
-    outer = v + 0.5 * thickness * nrm
-    inner = v - 0.5 * thickness * nrm
+    outer = v + outward * thickness * nrm
+    inner = v - (1.0 - outward) * thickness * nrm
     faces = [f, f[:, ::-1] + n]
     be = _boundary_edges_oriented(f)
     if len(be):
@@ -121,23 +125,35 @@ def volumetric_shell(
 def thicken(surface: trimesh.Trimesh, thickness: float) -> tuple[trimesh.Trimesh, dict[str, Any]]:
     """The watertight shell of ``surface``: the offset if it passes its checks, else volumetric.
 
-    The offset is tried with plain normals, then with normals smoothed over 3 and 10 rings; the
-    first that is a closed volume without self-intersections is kept. The returned dict holds the
-    method, the thickness used and the self-intersection count of the shell.
+    The offset is tried with normals averaged over 2 rings, then over 10, with the surface in
+    the middle of the shell, and then with the whole thickness on the outer side (the surface
+    itself as the inner layer, normals over 2 rings); the first that is a closed volume
+    without self-intersections is kept. (Plain vertex normals made an offset that cut through
+    itself for 4 of 8 relaxed 16-node surfaces, next to the open ends and in tight saddles;
+    two rounds of averaging made a clean one for all 8, and tilt the offset direction by a
+    fraction of a degree on a smooth surface. Where the relaxed surface rests on the skeletal
+    constraint it can ridge where two tubes' constraints meet, and an inner layer offset
+    across a sharp ridge folds, whatever the smoothing; the one-sided offset only moves
+    outwards there, where the layer spreads, and needs no volumetric shell, which takes 10 to
+    50 times as long.) The returned dict holds the method, the thickness used, the share of it
+    outside the surface and the self-intersection count of the shell.
     """
     if not thickness > 0:
         raise ValueError(f"thickness must be > 0, got {thickness}")
     reasons = []
-    for rounds in (0, 3, 10):
-        shell = offset_shell(surface, thickness, smooth=rounds)
+    for rounds, outward in ((2, 0.5), (10, 0.5), (2, 1.0)):
+        shell = offset_shell(surface, thickness, smooth=rounds, outward=outward)
+        what = f"offset ({rounds} normal smoothing rounds, {outward:g} outward)"
         if not (shell.is_watertight and shell.is_volume):
-            reasons.append(f"offset ({rounds} normal smoothing rounds) not a closed volume")
+            reasons.append(f"{what} not a closed volume")
             continue
         bad = self_intersecting_faces(shell)
         if bad == 0:
-            info = {"method": "offset", "thickness": float(thickness), "normal_smoothing": rounds}
+            info = {"method": "offset", "thickness": float(thickness), "normal_smoothing": rounds, "outward": outward}
+            if reasons:
+                info["fallback_reason"] = "; ".join(reasons)
             return shell, {**info, "self_intersecting_faces": 0}
-        reasons.append(f"offset ({rounds} normal smoothing rounds) had {bad} self-intersecting faces")
+        reasons.append(f"{what} had {bad} self-intersecting faces")
     shell, used = volumetric_shell(surface, thickness)
     info = {"method": "volumetric", "thickness": used, "fallback_reason": "; ".join(reasons)}
     return shell, {**info, "self_intersecting_faces": self_intersecting_faces(shell)}

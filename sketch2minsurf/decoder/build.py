@@ -307,7 +307,7 @@ def project_to_level_set(
             d -= nrm * np.einsum("ij,ij->i", d, nrm)[:, None]
             if ends and len(bverts):
                 v[bverts] = 0.5 * (v[bverts] + (loop @ v) / ldeg[:, None])
-                v = np.array(snap_boundaries(trimesh.Trimesh(v, f, process=False), ends).vertices)
+                v = np.array(snap_boundaries(trimesh.Trimesh(v, f, process=False), ends, bverts).vertices)
             v[ids] += d
             nrm = _newton(v, ids, tubes, blend, cap)
     for _ in range(iterations):
@@ -432,14 +432,20 @@ def cut_open_ends(
     return trimesh.Trimesh(v[used], remap[f], process=False)
 
 
-def snap_boundaries(mesh: trimesh.Trimesh, ends: list[OpenEnd]) -> trimesh.Trimesh:
-    """Move boundary vertices onto the exact circle (plane and radius) of their open end."""
+def snap_boundaries(
+    mesh: trimesh.Trimesh, ends: list[OpenEnd], bverts: np.ndarray | None = None
+) -> trimesh.Trimesh:
+    """Move boundary vertices onto the exact circle (plane and radius) of their open end.
+
+    ``bverts`` passes the boundary vertices when the caller already has them.
+    """
     if not ends:
         return mesh
-    bverts = boundary_vertices(mesh.faces, len(mesh.vertices))
+    if bverts is None:
+        bverts = boundary_vertices(mesh.faces, len(mesh.vertices))
     if bverts.size == 0:
         return mesh
-    v = mesh.vertices.copy()
+    v = np.array(mesh.vertices, dtype=np.float64)
     centers = np.array([e.center for e in ends])
     which = np.argmin(np.linalg.norm(v[bverts, None, :] - centers[None], axis=2), axis=1)
     for k, end in enumerate(ends):

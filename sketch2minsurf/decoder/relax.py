@@ -67,7 +67,7 @@ def mean_curvature(v: np.ndarray, f: np.ndarray, free: np.ndarray | None = None)
 
 
 def _mean_curvature(ops: "_MeshOps", v: np.ndarray, free: np.ndarray | None) -> tuple[float, np.ndarray]:
-    L, area, nrm = ops.laplacian(v)
+    L, area, nrm = ops.last = ops.laplacian(v)
     hn = np.abs(np.einsum("ij,ij->i", L @ v, nrm)) / (2.0 * np.maximum(area, 1e-300))
     sel = np.ones(len(v), bool) if free is None else free
     total = float(area.sum())
@@ -100,6 +100,7 @@ class _MeshOps:
 
     def __init__(self, f: np.ndarray, n: int) -> None:
         self.f, self.n = f, n
+        self.last = None  # (L, area, normals) of the latest _mean_curvature call
         ii = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
         jj = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
         rows = np.concatenate([ii, jj, ii, jj])
@@ -352,7 +353,8 @@ def relax(
     boundary[boundary_vertices(f, n)] = True
     free = ~boundary
 
-    h0, _ = _mean_curvature(ops, v, free)
+    h0, _ = _mean_curvature(ops, v, free)  # its operators are those of the first step: reused below
+    first = ops.last
     area_prev = None
     last_step = np.inf
     stopped = "max_iterations"
@@ -372,7 +374,8 @@ def relax(
     move = None
     fn_next = None  # face normals of ``v`` when the last step already computed them
     for _ in range(config.max_iterations + 1):
-        L, area, nrm = ops.laplacian(v)
+        L, area, nrm = first if first is not None else ops.laplacian(v)
+        first = None
         Lv = L @ v
         # 1. Stop rule, read at the current surface: low curvature on the loose part and a
         # stalled area; or, with vertices on the constraint, a surface that no longer moves.
@@ -494,6 +497,7 @@ def relax(
         bar.close()
     out = trimesh.Trimesh(v, f, process=False)
     h1, _ = _mean_curvature(ops, v, free)
+    _, area, _ = ops.last  # the operators at the final surface, for the constrained fraction
     d, r, _ = near(v)
     if alpha > 0:
         neck = float((d[free] / r[free]).min()) if free.any() else float("inf")
@@ -501,6 +505,5 @@ def relax(
     cf = 0.0
     if alpha > 0:
         on = free & ((d <= alpha * r * (1 + 1e-6)) | contact)
-        _, area, _ = ops.laplacian(v)
         cf = float(area[on].sum() / area.sum())
     return RelaxResult(out, steps, stopped, cf, h0, h1, neck, snapshots)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
 import pytest
 
 from sketch2minsurf.decoder.build import build_surface
@@ -35,16 +36,33 @@ def test_offset_shell_of_closed_surface_has_two_layers():
     assert topology(shell)["components"] == 2  # outer and (reversed) inner layer
 
 
-def test_fallback_to_volumetric_when_offset_folds(tube):
-    # Thicker than the tube's radius: the inner offset turns inside out, so the offset fails
-    # its checks and the volumetric method must give a clean closed shell instead.
-    t0 = time.perf_counter()
+def test_one_sided_offset_when_the_inner_layer_folds(tube):
+    # Thicker than the tube's radius: an inner layer turns inside out, with the surface in the
+    # middle of the shell (0.35 > 0.3) as with the whole thickness inside; the one-sided offset
+    # outwards, with the surface itself as the inner layer, is a clean solid.
     shell, info = thicken(tube, 0.7)
-    assert info["method"] == "volumetric"
+    assert info["method"] == "offset" and info["outward"] == 1.0
     assert "self-intersecting" in info["fallback_reason"] or "closed volume" in info["fallback_reason"]
     assert shell.is_watertight and shell.is_volume
     assert self_intersecting_faces(shell) == 0
-    assert info["thickness"] >= 0.7
+    n = len(tube.vertices)
+    assert np.allclose(shell.vertices[n:], tube.vertices)  # the inner layer is the surface
+    assert shell.volume == pytest.approx(np.pi * ((0.3 + 0.7) ** 2 - 0.3**2) * 1.0, rel=0.05)  # length 1
+
+
+def test_fallback_to_volumetric_when_offset_folds():
+    # A closed ring of thin tubes, much thicker than a tube: the inner layer turns inside out,
+    # and the outward one closes the ring's hole, so every offset fails its checks and the
+    # volumetric method must give a clean closed shell instead.
+    ring = Skeleton([(0, 0, 0), (1, 0, 0), (0.5, 0.8, 0)], [0.12] * 3, [(0, 1), (1, 2), (2, 0)], ["virtual"] * 3)
+    surf = build_surface(ring)
+    t0 = time.perf_counter()
+    shell, info = thicken(surf, 0.6)
+    assert info["method"] == "volumetric"
+    assert info["fallback_reason"].count("offset") == 3
+    assert shell.is_watertight and shell.is_volume
+    assert self_intersecting_faces(shell) == 0
+    assert info["thickness"] >= 0.6
     assert time.perf_counter() - t0 < 60  # generous: a fallback, not a hot path
 
 

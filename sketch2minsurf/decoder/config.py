@@ -22,7 +22,11 @@ class DecodeConfig:
 
     # --- build (implicit multi-tube field, marching cubes) ---
     cells_per_radius: float = field(
-        default=2.5, metadata={"help": "grid cells across the smallest tube radius (default grid)"}
+        # With the 'smooth' remesher the grid sets the mesh density: 1.8 cells give edges of
+        # about 0.5 x the smallest size (pymeshlab's remeshing at 3.0 cells, the default until
+        # round 4 of the speed-ups, gave 0.4). For that older mesh, pass remesher="isotropic",
+        # cells_per_radius=3.0.
+        default=1.8, metadata={"help": "grid cells across the smallest tube radius (default grid)"}
     )
     min_resolution: int = field(default=48, metadata={"help": "fewest cells along the longest axis"})
     max_resolution: int = field(default=160, metadata={"help": "most cells along the longest axis"})

@@ -166,8 +166,14 @@ class _Constraint:
         pts = v if ids is None else v[ids]
         ratios = np.empty((len(pts), len(t.edge)))
         for k in range(len(t.edge)):
-            d, r, _ = _tube_distance(pts, self.table, np.full(len(pts), k))
-            ratios[:, k] = d / r
+            # One tube's constants broadcast over the points (the same arithmetic as
+            # _tube_distance, without gathering a table row per point).
+            row = self.table[k]
+            p0, u = row[0:3], row[3:6]
+            s = np.clip((pts - p0) @ u, 0.0, row[6])
+            diff = pts - (p0 + s[:, None] * u)
+            r = row[9] + row[10] * np.clip((s - row[7]) / row[8], 0.0, 1.0)
+            ratios[:, k] = np.sqrt(np.einsum("ij,ij->i", diff, diff)) / r
         if self.keep < len(t.edge):
             cand = np.argpartition(ratios, self.keep - 1, axis=1)[:, : self.keep]
         else:
@@ -258,7 +264,8 @@ def _contacts(
     if ids.size == 0:
         return out
     k = min(10, len(x))
-    tree = cKDTree(x, balanced_tree=False, compact_nodes=False)  # faster to build, same answers
+    # Unbalanced, uncompacted, larger leaves: faster to build and to query, the same answers.
+    tree = cKDTree(x, leafsize=32, balanced_tree=False, compact_nodes=False)
     dist, idx = tree.query(x[ids], k=k, distance_upper_bound=float(gap[ids].max()))
     valid = idx < len(x)
     j = np.where(valid, idx, 0)

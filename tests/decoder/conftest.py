@@ -1,8 +1,9 @@
 """Shared fixtures: a test-sized decoder config and one cached decode per hand-made skeleton.
 
 Decoding is the expensive part of these tests, so each skeleton is decoded once per session and
-the tests read the same result. The default config is used as is: its grid (3 cells across the
-smallest radius) keeps the whole suite within a couple of minutes on two cores.
+the tests read the same result. The default config is used as is: its grid (1.8 cells across the
+smallest radius, evened out on the exact level set) keeps the whole suite within a couple of
+minutes on two cores.
 """
 
 from __future__ import annotations

@@ -266,8 +266,11 @@ def project_to_level_set(
     error, so a coarser grid gives the same vertex accuracy. Each of the ``smooth_rounds`` first
     moves every interior vertex towards the centroid of its neighbours, tangentially (the field's
     gradient is the exact normal), then back onto the level set: marching cubes' slivers, made
-    where the surface passes close to a grid sample, open up into well-shaped triangles while the
-    connectivity (and so the topology) stays as it is. Boundary vertices move along their loop
+    where the surface passes close to a grid sample, open up into well-shaped triangles. Before
+    every round but the last, ``flip_passes`` passes of :func:`equalise_valence` flip interior
+    edges towards valence 6 (marching cubes leaves 3 to 8 neighbours, which smoothing alone
+    keeps and the constrained flow later folds into creases); flips and smoothing never change
+    the topology or the boundary. Boundary vertices move along their loop
     towards the midpoint of their two neighbours and back onto the exact circle of their open
     end (``ends``), which evens out the short edges the plane cut leaves. ``iterations`` further
     Newton steps follow. Steps are capped at a quarter of the smallest radius.
@@ -296,10 +299,13 @@ def project_to_level_set(
         ldeg = np.maximum(np.asarray(loop.sum(axis=1)).ravel(), 1.0)
         nrm = _newton(v, ids, tubes, blend, cap)
         for k in range(smooth_rounds):
-            if flip_passes > 0:
+            # Flips before every round but the last (which finds a few dozen flips of 12 000
+            # faces), so the last round evens out the triangles of the final connectivity.
+            flips = flip_passes > 0 and (k < smooth_rounds - 1 or smooth_rounds == 1)
+            if flips:
                 f = equalise_valence(v, f, ~interior, flip_passes)
                 adj = adjacency(f)
-            if k == 0 or flip_passes > 0:
+            if k == 0 or flips:
                 adj.data[:] = 1.0
                 adj_i = adj[ids]
                 deg = np.maximum(np.asarray(adj_i.sum(axis=1)).ravel(), 1.0)
@@ -525,7 +531,9 @@ def build_surface(
         mesh = snap_boundaries(mesh, ends)
     elif config.remesh:
         mesh = project_to_level_set(
-            mesh, tubes, config.blend, iterations=1, smooth_rounds=config.smooth_rounds, ends=ends,
+            # Every smoothing round ends with a Newton step (residual below 1e-5 of the field,
+            # about 3e-6 radii), so no further steps are needed.
+            mesh, tubes, config.blend, iterations=0, smooth_rounds=config.smooth_rounds, ends=ends,
             flip_passes=config.flip_passes,
         )
     if check:

@@ -12,8 +12,9 @@ tube's prolongation are touched), and the boundary vertices are snapped onto the
 radius ``size``. A few rounds of tangential smoothing, each followed by a Newton step back onto
 the exact level set (the field's value and gradient are analytic), even out marching cubes'
 slivers and put every vertex on the true surface rather than on marching cubes' flat facets;
-this keeps the connectivity, so it cannot change the topology, and costs a fraction of a
-remesher (pymeshlab's isotropic remeshing remains available as ``remesher="isotropic"``). A
+valence-equalising edge flips between the rounds bring most vertices to six neighbours. Neither
+changes the topology or the boundary, and together they cost a fraction of a remesher
+(pymeshlab's isotropic remeshing remains available as ``remesher="isotropic"``). A
 final check compares genus, boundary loops and components with the skeleton's, so a wrong
 surface raises instead of being written.
 """

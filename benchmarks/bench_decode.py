@@ -6,7 +6,7 @@ jittered 16-node skeletons (:func:`sketch2minsurf.decoder.examples.grid16`), and
 median seconds of
 
 * the full decode (build, relaxation, shell and every check of the report) at the default grid,
-* the build alone at the default grid (remeshed, as ``decode`` uses it),
+* the build alone at the default grid (evened out, as ``decode`` uses it),
 * the build alone at render resolution (``--render-resolution`` cells, no remeshing), the
   setting a renderer needs for a picture,
 
@@ -31,11 +31,20 @@ own cores; old = commit 604cdad, new = main at fd24341): full decode 1.45 s -> 1
 grid, 0.038 s at render resolution). The constrained stop rule now uses the free rule's area
 tolerance (about half the flow steps on grid16, areas within 0.03 %).
 
-The 0.5 s full-decode target is NOT met (1.14 s CPU; 0.96-1.0 s in quieter runs). Relaxation
-is about 42 % of it, pymeshlab's isotropic remeshing 31 % (one pass at 1.35 cells is 15 %
-cheaper but made decodes of generator subjects fail their checks), pymeshlab's
-self-intersection counts 13 %. A coarser default grid fails the decoder's accuracy tests. See
-``benchmarks/RESULTS-decoder.md``.
+After the second and third rounds the 0.5 s full-decode target was NOT met (1.14 s CPU; 0.96-1.0
+s in quieter runs): relaxation was about 42 % of it, pymeshlab's isotropic remeshing 31 %,
+pymeshlab's self-intersection counts 13 %.
+
+Fourth round (15:25 UTC, load average 2.4 from another session's pipeline, old and new one after
+the other on core 1, twice; old = main at 2a939bd, new = branch decoder-round4): the default
+build is now marching cubes at 1.8 cells per radius evened out on the exact level set
+(tangential smoothing, Newton projection, valence-equalising edge flips) instead of pymeshlab's
+remeshing at 3.0 cells, 10 056 faces instead of 17 249. Full decode 1.34 / 1.38 s -> 0.58 /
+0.61 s CPU (0.43-0.44 of the old time), build at the default grid 0.53 -> 0.11 s CPU, build
+at render resolution 64 unchanged (0.039-0.043 s CPU). At this load the old decoder takes
+1.34-1.38 s instead of its 1.0-1.13 s on a quieter machine; scaled by the measured ratio
+the new one takes about 0.43-0.50 s there, so the target is met by that estimate, not by a
+direct measurement on a quiet core. See ``benchmarks/RESULTS-decoder.md``.
 """
 
 from __future__ import annotations

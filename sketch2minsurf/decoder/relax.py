@@ -67,7 +67,7 @@ def mean_curvature(v: np.ndarray, f: np.ndarray, free: np.ndarray | None = None)
 
 
 def _mean_curvature(ops: "_MeshOps", v: np.ndarray, free: np.ndarray | None) -> tuple[float, np.ndarray]:
-    L, area, nrm = ops.laplacian(v)
+    L, area, nrm = ops.last = ops.laplacian(v)
     hn = np.abs(np.einsum("ij,ij->i", L @ v, nrm)) / (2.0 * np.maximum(area, 1e-300))
     sel = np.ones(len(v), bool) if free is None else free
     total = float(area.sum())
@@ -100,6 +100,7 @@ class _MeshOps:
 
     def __init__(self, f: np.ndarray, n: int) -> None:
         self.f, self.n = f, n
+        self.last = None  # (L, area, normals) of the latest _mean_curvature call
         ii = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
         jj = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
         rows = np.concatenate([ii, jj, ii, jj])
@@ -165,8 +166,14 @@ class _Constraint:
         pts = v if ids is None else v[ids]
         ratios = np.empty((len(pts), len(t.edge)))
         for k in range(len(t.edge)):
-            d, r, _ = _tube_distance(pts, self.table, np.full(len(pts), k))
-            ratios[:, k] = d / r
+            # One tube's constants broadcast over the points (the same arithmetic as
+            # _tube_distance, without gathering a table row per point).
+            row = self.table[k]
+            p0, u = row[0:3], row[3:6]
+            s = np.clip((pts - p0) @ u, 0.0, row[6])
+            diff = pts - (p0 + s[:, None] * u)
+            r = row[9] + row[10] * np.clip((s - row[7]) / row[8], 0.0, 1.0)
+            ratios[:, k] = np.sqrt(np.einsum("ij,ij->i", diff, diff)) / r
         if self.keep < len(t.edge):
             cand = np.argpartition(ratios, self.keep - 1, axis=1)[:, : self.keep]
         else:
@@ -257,7 +264,8 @@ def _contacts(
     if ids.size == 0:
         return out
     k = min(10, len(x))
-    tree = cKDTree(x, balanced_tree=False, compact_nodes=False)  # faster to build, same answers
+    # Unbalanced, uncompacted, larger leaves: faster to build and to query, the same answers.
+    tree = cKDTree(x, leafsize=32, balanced_tree=False, compact_nodes=False)
     dist, idx = tree.query(x[ids], k=k, distance_upper_bound=float(gap[ids].max()))
     valid = idx < len(x)
     j = np.where(valid, idx, 0)
@@ -352,7 +360,8 @@ def relax(
     boundary[boundary_vertices(f, n)] = True
     free = ~boundary
 
-    h0, _ = _mean_curvature(ops, v, free)
+    h0, _ = _mean_curvature(ops, v, free)  # its operators are those of the first step: reused below
+    first = ops.last
     area_prev = None
     last_step = np.inf
     stopped = "max_iterations"
@@ -372,7 +381,8 @@ def relax(
     move = None
     fn_next = None  # face normals of ``v`` when the last step already computed them
     for _ in range(config.max_iterations + 1):
-        L, area, nrm = ops.laplacian(v)
+        L, area, nrm = first if first is not None else ops.laplacian(v)
+        first = None
         Lv = L @ v
         # 1. Stop rule, read at the current surface: low curvature on the loose part and a
         # stalled area; or, with vertices on the constraint, a surface that no longer moves.
@@ -440,7 +450,8 @@ def relax(
             break
         if touching.any():
             cand[touching] = v[touching]
-            d[touching], r[touching], foot[touching] = (x[touching] for x in near(cand))
+            tid = np.flatnonzero(touching)
+            d[tid], r[tid], foot[tid] = near(cand, tid)
         # 6. Skeletal constraint: vertices pushed below it go onto it and join the active set.
         if alpha > 0:
             low = free & ~touching & (d < alpha * r * (1 - 1e-9))
@@ -493,6 +504,7 @@ def relax(
         bar.close()
     out = trimesh.Trimesh(v, f, process=False)
     h1, _ = _mean_curvature(ops, v, free)
+    _, area, _ = ops.last  # the operators at the final surface, for the constrained fraction
     d, r, _ = near(v)
     if alpha > 0:
         neck = float((d[free] / r[free]).min()) if free.any() else float("inf")
@@ -500,6 +512,5 @@ def relax(
     cf = 0.0
     if alpha > 0:
         on = free & ((d <= alpha * r * (1 + 1e-6)) | contact)
-        _, area, _ = ops.laplacian(v)
         cf = float(area[on].sum() / area.sum())
     return RelaxResult(out, steps, stopped, cf, h0, h1, neck, snapshots)

@@ -16,9 +16,8 @@
    ``sheets/``) to the row's MLflow evaluation run, found by the id ``run.json`` records.
 
 Speed. A row has up to 50 predictions and the stage runs for every row, so the decoder first runs
-with coarser settings than its defaults (:data:`FAST_DECODER`: 2 grid cells per radius, a 32..96
-grid, two remeshing passes, at most 15 relaxation steps, and a shell half as thick, 0.05 times the
-smallest size, whose offset layers rarely touch where two sheets of the surface come close and
+with coarser settings than its defaults (:data:`FAST_DECODER`: a 32..96 grid, at most 15
+relaxation steps, and a shell half as thick, 0.05 times the smallest size, whose offset layers rarely touch where two sheets of the surface come close and
 so rarely need the decoder's slow volumetric shell). Edge-manifoldness and the watertight shell
 are properties of the built and thickened mesh, which these settings keep; the relaxation is
 only shorter. Where the fast decode gives no edge-manifold surface with a watertight shell, the
@@ -70,10 +69,8 @@ SURFACES, SUMMARY, SHEET, MESHES = "surfaces.jsonl", "summary.json", "sheet.png"
 
 #: Decoder settings of this stage, before ``decode_predictions.decoder`` overrides them.
 FAST_DECODER: dict[str, Any] = {
-    "cells_per_radius": 2.0,
     "min_resolution": 32,
     "max_resolution": 96,
-    "remesh_iterations": 2,
     "max_iterations": 15,
     "thickness_factor": 0.05,
 }

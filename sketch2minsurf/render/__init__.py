@@ -91,7 +91,9 @@ def decode_for_render(skeleton: Skeleton, resolution: int | None = None, remesh:
     from ..decoder.build import build_surface
     from ..decoder.config import DEFAULT_CONFIG
 
-    config = DEFAULT_CONFIG if remesh else DEFAULT_CONFIG.replace(remesh=False)
+    # The render's own mesh settings (pymeshlab's isotropic remeshing at 3 cells per radius), so
+    # that the decoder's speed defaults do not change how a rendered surface looks.
+    config = DEFAULT_CONFIG.replace(remesher="isotropic", cells_per_radius=3.0, remesh=remesh)
     return build_surface(skeleton, resolution, config=config)
 
 

@@ -91,7 +91,7 @@ def write_params(path: Path, store: Path, experiment: str = "eval-test", **evalu
                                 "tables": ["ablation"]}},
         "evaluate": ev,
         # a short relaxation: the tests check the stage's wiring, the decoder has its own tests
-        "decode_predictions": {"max_skeletons": None, "sheet_count": 2, "decoder": {"max_iterations": 3, "remesh_iterations": 0}},
+        "decode_predictions": {"max_skeletons": None, "sheet_count": 2, "decoder": {"max_iterations": 3}},
     }
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path

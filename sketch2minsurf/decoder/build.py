@@ -520,7 +520,29 @@ def build_surface(
     if check:
         check_skeleton(skeleton, config)
     tubes = make_tubes(skeleton)
-    grid = grid_for(tubes, resolution, config)
+    mesh = _even_level_set(skeleton, tubes, grid_for(tubes, resolution, config), config)
+    if not check:
+        return mesh
+    want = expected_topology(skeleton)
+    wrong = _wrong_topology(mesh, want)
+    if wrong and resolution is None and config.refine_factor > 1.0:
+        # The default grid is as coarse as the usual skeleton allows (it sets the mesh density);
+        # where two tubes come close it can fuse them, so try once on a finer grid.
+        finer = config.replace(cells_per_radius=config.cells_per_radius * config.refine_factor)
+        retry = _even_level_set(skeleton, tubes, grid_for(tubes, None, finer), finer)
+        retry_wrong = _wrong_topology(retry, want)
+        if not retry_wrong:
+            return retry
+    if wrong:
+        raise DecodeError(
+            f"the built surface has {wrong}; pipes probably touch where the skeleton has no "
+            "edge, or the resolution is too coarse for the smallest size"
+        )
+    return mesh
+
+
+def _even_level_set(skeleton: Skeleton, tubes: Tubes, grid: Grid, config: DecodeConfig) -> trimesh.Trimesh:
+    """Steps 3-5 of :func:`build_surface` on ``grid``: marching cubes, cuts and snaps, remeshing."""
     mesh = _closed_level_set(tubes, grid, config)
     ends = open_ends(skeleton)
     if ends:
@@ -537,15 +559,13 @@ def build_surface(
             mesh, tubes, config.blend, iterations=0, smooth_rounds=config.smooth_rounds, ends=ends,
             flip_passes=config.flip_passes,
         )
-    if check:
-        got, want = topology(mesh), expected_topology(skeleton)
-        wrong = {k: (got[k], v) for k, v in want.items() if got[k] != v}
-        if wrong or got["nonmanifold_edges"]:
-            detail = ", ".join(f"{k} {g} (expected {w})" for k, (g, w) in wrong.items())
-            if got["nonmanifold_edges"]:
-                detail = (detail + ", " if detail else "") + f"{got['nonmanifold_edges']} non-manifold edges"
-            raise DecodeError(
-                f"the built surface has {detail}; pipes probably touch where the skeleton has no "
-                "edge, or the resolution is too coarse for the smallest size"
-            )
     return mesh
+
+
+def _wrong_topology(mesh: trimesh.Trimesh, want: dict[str, int]) -> str:
+    """What differs from the expected topology, in words (empty when nothing does)."""
+    got = topology(mesh)
+    detail = ", ".join(f"{k} {got[k]} (expected {v})" for k, v in want.items() if got[k] != v)
+    if got["nonmanifold_edges"]:
+        detail = (detail + ", " if detail else "") + f"{got['nonmanifold_edges']} non-manifold edges"
+    return detail

@@ -22,11 +22,15 @@ class DecodeConfig:
 
     # --- build (implicit multi-tube field, marching cubes) ---
     cells_per_radius: float = field(
-        # With the 'smooth' remesher the grid sets the mesh density: 1.8 cells give edges of
-        # about 0.5 x the smallest size (pymeshlab's remeshing at 3.0 cells, the default until
-        # round 4 of the speed-ups, gave 0.4). For that older mesh, pass remesher="isotropic",
-        # cells_per_radius=3.0.
-        default=1.8, metadata={"help": "grid cells across the smallest tube radius (default grid)"}
+        # With the 'smooth' remesher the grid sets the mesh density: 1.6 cells give edges of
+        # about 0.57 x the smallest size (1.8 cells 0.51; pymeshlab's remeshing at 3.0 cells, the
+        # default until round 4 of the speed-ups, 0.4). For that older mesh, pass
+        # remesher="isotropic", cells_per_radius=3.0.
+        default=1.6, metadata={"help": "grid cells across the smallest tube radius (default grid)"}
+    )
+    refine_factor: float = field(
+        default=1.25,
+        metadata={"help": "a default-grid build with the wrong topology is tried once more with this many times the cells (1: never)"},
     )
     min_resolution: int = field(default=48, metadata={"help": "fewest cells along the longest axis"})
     max_resolution: int = field(default=160, metadata={"help": "most cells along the longest axis"})
@@ -94,6 +98,8 @@ class DecodeConfig:
     def __post_init__(self) -> None:
         if self.remesher not in ("smooth", "isotropic"):
             raise ValueError(f"remesher must be 'smooth' or 'isotropic', got {self.remesher!r}")
+        if not self.refine_factor >= 1.0:
+            raise ValueError(f"refine_factor must be at least 1 (1 turns the finer retry off), got {self.refine_factor!r}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -138,3 +138,28 @@ def test_random_skeletons_decode_or_explain():
         top, want = topology(m), expected_topology(sk)
         assert all(top[k] == v for k, v in want.items())
     assert built >= 3
+
+
+def test_coarse_default_grid_retries_finer():
+    # Seed 0 of the random skeletons above: the default grid (1.6 cells per radius) fuses two
+    # tubes into a handle; the build tries once at refine_factor x the cells and gets genus 0.
+    # Without the retry (refine_factor 1) the topology check rejects it.
+    from sketch2minsurf.decoder import DEFAULT_CONFIG, build_surface
+    from sketch2minsurf.decoder.build import expected_topology
+    from sketch2minsurf.decoder.checks import topology
+
+    rng = np.random.default_rng(0)
+    n = int(rng.integers(4, 10))
+    pos = np.c_[rng.uniform(-1, 1, (n, 2)), rng.uniform(-0.15, 0.15, n)]
+    edges = [(int(np.argmin(np.linalg.norm(pos[:i] - pos[i], axis=1))), i) for i in range(1, n)]
+    types = ["solid" if rng.random() < 0.7 else "virtual" for _ in edges]
+    ops = [None if t == "solid" else str(rng.choice(["link", "merge", "offlink"])) for t in types]
+    sk = Skeleton(pos, rng.uniform(0.04, 0.1, n), edges, types, ops)
+    cfg = DEFAULT_CONFIG.replace(remesh=False)
+    with pytest.raises(DecodeError, match="built surface has genus 1"):
+        build_surface(sk, config=cfg.replace(refine_factor=1.0))
+    m = build_surface(sk, config=cfg)
+    top, want = topology(m), expected_topology(sk)
+    assert all(top[k] == v for k, v in want.items())
+    with pytest.raises(ValueError, match="refine_factor must be at least 1"):
+        cfg.replace(refine_factor=0.5)

@@ -110,6 +110,17 @@ def test_open_end_near_other_pipe_named():
         check_skeleton(sk)
 
 
+def _random_tree(seed: int) -> Skeleton:
+    """A random tree of 4-9 nodes (each joined to its nearest earlier node), mixed edge types."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(4, 10))
+    pos = np.c_[rng.uniform(-1, 1, (n, 2)), rng.uniform(-0.15, 0.15, n)]
+    edges = [(int(np.argmin(np.linalg.norm(pos[:i] - pos[i], axis=1))), i) for i in range(1, n)]
+    types = ["solid" if rng.random() < 0.7 else "virtual" for _ in edges]
+    ops = [None if t == "solid" else str(rng.choice(["link", "merge", "offlink"])) for t in types]
+    return Skeleton(pos, rng.uniform(0.04, 0.1, n), edges, types, ops)
+
+
 def test_random_skeletons_decode_or_explain():
     # Random trees with a few extra edges: the build either gives the skeleton's topology or
     # raises a DecodeError, never a wrong surface.
@@ -120,13 +131,7 @@ def test_random_skeletons_decode_or_explain():
     cfg = DEFAULT_CONFIG.replace(remesh=False)
     built = 0
     for seed in range(12):
-        rng = np.random.default_rng(seed)
-        n = int(rng.integers(4, 10))
-        pos = np.c_[rng.uniform(-1, 1, (n, 2)), rng.uniform(-0.15, 0.15, n)]
-        edges = [(int(np.argmin(np.linalg.norm(pos[:i] - pos[i], axis=1))), i) for i in range(1, n)]
-        types = ["solid" if rng.random() < 0.7 else "virtual" for _ in edges]
-        ops = [None if t == "solid" else str(rng.choice(["link", "merge", "offlink"])) for t in types]
-        sk = Skeleton(pos, rng.uniform(0.04, 0.1, n), edges, types, ops)
+        sk = _random_tree(seed)
         try:
             m = build_surface(sk, config=cfg)
         except DecodeError as e:
@@ -148,13 +153,7 @@ def test_coarse_default_grid_retries_finer():
     from sketch2minsurf.decoder.build import expected_topology
     from sketch2minsurf.decoder.checks import topology
 
-    rng = np.random.default_rng(0)
-    n = int(rng.integers(4, 10))
-    pos = np.c_[rng.uniform(-1, 1, (n, 2)), rng.uniform(-0.15, 0.15, n)]
-    edges = [(int(np.argmin(np.linalg.norm(pos[:i] - pos[i], axis=1))), i) for i in range(1, n)]
-    types = ["solid" if rng.random() < 0.7 else "virtual" for _ in edges]
-    ops = [None if t == "solid" else str(rng.choice(["link", "merge", "offlink"])) for t in types]
-    sk = Skeleton(pos, rng.uniform(0.04, 0.1, n), edges, types, ops)
+    sk = _random_tree(0)
     cfg = DEFAULT_CONFIG.replace(remesh=False)
     with pytest.raises(DecodeError, match="built surface has genus 1"):
         build_surface(sk, config=cfg.replace(refine_factor=1.0))

@@ -45,6 +45,11 @@ at render resolution 64 unchanged (0.039-0.043 s CPU). At this load the old deco
 1.34-1.38 s instead of its 1.0-1.13 s on a quieter machine; scaled by the measured ratio
 the new one takes about 0.43-0.50 s there, so the target is met by that estimate, not by a
 direct measurement on a quiet core. See ``benchmarks/RESULTS-decoder.md``.
+
+Then the default grid went to 1.6 cells per radius (with one retry on a 1.25x finer grid when a
+build's topology is wrong), measured on a quiet machine (15:41 UTC, load 1.1, old and new one
+after the other on core 1): full decode **0.478 / 0.458 s** CPU (8 035 faces), the old decoder
+1.407 / 1.322 s beside it; build at render resolution 0.039-0.043 s. Both targets met.
 """
 
 from __future__ import annotations

@@ -144,7 +144,7 @@ train:
 
 # The trainings of the ablation rows: overlays on `train` (one level deep for sub-sections), one
 # `train@<key>` DVC stage each (`python -m tasks.train --row <key>`). Steps are at CPU scale, 1/100
-# of the paper's (600 -> 6, 900 -> 9, 300 -> 3), so that every row fits the 30-minute `dvc repro`
+# of the paper's (600 -> 6, 900 -> 9, 300 -> 3), so that every row fits the default `dvc repro` (about 40 minutes)
 # of this 2-core machine; params.gpu.yaml restores the paper's recipe.
 # `base_model` names an entry of `base_models` (the folder data/models/<key>); `prompt` replaces the dataset's prompt (v2.1, v3.0);
 # `data_fraction` keeps that share of the training records (v2.2, v3.0).

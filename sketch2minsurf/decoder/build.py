@@ -31,6 +31,7 @@ from ..skeleton import Skeleton
 from .checks import boundary_vertices, topology
 from .config import DEFAULT_CONFIG, DecodeConfig
 from .pipes import EXTENSION, DecodeError, OpenEnd, Tubes, check_skeleton, make_tubes, open_ends
+from .relax import cross_rows
 
 __all__ = [
     "build_surface",
@@ -173,13 +174,6 @@ def _newton(v: np.ndarray, ids: np.ndarray, tubes: Tubes, blend: float, cap: flo
     return g / np.sqrt(gg)[:, None]
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of (k, 3) arrays (several times faster than ``np.cross`` here)."""
-    return np.column_stack(
-        [a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2], a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]]
-    )
-
-
 def equalise_valence(v: np.ndarray, f: np.ndarray, boundary: np.ndarray, passes: int = 6) -> np.ndarray:
     """Flip interior edges towards valence 6 (4 on the boundary); returns the new faces.
 
@@ -225,9 +219,9 @@ def equalise_valence(v: np.ndarray, f: np.ndarray, boundary: np.ndarray, passes:
         fresh = ukeys[pos] != kcd
         # Both new faces (c, a, d) and (b, c, d) must face the way the old pair did.
         pa, pb, pc, pd = v[ea], v[eb], v[ec], v[ed]
-        n_old = _cross(pb - pa, pc - pa) + _cross(pa - pb, pd - pb)
-        n1 = _cross(pa - pc, pd - pc)
-        n2 = _cross(pc - pb, pd - pb)
+        n_old = cross_rows(pb - pa, pc - pa) + cross_rows(pa - pb, pd - pb)
+        n1 = cross_rows(pa - pc, pd - pc)
+        n2 = cross_rows(pc - pb, pd - pb)
         l_old = np.linalg.norm(n_old, axis=1)
         good = (
             fresh
@@ -320,6 +314,7 @@ def project_to_level_set(
     for _ in range(iterations):
         _newton(v, ids, tubes, blend, cap)
     return trimesh.Trimesh(v, f, process=False)
+
 
 def _closed_level_set(tubes: Tubes, grid: Grid, config: DecodeConfig) -> trimesh.Trimesh:
     total = tube_field(tubes, grid, config.blend)
@@ -530,8 +525,7 @@ def build_surface(
         # where two tubes come close it can fuse them, so try once on a finer grid.
         finer = config.replace(cells_per_radius=config.cells_per_radius * config.refine_factor)
         retry = _even_level_set(skeleton, tubes, grid_for(tubes, None, finer), finer)
-        retry_wrong = _wrong_topology(retry, want)
-        if not retry_wrong:
+        if not _wrong_topology(retry, want):
             return retry
     if wrong:
         raise DecodeError(

@@ -63,18 +63,20 @@ def mean_curvature(v: np.ndarray, f: np.ndarray, free: np.ndarray | None = None)
     Also returns the per-vertex |H|: the normal part of the cotangent formula ``L x / (2 A)``;
     its tangential part measures how uneven the triangles are, not how curved the surface is.
     """
-    return _mean_curvature(_MeshOps(f, len(v)), v, free)
+    value, hn, _ = _mean_curvature(_MeshOps(f, len(v)), v, free)
+    return value, hn
 
 
-def _mean_curvature(ops: "_MeshOps", v: np.ndarray, free: np.ndarray | None) -> tuple[float, np.ndarray]:
-    L, area, nrm = ops.last = ops.laplacian(v)
+def _mean_curvature(ops: "_MeshOps", v: np.ndarray, free: np.ndarray | None):
+    """:func:`mean_curvature`, plus the operators ``(L, area, normals)`` it computed at ``v``."""
+    L, area, nrm = ops_v = ops.laplacian(v)
     hn = np.abs(np.einsum("ij,ij->i", L @ v, nrm)) / (2.0 * np.maximum(area, 1e-300))
     sel = np.ones(len(v), bool) if free is None else free
     total = float(area.sum())
     if not sel.any() or total <= 0:
-        return 0.0, hn
+        return 0.0, hn, ops_v
     value = float((hn[sel] * area[sel]).sum() / area[sel].sum() * np.sqrt(total))
-    return value, hn
+    return value, hn, ops_v
 
 
 def axis_distance(points: np.ndarray, tubes: Tubes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -100,7 +102,6 @@ class _MeshOps:
 
     def __init__(self, f: np.ndarray, n: int) -> None:
         self.f, self.n = f, n
-        self.last = None  # (L, area, normals) of the latest _mean_curvature call
         ii = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
         jj = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
         rows = np.concatenate([ii, jj, ii, jj])
@@ -124,7 +125,7 @@ class _MeshOps:
         f = self.f
         p0, p1, p2 = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
         e0, e1, e2 = p2 - p1, p0 - p2, p1 - p0
-        cr = _cross(e1, e2)
+        cr = cross_rows(e1, e2)
         dbl = np.sqrt(np.einsum("ij,ij->i", cr, cr))
         inv = 1.0 / np.maximum(dbl, 1e-300)
         w = 0.5 * np.concatenate(
@@ -166,14 +167,8 @@ class _Constraint:
         pts = v if ids is None else v[ids]
         ratios = np.empty((len(pts), len(t.edge)))
         for k in range(len(t.edge)):
-            # One tube's constants broadcast over the points (the same arithmetic as
-            # _tube_distance, without gathering a table row per point).
-            row = self.table[k]
-            p0, u = row[0:3], row[3:6]
-            s = np.clip((pts - p0) @ u, 0.0, row[6])
-            diff = pts - (p0 + s[:, None] * u)
-            r = row[9] + row[10] * np.clip((s - row[7]) / row[8], 0.0, 1.0)
-            ratios[:, k] = np.sqrt(np.einsum("ij,ij->i", diff, diff)) / r
+            d, r, _ = _tube_distance(pts, self.table, k)  # one tube's row, broadcast over the points
+            ratios[:, k] = d / r
         if self.keep < len(t.edge):
             cand = np.argpartition(ratios, self.keep - 1, axis=1)[:, : self.keep]
         else:
@@ -214,23 +209,24 @@ def _tube_table(tubes: Tubes) -> np.ndarray:
     )
 
 
-def _tube_distance(points: np.ndarray, tubes: Tubes | np.ndarray, k: np.ndarray):
+def _tube_distance(points: np.ndarray, tubes: Tubes | np.ndarray, k: np.ndarray | int):
     """Distance of ``points[i]`` to the axis of tube ``k[i]``, the radius there and the foot.
 
-    ``tubes`` may also be its :func:`_tube_table`, which saves recomputing the constants.
+    ``tubes`` may also be its :func:`_tube_table`, which saves recomputing the constants. ``k``
+    may be one tube's index for every point: its row is then broadcast, not gathered per point.
     """
     tab = (_tube_table(tubes) if isinstance(tubes, Tubes) else tubes)[k]
-    p0, u = tab[:, 0:3], tab[:, 3:6]
-    s = np.clip(np.einsum("ij,ij->i", points - p0, u), 0.0, tab[:, 6])
+    p0, u = tab[..., 0:3], np.broadcast_to(tab[..., 3:6], points.shape)
+    s = np.clip(np.einsum("ij,ij->i", points - p0, u), 0.0, tab[..., 6])
     foot = p0 + u * s[:, None]
     # The profile is flat over the open-end prolongations and linear in between.
-    w = np.clip((s - tab[:, 7]) / tab[:, 8], 0.0, 1.0)
-    r = tab[:, 9] + tab[:, 10] * w
+    w = np.clip((s - tab[..., 7]) / tab[..., 8], 0.0, 1.0)
+    r = tab[..., 9] + tab[..., 10] * w
     diff = points - foot
     return np.sqrt(np.einsum("ij,ij->i", diff, diff)), r, foot
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cross product of (k, 3) arrays: the same numbers as ``np.cross``, which spends
     most of its time moving axes around for the general case (several times slower here)."""
     out = np.empty_like(a)
@@ -244,7 +240,7 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     p0 = v[f[:, 0]]
-    fn = _cross(v[f[:, 1]] - p0, v[f[:, 2]] - p0)
+    fn = cross_rows(v[f[:, 1]] - p0, v[f[:, 2]] - p0)
     return fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
 
 
@@ -360,8 +356,7 @@ def relax(
     boundary[boundary_vertices(f, n)] = True
     free = ~boundary
 
-    h0, _ = _mean_curvature(ops, v, free)  # its operators are those of the first step: reused below
-    first = ops.last
+    h0, _, first = _mean_curvature(ops, v, free)  # its operators are those of the first step: reused below
     area_prev = None
     last_step = np.inf
     stopped = "max_iterations"
@@ -503,8 +498,7 @@ def relax(
     if bar is not None:
         bar.close()
     out = trimesh.Trimesh(v, f, process=False)
-    h1, _ = _mean_curvature(ops, v, free)
-    _, area, _ = ops.last  # the operators at the final surface, for the constrained fraction
+    h1, _, (_, area, _) = _mean_curvature(ops, v, free)  # area at the final surface, for the constrained fraction
     d, r, _ = near(v)
     if alpha > 0:
         neck = float((d[free] / r[free]).min()) if free.any() else float("inf")

@@ -17,8 +17,9 @@
 
 Speed. A row has up to 50 predictions and the stage runs for every row, so the decoder first runs
 with coarser settings than its defaults (:data:`FAST_DECODER`: a 32..96 grid, at most 15
-relaxation steps, and a shell half as thick, 0.05 times the smallest size, whose offset layers rarely touch where two sheets of the surface come close and
-so rarely need the decoder's slow volumetric shell). Edge-manifoldness and the watertight shell
+relaxation steps, and a shell half as thick, 0.05 times the smallest size, whose offset layers
+rarely touch where two sheets of the surface come close and so rarely need the decoder's slow
+volumetric shell). Edge-manifoldness and the watertight shell
 are properties of the built and thickened mesh, which these settings keep; the relaxation is
 only shorter. Where the fast decode gives no edge-manifold surface with a watertight shell, the
 skeleton is decoded again with the decoder's own defaults (``retry_default``), so a failure in

@@ -18,8 +18,8 @@ The Qwen models read images through :class:`~sketch2minsurf.models.processor.S2M
 (with ``coordinate_channels``: luminance and the pixel's x and y as the three channels, since
 their vision towers know only relative positions),
 LLaVA and FastVLM through the stock ``LlavaProcessor``; the image is resized to ``image_size`` square
-(``image_size`` a multiple of 28), so a picture is ``token_grid(cfg) ** 2`` tokens (``image_size / 28``
-on a side, ``image_size / stride`` for ``fast_vlm``). :func:`save_tiny` writes a folder that :func:`load_vlm`
+(``image_size`` a multiple of 28, or of the ResNet's stride for ``fast_vlm``), so a picture is
+``token_grid(cfg) ** 2`` tokens (``image_size / 28`` on a side, ``image_size / stride`` for ``fast_vlm``). :func:`save_tiny` writes a folder that :func:`load_vlm`
 reads like any local Hugging Face model folder, plus ``s2ms_model.json`` naming the processor
 class (``AutoProcessor`` cannot find a video-less processor by itself).
 """

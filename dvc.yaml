@@ -80,6 +80,7 @@ stages:
         - sketch2minsurf/settings.py
         - sketch2minsurf/models
         - sketch2minsurf/training/data.py
+        - sketch2minsurf/training/pretrain.py
         - data/datasets/v1
         - data/datasets/v2
         - data/datasets/v3

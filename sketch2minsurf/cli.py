@@ -150,10 +150,9 @@ def _register_heavy_commands() -> None:
     # The decoder, the renderer and the training diagnostic keep their options beside their code;
     # their modules import the heavy libraries only when a command runs.
     from .decoder.cli import decode_command
-    from .evaluation.cli import predict_command
+    from .evaluation.cli import learning_check_command, predict_command
     from .render.cli import render_command
     from .report.cli import table_command
-    from .training.cli import learning_check_command
 
     app.command("decode")(decode_command)
     app.command("render")(render_command)

@@ -5,10 +5,11 @@ allowed ones (STYLE.md: bad values are rejected with the allowed ones named).
 
 from __future__ import annotations
 
+from dataclasses import fields
 from pathlib import Path
 from typing import Any, Mapping
 
-__all__ = ["reject_unknown_keys", "overlay", "read_params", "load_section"]
+__all__ = ["reject_unknown_keys", "from_mapping", "overlay", "read_params", "load_section"]
 
 
 def reject_unknown_keys(cls: type, d: Mapping[str, Any], label: str, error: type[Exception] = ValueError) -> None:
@@ -17,6 +18,19 @@ def reject_unknown_keys(cls: type, d: Mapping[str, Any], label: str, error: type
     extra = set(d) - set(allowed)
     if extra:
         raise error(f"{label} {sorted(extra)}; allowed: {', '.join(sorted(allowed))}")
+
+
+def from_mapping(cls, d: Mapping[str, Any] | None, where: str):
+    """Build the frozen dataclass ``cls`` from ``d``, naming ``where`` and the allowed keys on error."""
+    d = dict(d or {})
+    names = [f.name for f in fields(cls)]
+    extra = sorted(set(d) - set(names))
+    if extra:
+        raise ValueError(f"params {where}: unknown key(s) {extra}; allowed: {', '.join(names)}")
+    try:
+        return cls(**d)
+    except TypeError as e:
+        raise ValueError(f"params {where}: {e}") from e
 
 
 def overlay(base: Mapping[str, Any] | None, over: Mapping[str, Any] | None) -> dict[str, Any]:

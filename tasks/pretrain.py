@@ -4,7 +4,7 @@
 given dataset folders (their descriptions train the tokenizer and the language side; their
 ground-truth skeletons give the vision tower its dense targets) and writes a local Hugging Face
 model folder that :func:`sketch2minsurf.models.load_vlm` reads like a real VLM. See
-:mod:`sketch2minsurf.models.pretrain` for the recipe.
+:mod:`sketch2minsurf.training.pretrain` for the recipe.
 
 Run by ``dvc.yaml``::
 
@@ -23,8 +23,8 @@ from tasks._cli import run_stage
 def make_base_model(params, dataset_dirs: Sequence[str | Path], renders_dir: str | Path, out_dir: str | Path,
                     progress: bool = True) -> dict[str, Any]:
     """Pool the records, pretrain, save into ``out_dir``; returns the summary."""
-    from sketch2minsurf.models.pretrain import pretrain_tiny
     from sketch2minsurf.training.data import load_ground_truth, load_records
+    from sketch2minsurf.training.pretrain import pretrain_tiny
 
     gt = load_ground_truth(renders_dir)
     records = [r for d in dataset_dirs for r in load_records(Path(d) / "train.jsonl", gt)]
@@ -47,7 +47,7 @@ def link_model(path: str | Path, out_dir: str | Path) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from sketch2minsurf.models.pretrain import BaseModelParams
+    from sketch2minsurf.training.pretrain import BaseModelParams
     from sketch2minsurf.settings import overlay
     from tasks._cli import read_params
 

@@ -1,6 +1,7 @@
-"""``s2ms predict``: one sketch to a description, a skeleton and (optionally) a surface.
+"""``s2ms predict``: one sketch to a description, a skeleton and (optionally) a surface; and
+``s2ms learning-check``: does a trained model read the sketch (:mod:`.learning_check`).
 
-Registered on the main app by ``sketch2minsurf.cli``; torch and the model load only when the
+Registered on the main app by ``sketch2minsurf.cli``; torch and the model load only when a
 command runs. The model is a base model folder plus, optionally, a LoRA adapter folder or a
 training folder (its ``train.json`` names the adapter). With ``-o OUT`` the command writes
 ``description.txt`` (the raw model output), ``skeleton.json`` (camera frame, or the version's
@@ -11,12 +12,13 @@ that does not parse, is one ``error: ...`` line and exit status 2.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import List, Optional
 
 import typer
 
-__all__ = ["predict_command", "write_prediction"]
+__all__ = ["predict_command", "learning_check_command", "write_prediction"]
 
 
 def _fail(message: str) -> None:
@@ -125,6 +127,33 @@ def predict_command(
     else:
         typer.echo(f"{out}: {res['skeleton'].n_nodes} nodes, {res['skeleton'].n_edges} edges; wrote "
                    + ", ".join(Path(f).name for f in res["files"]))
+
+
+def learning_check_command(
+    base_model: Path = typer.Option(..., help="model folder (e.g. data/models/tiny)"),
+    dataset: Path = typer.Option(..., help="dataset folder (e.g. data/datasets/v4)"),
+    renders: Path = typer.Option(..., help="renders folder holding the ground truth"),
+    adapter: Optional[Path] = typer.Option(None, help="LoRA adapter folder (e.g. data/train/v4_2/stage2/adapter)"),
+    version: str = typer.Option("v4", help="dataset version"),
+    test_file: str = typer.Option("test_overlay.jsonl", help="test file inside the dataset folder"),
+    limit: Optional[int] = typer.Option(None, help="first N test records only"),
+    max_new_tokens: int = typer.Option(1024, help="generation budget per sample"),
+    out: Optional[Path] = typer.Option(None, help="also write the report here (JSON)"),
+) -> None:
+    """Parse rate, score against the best blind answer, and true- vs shuffled-image loss."""
+    from sketch2minsurf.io import atomic_write_text
+
+    from .learning_check import learning_check
+
+    try:
+        report = learning_check(base_model, dataset, renders, adapter=adapter, version=version, test_file=test_file,
+                                limit=limit, max_new_tokens=max_new_tokens)
+    except ValueError as e:
+        _fail(str(e))
+    text = json.dumps(report, indent=2)
+    if out:
+        atomic_write_text(out, text + "\n")
+    typer.echo(text)
 
 
 if __name__ == "__main__":  # python -m sketch2minsurf.evaluation.cli --help

@@ -13,7 +13,8 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Mapping
 
 from sketch2minsurf.description import VERSIONS
-from sketch2minsurf.training.params import TrackingParams, from_mapping
+from sketch2minsurf.settings import from_mapping
+from sketch2minsurf.training.params import TrackingParams
 
 __all__ = ["EvaluateParams", "RowParams", "BaselineParams", "METHODS", "row_order", "load_row", "load_baseline"]
 

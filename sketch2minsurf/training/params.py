@@ -7,29 +7,17 @@ tiny CPU model and a 72B VLM on a GPU node: only the numbers change (see the ``g
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from typing import Any, Mapping
 
 from sketch2minsurf.description import VERSIONS
+from sketch2minsurf.settings import from_mapping
 
-__all__ = ["LoraParams", "StageParams", "TrainParams", "TrackingParams", "RECIPES", "from_mapping"]
+__all__ = ["LoraParams", "StageParams", "TrainParams", "TrackingParams", "RECIPES"]
 
 RECIPES = ("single", "two_stage")
 _SCHEDULERS = ("cosine", "linear", "constant", "constant_with_warmup")
 _DTYPES = ("auto", "float32", "bfloat16", "float16")
-
-
-def from_mapping(cls, d: Mapping[str, Any] | None, where: str):
-    """Build the frozen dataclass ``cls`` from ``d``, naming ``where`` and the allowed keys on error."""
-    d = dict(d or {})
-    names = [f.name for f in fields(cls)]
-    extra = sorted(set(d) - set(names))
-    if extra:
-        raise ValueError(f"params {where}: unknown key(s) {extra}; allowed: {', '.join(names)}")
-    try:
-        return cls(**d)
-    except TypeError as e:
-        raise ValueError(f"params {where}: {e}") from e
 
 
 def _choice(where: str, value: Any, allowed) -> None:

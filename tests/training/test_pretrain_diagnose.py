@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from sketch2minsurf.models.pretrain import DENSE_CHANNELS, BaseModelParams, dense_targets
+from sketch2minsurf.training.pretrain import DENSE_CHANNELS, BaseModelParams, dense_targets
 from sketch2minsurf.skeleton import Skeleton
 from sketch2minsurf.training.data import load_ground_truth, load_records
 
@@ -26,7 +26,7 @@ def test_dense_targets_mark_nodes_and_edges():
 
 
 def test_dense_loss_trains_the_count_class_and_dense_counts_reads_it():
-    from sketch2minsurf.models.pretrain import COUNT_CLASSES, dense_counts, dense_loss
+    from sketch2minsurf.training.pretrain import COUNT_CLASSES, dense_counts, dense_loss
 
     sk = Skeleton.from_dict({"nodes": [{"x": 0.1 * i, "y": 0.0, "z": 0.0, "size": 0.1} for i in range(3)], "edges": []})
     target = torch.from_numpy(dense_targets(sk, 2))  # 4 cells, 3 nodes
@@ -46,8 +46,8 @@ def test_dense_loss_trains_the_count_class_and_dense_counts_reads_it():
 
 def test_pretrain_saves_a_loadable_model_and_diagnose_reports(tiny_data, tmp_path):
     from sketch2minsurf.models.load import load_vlm
-    from sketch2minsurf.models.pretrain import pretrain_tiny
-    from sketch2minsurf.training.diagnose import learning_check
+    from sketch2minsurf.training.pretrain import pretrain_tiny
+    from sketch2minsurf.evaluation.learning_check import learning_check
 
     ds, renders = tiny_data
     recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
@@ -68,7 +68,7 @@ def test_pretrain_saves_a_loadable_model_and_diagnose_reports(tiny_data, tmp_pat
 
 def test_lm_loss_is_the_models_loss_and_weights_the_first_answer_token(tiny_model_dir, tiny_data):
     from sketch2minsurf.models.load import load_vlm
-    from sketch2minsurf.models.pretrain import _lm_loss
+    from sketch2minsurf.training.pretrain import _lm_loss
     from sketch2minsurf.training.data import S2MSCollator
 
     model, proc = load_vlm(tiny_model_dir, dtype="float32")
@@ -87,7 +87,7 @@ def test_lm_loss_is_the_models_loss_and_weights_the_first_answer_token(tiny_mode
 
 
 def test_vision_phase_trains_the_dense_head_first(tiny_data, tmp_path):
-    from sketch2minsurf.models.pretrain import dense_head_of, pretrain_tiny
+    from sketch2minsurf.training.pretrain import dense_head_of, pretrain_tiny
 
     ds, renders = tiny_data
     recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
@@ -106,7 +106,7 @@ def test_vision_phase_trains_the_dense_head_first(tiny_data, tmp_path):
 def test_frozen_vision_tower_keeps_its_weights_in_the_joint_phase(arch, tiny_data, tmp_path):
     """Weights and, for fast_vlm's ResNet, the batch-norm running statistics too."""
     from sketch2minsurf.models.load import load_vlm
-    from sketch2minsurf.models.pretrain import _texts, pretrain_tiny
+    from sketch2minsurf.training.pretrain import _texts, pretrain_tiny
     from sketch2minsurf.models.tiny import TinyModelConfig, build_tiny, vision_modules
     from sketch2minsurf.models.tokenizer import train_tokenizer
 
@@ -134,7 +134,7 @@ def test_bad_pretrain_params_name_the_fix():
 
 @pytest.mark.parametrize("arch", ["qwen2_5_vl", "llava", "fast_vlm"])
 def test_other_architectures_pretrain_and_fine_tune(arch, tiny_data, tracking, tmp_path):
-    from sketch2minsurf.models.pretrain import pretrain_tiny
+    from sketch2minsurf.training.pretrain import pretrain_tiny
     from sketch2minsurf.training.params import TrainParams
     from sketch2minsurf.training.run import run_stage
 

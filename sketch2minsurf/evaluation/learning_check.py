@@ -47,8 +47,8 @@ def teacher_forced_loss(model, proc, records, image_override=None, batch_size: i
     """Token-mean target cross-entropy over ``records`` (optionally with other records' images)."""
     import torch
 
-    from .data import S2MSCollator
-    from .s2ms_trainer import per_sample_ce
+    from sketch2minsurf.training.data import S2MSCollator
+    from sketch2minsurf.training.s2ms_trainer import per_sample_ce
 
     collate = S2MSCollator(proc, max_length, image_override=image_override)
     tot, n = 0.0, 0
@@ -71,7 +71,7 @@ def generate_descriptions(model, proc, records, max_new_tokens: int = 1024, samp
     The evaluation stage's generator (:func:`sketch2minsurf.evaluation.generate.generate_texts`);
     greedy batched output equals one-at-a-time output (tested there).
     """
-    from sketch2minsurf.evaluation.generate import generate_texts
+    from .generate import generate_texts
 
     texts = generate_texts(model, proc, records, batch_size=batch_size, max_new_tokens=max_new_tokens,
                            temperature=temperature if sample else 0.0, top_p=top_p, seed=None, progress=progress)
@@ -90,7 +90,7 @@ def learning_check(base_model: str | Path, dataset_dir: str | Path, renders_dir:
     from sketch2minsurf.frames import to_frame
     from sketch2minsurf.scoring import score_sample
 
-    from .data import load_ground_truth, load_records
+    from sketch2minsurf.training.data import load_ground_truth, load_records
 
     torch.set_num_threads(num_threads)
     torch.manual_seed(seed)

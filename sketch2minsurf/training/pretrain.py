@@ -25,7 +25,7 @@ What this module does about it:
   ``vision_lr_scale`` times the learning rate, and the answer's first token, which holds the
   node count (the factor of every score), weighted ``count_weight`` in the cross-entropy.
 - **Where a token lies.** The Qwen vision towers have no absolute position embedding, so the
-  processor adds coordinate channels (:mod:`.processor`, ``base_model.model.coordinate_channels``).
+  processor adds coordinate channels (:mod:`sketch2minsurf.models.processor`, ``base_model.model.coordinate_channels``).
 
 Recipe (:func:`pretrain_tiny`):
 
@@ -51,7 +51,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .tiny import TinyModelConfig
+from sketch2minsurf.models.tiny import TinyModelConfig
+from sketch2minsurf.settings import from_mapping
 
 __all__ = ["PretrainParams", "BaseModelParams", "dense_targets", "dense_loss", "dense_counts", "dense_head_of", "COUNT_CLASSES", "pretrain_tiny", "DENSE_CHANNELS",
            "DENSE_HEAD"]
@@ -112,8 +113,6 @@ class BaseModelParams:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | None) -> "BaseModelParams":
-        from sketch2minsurf.training.params import from_mapping
-
         d = dict(d or {})
         extra = set(d) - {"model", "pretrain"}
         if extra:
@@ -235,10 +234,11 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     from tqdm import tqdm
 
     from sketch2minsurf.io import atomic_write_text
-    from sketch2minsurf.training.data import S2MSCollator
+    from sketch2minsurf.models.tiny import (build_tiny, image_features, processor_for, save_tiny, token_grid, vision_modules,
+                                            vision_tokens_module)
+    from sketch2minsurf.models.tokenizer import train_tokenizer
 
-    from .tiny import build_tiny, image_features, processor_for, save_tiny, token_grid, vision_modules, vision_tokens_module
-    from .tokenizer import train_tokenizer
+    from .data import S2MSCollator
 
     p = params.pretrain
     torch.set_num_threads(p.num_threads)

@@ -23,10 +23,10 @@ subjects:
 renders:
   seed: 7
   workers: 2
+  # The picture's decoder grid; the rest of the render's decode (raw marching cubes, up to two
+  # grids x1.6 finer on a wrong topology) is sketch2minsurf.render.RENDER_DECODE.
   decode_cells_per_radius: 2.0    # decoder grid cells across the thinnest tube's radius
   decode_resolution: [24, 96]     # fewest and most grid cells along the longest side
-  decode_remesh: false            # the decoder's isotropic remeshing: 4x the cost, same picture
-  decode_retries: 2               # finer grids (x1.6 each) when a built surface has the wrong topology
   max_failed_fraction: 0.02
   modes:
     train: [line, shaded, overlay]

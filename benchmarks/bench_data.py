@@ -54,7 +54,7 @@ import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
 from sketch2minsurf.render import (  # noqa: E402
-    MODES, RenderStyle, grid_resolution, png_bytes, sample_camera,
+    MODES, RenderStyle, png_bytes, render_decode, sample_camera,
 )
 from sketch2minsurf.render.camera import CameraRanges  # noqa: E402
 from sketch2minsurf.subjects import SubjectConfig, generate_subject  # noqa: E402
@@ -68,7 +68,9 @@ def profile(n: int, params: dict) -> dict[str, float]:
     cfg = SubjectConfig.from_dict(params["subjects"]["generator"])
     ranges = CameraRanges.from_dict(params["renders"]["camera"])
     style = RenderStyle.from_dict(params["renders"]["style"])
-    cpr, bounds = params["renders"]["decode_cells_per_radius"], tuple(params["renders"]["decode_resolution"])
+    from tasks.renders import decode_config
+
+    decoder = decode_config(params["renders"])
     get_rasterizer(style.size)  # window creation is a one-off per process, not per subject
     steps: dict[str, list[float]] = {k: [] for k in ("subject", "camera", "decode", "raster_lines", "compose6", "png6")}
     for i in range(n):
@@ -79,10 +81,7 @@ def profile(n: int, params: dict) -> dict[str, float]:
         _, sk = sample_camera(s.skeleton, np.random.default_rng(i), ranges)
         steps["camera"].append(time.process_time() - t)
         t = time.process_time()
-        from tasks.renders import _decode
-
-        mesh, _, _ = _decode(sk, grid_resolution(sk, cpr, bounds), params["renders"]["decode_retries"],
-                             params["renders"]["decode_remesh"])
+        mesh, _, _ = render_decode(sk, decoder)
         steps["decode"].append(time.process_time() - t)
         t = time.process_time()
         v, f, nrm = mesh.vertices, mesh.faces, mesh.vertex_normals

@@ -104,7 +104,7 @@ def render_fanout(subjects: str, out: str, params_file: str = "params.yaml", lim
 
 
 @task(cache_policy=NO_CACHE, task_run_name="decode {index}")
-def decode_one(index: int, skeleton: dict[str, Any] | None, out: str, alpha: float, resolution: int | None) -> dict[str, Any]:
+def decode_one(index: int, skeleton: dict[str, Any] | None, out: str, alpha: float | None, resolution: int | None) -> dict[str, Any]:
     """Decode one skeleton into ``out/<index>/``; a bad one comes back as a record with ``error``."""
     from sketch2minsurf.decoder import decode, write_outputs
 
@@ -132,7 +132,7 @@ def read_skeletons(path: Path) -> list[dict[str, Any] | None]:
 
 
 @flow(name="decode-fanout", task_runner=dask_runner())
-def decode_fanout(skeletons: str, out: str, alpha: float = 0.6, resolution: int | None = None) -> dict[str, int]:
+def decode_fanout(skeletons: str, out: str, alpha: float | None = None, resolution: int | None = None) -> dict[str, int]:
     """Decode every skeleton of a JSONL file as one Dask-mapped task each."""
     log = get_run_logger()
     items = read_skeletons(Path(skeletons))
@@ -158,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--limit", type=int, default=None, help="render only the first N subjects")
     d = sub.add_parser("decode", help="decode every skeleton of a JSONL file")
     d.add_argument("--skeletons", required=True)
-    d.add_argument("--alpha", type=float, default=0.6)
+    d.add_argument("--alpha", type=float, default=None, help="skeletal constraint (default: the decoder's, DecodeConfig.alpha)")
     d.add_argument("--resolution", type=int, default=None)
     for p in (r, d):
         p.add_argument("--out", required=True)

@@ -6,8 +6,8 @@
 1. draws a camera from ``params.camera`` and fits the subject into the camera frame; that
    camera-frame skeleton is the ground truth the descriptions are written from;
 2. decodes its surface (the decoder's build step, on a grid with ``decode_cells_per_radius``
-   cells across the thinnest tube, and up to ``decode_retries`` finer grids when the built
-   surface fails the decoder's topology check);
+   cells across the thinnest tube, and finer grids when the built surface fails the decoder's
+   topology check: :data:`sketch2minsurf.render.RENDER_DECODE`);
 3. renders the split's modes and writes ``images/<split>/<id>_<mode>.png``.
 
 It writes ``index.jsonl`` (one line per rendered subject: id, split, family, hash, camera,
@@ -38,6 +38,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from sketch2minsurf.render import RENDER_DECODE
 from sketch2minsurf.render.camera import CameraRanges
 from sketch2minsurf.render.styles import MODES, RenderStyle
 from sketch2minsurf.skeleton import atomic_write_text
@@ -54,16 +55,11 @@ class RendersParams:
     seed: int = field(default=0, metadata={"help": "seed of cameras and hand-drawn styles"})
     workers: int = field(default=2, metadata={"help": "processes (the machine has 2 cores)"})
     decode_cells_per_radius: float = field(
-        default=2.0, metadata={"help": "decoder grid cells across the thinnest tube's radius"}
+        default=RENDER_DECODE.cells_per_radius, metadata={"help": "decoder grid cells across the thinnest tube's radius"}
     )
     decode_resolution: tuple[int, int] = field(
-        default=(24, 96), metadata={"help": "fewest and most decoder grid cells along the longest side"}
-    )
-    decode_remesh: bool = field(
-        default=False, metadata={"help": "run the decoder's isotropic remeshing (4x the cost, same look)"}
-    )
-    decode_retries: int = field(
-        default=2, metadata={"help": "finer grids tried when a built surface fails its topology check"}
+        default=(RENDER_DECODE.min_resolution, RENDER_DECODE.max_resolution),
+        metadata={"help": "fewest and most decoder grid cells along the longest side"},
     )
     max_failed_fraction: float = field(
         default=0.02, metadata={"help": "the stage fails when more of a split than this fails"}
@@ -109,21 +105,11 @@ class RendersParams:
         return d
 
 
-def _decode(sk, res: int, retries: int, remesh: bool = False):
-    """Decode at ``res``; when the built surface fails the decoder's topology check (a grid too
-    coarse for two close pipes), retry on grids 1.6 times finer. Returns mesh, resolution, tries."""
-    from sketch2minsurf.decoder.pipes import DecodeError
-    from sketch2minsurf.render import decode_for_render
-
-    for k in range(retries + 1):
-        try:
-            return decode_for_render(sk, res, remesh), res, k + 1
-        except DecodeError as e:
-            # Only the post-build topology check improves with resolution; input errors do not.
-            if k == retries or "built surface" not in str(e):
-                raise
-            res = int(np.ceil(res * 1.6))
-    raise AssertionError("unreachable")
+def decode_config(p: Mapping[str, Any]):
+    """The renderer's decoder settings with this stage's grid (``decode_cells_per_radius``,
+    ``decode_resolution``) laid over them."""
+    lo, hi = p["decode_resolution"]
+    return RENDER_DECODE.replace(cells_per_radius=float(p["decode_cells_per_radius"]), min_resolution=int(lo), max_resolution=int(hi))
 
 
 def _runnable_wait() -> float | None:
@@ -158,7 +144,7 @@ def render_subject(job: dict[str, Any]) -> dict[str, Any]:
     """Camera, decode and images for one subject; never raises: a failure comes back as a record
     with ``error`` (the type and message) so the parent can report it with the subject's seed."""
     from sketch2minsurf.io import atomic_write_bytes
-    from sketch2minsurf.render import grid_resolution, png_bytes, render_mesh, sample_camera
+    from sketch2minsurf.render import png_bytes, render_decode, render_mesh, sample_camera
     from sketch2minsurf.skeleton import Skeleton
 
     subj, p = job["subject"], job["params"]
@@ -169,8 +155,7 @@ def render_subject(job: dict[str, Any]) -> dict[str, Any]:
         # One stream per subject, so a subject's images never depend on which worker drew it.
         rng = np.random.default_rng(np.random.SeedSequence([p["seed"], subj["seed"], subj["index"]]))
         cam, sk = sample_camera(world, rng, CameraRanges.from_dict(p["camera"]))
-        res = grid_resolution(sk, p["decode_cells_per_radius"], tuple(p["decode_resolution"]))
-        mesh, res, tries = _decode(sk, res, int(p["decode_retries"]), bool(p["decode_remesh"]))
+        mesh, res, tries = render_decode(sk, decode_config(p))
         style = RenderStyle.from_dict(p["style"])
         images = render_mesh(mesh, job["modes"], seed=int(rng.integers(2**31)), style=style)
         paths, digests = {}, {}

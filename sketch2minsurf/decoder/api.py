@@ -71,7 +71,7 @@ def _progress(enabled: bool, total: int):
 
 def decode(
     skeleton: Skeleton | Mapping[str, Any] | str | os.PathLike[str],
-    alpha: float = 0.6,
+    alpha: float | None = None,
     thickness: float | None = None,
     *,
     resolution: int | None = None,
@@ -84,9 +84,10 @@ def decode(
     ----------
     skeleton : Skeleton, dict or path
         Every node needs a size > 0.
-    alpha : float
+    alpha : float, optional
         Skeletal constraint in [0, 1): cross-sections stay at least ``alpha x size`` from the
         skeleton. ``0`` leaves the flow free (a surface that would pinch stops as ``pinch``).
+        Default ``config.alpha``; a value given here replaces it in ``config``.
     thickness : float, optional
         Shell thickness; default ``config.thickness_factor`` times the smallest node size.
     resolution : int, optional
@@ -100,8 +101,11 @@ def decode(
     """
     t_start = time.perf_counter()
     sk = as_skeleton(skeleton)
-    if not (isinstance(alpha, (int, float)) and math.isfinite(alpha) and 0 <= alpha < 1):
-        raise DecodeError(f"alpha must be in [0, 1), got {alpha}")
+    if alpha is not None:
+        if not (isinstance(alpha, (int, float)) and math.isfinite(alpha) and 0 <= alpha < 1):
+            raise DecodeError(f"alpha must be in [0, 1), got {alpha}")
+        config = config.replace(alpha=alpha)
+    alpha = config.alpha
     if thickness is not None and not (math.isfinite(thickness) and thickness > 0):
         raise DecodeError(f"thickness must be a number > 0, got {thickness}")
     bar = _progress(progress, 4)

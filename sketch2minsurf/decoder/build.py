@@ -522,11 +522,12 @@ def build_surface(
     wrong = _wrong_topology(mesh, want)
     if wrong and resolution is None and config.refine_factor > 1.0:
         # The default grid is as coarse as the usual skeleton allows (it sets the mesh density);
-        # where two tubes come close it can fuse them, so try once on a finer grid.
-        finer = config.replace(cells_per_radius=config.cells_per_radius * config.refine_factor)
-        retry = _even_level_set(skeleton, tubes, grid_for(tubes, None, finer), finer)
-        if not _wrong_topology(retry, want):
-            return retry
+        # where two tubes come close it can fuse them, so try finer grids.
+        for k in range(1, config.refine_retries + 1):
+            finer = config.replace(cells_per_radius=config.cells_per_radius * config.refine_factor**k)
+            retry = _even_level_set(skeleton, tubes, grid_for(tubes, None, finer), finer)
+            if not _wrong_topology(retry, want):
+                return retry
     if wrong:
         raise DecodeError(
             f"the built surface has {wrong}; pipes probably touch where the skeleton has no "

@@ -13,13 +13,15 @@ from typing import List, Optional
 
 import typer
 
+from .config import DEFAULT_CONFIG
+
 __all__ = ["decode_command"]
 
 
 def decode_command(
     skeleton: Path = typer.Argument(..., help="skeleton JSON file (SPEC section 1)"),
     out: Path = typer.Option(..., "-o", "--out", help="output folder"),
-    alpha: float = typer.Option(0.6, "--alpha", help="skeletal constraint, cross-sections >= alpha x size"),
+    alpha: float = typer.Option(DEFAULT_CONFIG.alpha, "--alpha", help="skeletal constraint, cross-sections >= alpha x size"),
     thickness: Optional[float] = typer.Option(
         None, "--thickness", help="shell thickness (default: 0.1 x the smallest size)"
     ),

@@ -23,14 +23,17 @@ class DecodeConfig:
     # --- build (implicit multi-tube field, marching cubes) ---
     cells_per_radius: float = field(
         # With the 'smooth' remesher the grid sets the mesh density: 1.6 cells give edges of
-        # about 0.57 x the smallest size (1.8 cells 0.51; pymeshlab's remeshing at 3.0 cells, the
-        # default until round 4 of the speed-ups, 0.4). For that older mesh, pass
-        # remesher="isotropic", cells_per_radius=3.0.
+        # about 0.57 x the smallest size (1.8 cells 0.51). For the denser mesh of pymeshlab's
+        # isotropic remeshing (edges of 0.4 x the size), pass remesher="isotropic",
+        # cells_per_radius=3.0.
         default=1.6, metadata={"help": "grid cells across the smallest tube radius (default grid)"}
     )
     refine_factor: float = field(
         default=1.25,
-        metadata={"help": "a default-grid build with the wrong topology is tried once more with this many times the cells (1: never)"},
+        metadata={"help": "a default-grid build with the wrong topology is tried again with this many times the cells (1: never)"},
+    )
+    refine_retries: int = field(
+        default=1, metadata={"help": "most finer grids tried, each refine_factor times finer than the one before"}
     )
     min_resolution: int = field(default=48, metadata={"help": "fewest cells along the longest axis"})
     max_resolution: int = field(default=160, metadata={"help": "most cells along the longest axis"})
@@ -63,6 +66,10 @@ class DecodeConfig:
         metadata={"help": "smallest allowed gap between unrelated pipes, relative to their radii"},
     )
     # --- relaxation (semi-implicit cotangent mean-curvature flow) ---
+    alpha: float = field(
+        default=0.6,
+        metadata={"help": "skeletal constraint in [0, 1): cross-sections stay at least alpha x size from the skeleton; 0 leaves the flow free"},
+    )
     max_iterations: int = field(default=200, metadata={"help": "most flow steps"})
     time_step: float = field(
         default=0.02, metadata={"help": "flow time step, relative to the smallest size squared"}
@@ -98,8 +105,12 @@ class DecodeConfig:
     def __post_init__(self) -> None:
         if self.remesher not in ("smooth", "isotropic"):
             raise ValueError(f"remesher must be 'smooth' or 'isotropic', got {self.remesher!r}")
+        if not (isinstance(self.alpha, (int, float)) and 0 <= self.alpha < 1):
+            raise ValueError(f"alpha must be in [0, 1), got {self.alpha!r}")
         if not self.refine_factor >= 1.0:
             raise ValueError(f"refine_factor must be at least 1 (1 turns the finer retry off), got {self.refine_factor!r}")
+        if not (isinstance(self.refine_retries, int) and self.refine_retries >= 0):
+            raise ValueError(f"refine_retries must be an integer >= 0 (0 turns the finer retry off), got {self.refine_retries!r}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

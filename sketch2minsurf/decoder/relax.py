@@ -326,7 +326,7 @@ def _block_cg(
 def relax(
     mesh: trimesh.Trimesh,
     skeleton: Skeleton,
-    alpha: float = 0.6,
+    alpha: float | None = None,
     config: DecodeConfig = DEFAULT_CONFIG,
     progress: bool = False,
 ) -> RelaxResult:
@@ -338,9 +338,11 @@ def relax(
         The multi-tube surface, outward normals; its boundary vertices stay where they are.
     skeleton : Skeleton
         The skeleton it was built from (the constraint's axes and radii).
-    alpha : float
+    alpha : float, optional
         Constraint factor in [0, 1); 0 makes the flow free and turns on pinch detection.
+        Default ``config.alpha``.
     """
+    alpha = config.alpha if alpha is None else alpha
     if alpha < 0 or alpha >= 1:
         raise ValueError(f"alpha must be in [0, 1), got {alpha}")
     v = np.array(mesh.vertices, dtype=np.float64)

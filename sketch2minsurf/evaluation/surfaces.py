@@ -89,7 +89,6 @@ class DecodePredictionsParams:
         default_factory=dict,
         metadata={"help": "DecodeConfig fields, over this stage's fast settings (FAST_DECODER)"},
     )
-    alpha: float = field(default=0.6, metadata={"help": "skeletal constraint of the relaxation (SPEC 6)"})
     missing_size: float | None = field(
         default=0.15,
         metadata={"help": "size for predictions without sizes, x median edge length (null: decode failure)"},
@@ -110,8 +109,6 @@ class DecodePredictionsParams:
             raise ValueError(f"params decode_predictions.max_skeletons = {p.max_skeletons!r}: an integer >= 0 or null")
         if not (isinstance(p.sheet_count, int) and p.sheet_count >= 0):
             raise ValueError(f"params decode_predictions.sheet_count = {p.sheet_count!r}: an integer >= 0")
-        if not (isinstance(p.alpha, (int, float)) and 0 <= p.alpha < 1):
-            raise ValueError(f"params decode_predictions.alpha = {p.alpha!r}: a number in [0, 1)")
         if p.missing_size is not None and not (isinstance(p.missing_size, (int, float)) and p.missing_size > 0):
             raise ValueError(f"params decode_predictions.missing_size = {p.missing_size!r}: a number > 0 or null")
         if not isinstance(p.retry_default, bool):
@@ -134,7 +131,10 @@ class DecodePredictionsParams:
             if not ok:
                 raise ValueError(f"params decode_predictions.decoder.{k} = {v!r}: must be {want.__name__} "
                                  f"(the decoder's default is {default[k]!r})")
-        return DecodeConfig(**{**(FAST_DECODER if fast else {}), **dict(self.decoder)})
+        try:
+            return DecodeConfig(**{**(FAST_DECODER if fast else {}), **dict(self.decoder)})
+        except ValueError as e:  # a value out of its range (alpha in [0, 1), ...)
+            raise ValueError(f"params decode_predictions.decoder: {e}") from None
 
     def settings(self) -> dict[str, Any]:
         """What ``summary.json`` records: the decoder values that differ from the decoder's defaults
@@ -144,7 +144,7 @@ class DecodePredictionsParams:
         default = DEFAULT_CONFIG.to_dict()
         changed = lambda c: {k: v for k, v in c.to_dict().items() if v != default[k]}  # noqa: E731
         return {"decoder": changed(self.decode_config()), "retry_decoder": changed(self.decode_config(fast=False)),
-                "alpha": float(self.alpha), "missing_size": self.missing_size, "max_skeletons": self.max_skeletons,
+                "alpha": float(self.decode_config().alpha), "missing_size": self.missing_size, "max_skeletons": self.max_skeletons,
                 "retry_default": bool(self.retry_default)}
 
 
@@ -228,12 +228,12 @@ def decode_skeleton(sk: Skeleton, params: DecodePredictionsParams, config=None) 
     except Exception as e:  # noqa: BLE001 - one skeleton's failure must never stop the row
         out["error"] = f"decoder failed ({type(e).__name__}): {' '.join(str(e).split())}"[:500]
     else:
-        fields, mesh = _decode_once(sk2, params.alpha, config)
+        fields, mesh = _decode_once(sk2, config)
         if not _good(fields) and params.retry_default:
             fallback = params.decode_config(fast=False)
             if fallback != config:
                 why = fields["error"] or ("not edge-manifold" if not fields["edge_manifold"] else "shell not watertight")
-                fields, mesh = _decode_once(sk2, params.alpha, fallback)
+                fields, mesh = _decode_once(sk2, fallback)
                 fields["retried"] = f"fast settings: {why}"
         out.update(fields)
     out["seconds"] = round(time.perf_counter() - t, 3)
@@ -244,12 +244,12 @@ def _good(fields: Mapping[str, Any]) -> bool:
     return fields.get("error") is None and bool(fields.get("edge_manifold")) and bool(fields.get("watertight"))
 
 
-def _decode_once(sk: Skeleton, alpha: float, config) -> tuple[dict[str, Any], Any]:
+def _decode_once(sk: Skeleton, config) -> tuple[dict[str, Any], Any]:
     """The line fields of one :func:`~sketch2minsurf.decoder.decode` call, and its surface."""
     from ..decoder import DecodeError, decode
 
     try:
-        res = decode(sk, alpha, config=config)
+        res = decode(sk, config=config)
     except DecodeError as e:
         return {"edge_manifold": False, "watertight": False, "error": " ".join(str(e).split())}, None
     except Exception as e:  # noqa: BLE001 - one skeleton's failure must never stop the row

@@ -24,6 +24,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from ..decoder.config import DecodeConfig
 from ..io import atomic_write_bytes
 from ..skeleton import Skeleton
 from .camera import Camera, CameraRanges, fit_to_view, sample_camera, view_rotation
@@ -40,7 +41,9 @@ __all__ = [
     "render_mesh",
     "render_skeleton",
     "decode_for_render",
+    "render_decode",
     "grid_resolution",
+    "RENDER_DECODE",
     "save_png",
     "png_bytes",
 ]
@@ -63,43 +66,68 @@ def render_mesh(
     return compose(tuple(modes), buf.gray, buf.mask, strokes, rng, style)
 
 
-def grid_resolution(skeleton: Skeleton, cells_per_radius: float = 2.0, bounds: tuple[int, int] = (24, 96)) -> int:
-    """Decoder grid cells along the longest side so that the thinnest tube gets about
-    ``cells_per_radius`` cells across its radius, within ``bounds``.
+#: How the renderer decodes a surface for a picture: the decoder's build step on a coarser grid
+#: than a decode's (2 cells across the thinnest tube's radius, 24 to 96 along the longest side:
+#: at 750 pixels a finer grid looks the same, and the build's cost grows with the cube of the
+#: resolution), the raw marching-cubes triangles (remeshing costs four times as much and shading
+#: with vertex normals hides it; with ``remesh`` on, pymeshlab's isotropic remeshing), and up to
+#: two grids 1.6 times finer when the built surface fails the topology check.
+RENDER_DECODE = DecodeConfig(
+    cells_per_radius=2.0, min_resolution=24, max_resolution=96, refine_factor=1.6, refine_retries=2,
+    remesh=False, remesher="isotropic",
+)
 
-    An image needs less than the decoder's default (4 cells per radius): at 750 pixels a coarser
-    grid looks the same, and the build's cost grows with the cube of the resolution.
-    """
+
+def grid_resolution(skeleton: Skeleton, config: DecodeConfig = RENDER_DECODE) -> int:
+    """Decoder grid cells along the longest side so that the thinnest tube gets about
+    ``config.cells_per_radius`` cells across its radius, within ``[config.min_resolution,
+    config.max_resolution]``."""
     from .camera import surface_extent_points
 
     pts, rad = surface_extent_points(skeleton)
     extent = float(((pts + rad[:, None]).max(axis=0) - (pts - rad[:, None]).min(axis=0)).max())
     smallest = float(np.nanmin(skeleton.sizes)) if skeleton.has_any_size else 0.0
     if not smallest > 0:
-        return int(bounds[1])  # the decoder rejects the skeleton with a message that names the node
-    want = int(np.ceil(cells_per_radius * extent / smallest))
-    return int(np.clip(want, *bounds))
+        return int(config.max_resolution)  # the decoder rejects the skeleton with a message that names the node
+    want = int(np.ceil(config.cells_per_radius * extent / smallest))
+    return int(np.clip(want, config.min_resolution, config.max_resolution))
 
 
-def decode_for_render(skeleton: Skeleton, resolution: int | None = None, remesh: bool = True):
-    """The decoded surface of a camera-frame skeleton (the decoder's build step, topology checked).
+def render_decode(skeleton: Skeleton, config: DecodeConfig = RENDER_DECODE, resolution: int | None = None):
+    """``(mesh, resolution, tries)``: the decoded surface of a camera-frame skeleton for a picture.
 
-    ``remesh=False`` skips the decoder's isotropic remeshing: the surface is the same level set,
-    only its triangles are less even, which shading with vertex normals does not show at 750
-    pixels, and it is four times cheaper.
+    The decoder's build step (topology checked) on ``resolution`` cells, by default
+    :func:`grid_resolution`'s; when the built surface fails the decoder's topology check (a grid
+    too coarse for two close pipes), up to ``config.refine_retries`` grids, each
+    ``config.refine_factor`` times finer. Input errors are raised at once.
     """
     from ..decoder.build import build_surface
-    from ..decoder.config import DEFAULT_CONFIG
+    from ..decoder.pipes import DecodeError
 
-    # The render's own mesh settings (pymeshlab's isotropic remeshing at 3 cells per radius), so
-    # that the decoder's speed defaults do not change how a rendered surface looks.
-    config = DEFAULT_CONFIG.replace(remesher="isotropic", cells_per_radius=3.0, remesh=remesh)
-    return build_surface(skeleton, resolution, config=config)
+    res = grid_resolution(skeleton, config) if resolution is None else int(resolution)
+    for k in range(config.refine_retries + 1):
+        try:
+            return build_surface(skeleton, res, config=config), res, k + 1
+        except DecodeError as e:
+            # Only the post-build topology check improves with resolution; input errors do not.
+            if k == config.refine_retries or "built surface" not in str(e):
+                raise
+            res = int(np.ceil(res * config.refine_factor))
+    raise AssertionError("unreachable")
+
+
+def decode_for_render(skeleton: Skeleton, resolution: int | None = None, remesh: bool | None = None,
+                      config: DecodeConfig = RENDER_DECODE):
+    """The decoded surface of a camera-frame skeleton, as the renders stage draws it
+    (:func:`render_decode`); ``remesh`` (default ``config.remesh``) evens out its triangles."""
+    if remesh is not None:
+        config = config.replace(remesh=remesh)
+    return render_decode(skeleton, config, resolution)[0]
 
 
 def render_skeleton(
     skeleton: Skeleton, modes: Sequence[str] = MODES, seed: int = 0,
-    style: RenderStyle = RenderStyle(), resolution: int | None = None, remesh: bool = True,
+    style: RenderStyle = RenderStyle(), resolution: int | None = None, remesh: bool | None = None,
 ) -> dict[str, np.ndarray]:
     """Decode a camera-frame skeleton and render it with the camera-frame camera."""
     return render_mesh(decode_for_render(skeleton, resolution, remesh), modes, seed, style)

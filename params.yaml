@@ -142,7 +142,7 @@ train:
   max_samples: null
   cache_images: true
 
-# The trainings of the ablation rows: overlays on `train` (one level deep for sub-sections), one
+# The trainings of the ablation rows: overlays on `train` (deep-merged, as profiles are), one
 # `train@<key>` DVC stage each (`python -m tasks.train --row <key>`). Steps are at CPU scale, 1/100
 # of the paper's (600 -> 6, 900 -> 9, 300 -> 3), so that every row fits the default `dvc repro` (about 40 minutes)
 # of this 2-core machine; params.gpu.yaml restores the paper's recipe.

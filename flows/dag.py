@@ -221,14 +221,10 @@ def is_lock_error(output: str) -> bool:
 
 
 def merge_params(base: Mapping[str, Any], overlay: Mapping[str, Any]) -> dict[str, Any]:
-    """``base`` with ``overlay`` merged in: mappings merge key by key, anything else replaces."""
-    out = dict(base)
-    for k, v in overlay.items():
-        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
-            out[k] = merge_params(out[k], v)
-        else:
-            out[k] = v
-    return out
+    """``base`` with ``overlay`` merged in by the settings' one rule (:func:`sketch2minsurf.settings.overlay`)."""
+    from sketch2minsurf.settings import overlay as deep_merge
+
+    return deep_merge(base, overlay)
 
 
 def apply_params_overlay(root: str | os.PathLike[str], overlay: str | os.PathLike[str]) -> dict[str, Any]:

@@ -34,14 +34,17 @@ def from_mapping(cls, d: Mapping[str, Any] | None, where: str):
 
 
 def overlay(base: Mapping[str, Any] | None, over: Mapping[str, Any] | None) -> dict[str, Any]:
-    """``base`` with ``over``'s keys laid on top, one level deep for sub-sections.
+    """``base`` with ``over`` merged in: mappings merge key by key at every depth, anything else
+    (a number, a list, ``null``) replaces.
 
-    How a named entry (a ``train_rows`` training, a ``base_models`` model) changes a section:
+    The one merge rule of the project's settings: how a named entry (a ``train_rows`` training,
+    a ``base_models`` model) changes its section, and how a profile changes ``params.yaml``.
     ``{"single": {"steps": 12}}`` over ``{"single": {"beta": 0, "steps": 30}}`` keeps the beta.
+    Neither input is modified.
     """
     out = dict(base or {})
     for k, v in (over or {}).items():
-        out[k] = {**out[k], **v} if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
+        out[k] = overlay(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
     return out
 
 

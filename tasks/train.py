@@ -22,7 +22,7 @@ from tasks._cli import run_stage
 
 
 def row_params(section: Mapping[str, Any], rows: Mapping[str, Any] | None, row: str | None):
-    """The ``train`` section with the row's overrides merged in (one level deep for sub-sections)."""
+    """The ``train`` section with the row's overrides merged in (:func:`sketch2minsurf.settings.overlay`)."""
     from sketch2minsurf.training.params import TrainParams
 
     from sketch2minsurf.settings import overlay

@@ -108,9 +108,10 @@ def predict_command(
         adapter_dir, trained_prompt = _adapter(adapter)
         prompt_text = get_prompt(prompt or trained_prompt or spec.prompt)
 
+        from sketch2minsurf.models.load import load_model
         from sketch2minsurf.training.data import Record
 
-        from .generate import generate_texts, load_model
+        from .generate import generate_texts
 
         from transformers.utils import logging as hf_logging
 

@@ -167,9 +167,10 @@ def evaluate_row(key: str, row: RowParams, params: EvaluateParams, train_dir: st
     """
     import torch
 
+    from sketch2minsurf.models.load import load_model
     from sketch2minsurf.training.data import load_ground_truth, select_records
 
-    from .generate import generate_texts, load_model, load_training
+    from .generate import generate_texts, load_training
 
     t0 = time.time()
     info = load_training(train_dir)

@@ -1,7 +1,7 @@
 """Batched generation of descriptions: a trained row's model on the records of a test set.
 
 :func:`load_training` reads a training folder (``train.json`` of the ``train`` stage) and
-:func:`load_model` loads its base model with the LoRA adapter merged in. :func:`generate_texts`
+:func:`~sketch2minsurf.models.load.load_model` loads its base model with the LoRA adapter merged in. :func:`generate_texts`
 then writes ``samples`` descriptions per record, ``batch_size`` prompts per ``generate`` call.
 
 Batches are **left**-padded: every prompt ends at the same column, so the generated tokens of all
@@ -24,7 +24,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-__all__ = ["TrainingInfo", "load_training", "load_model", "generate_texts"]
+from sketch2minsurf.models.load import load_model
+
+__all__ = ["TrainingInfo", "load_training", "load_model", "generate_texts"]  # load_model: the models' own, re-exported
 
 
 @dataclass(frozen=True)
@@ -46,12 +48,17 @@ class TrainingInfo:
 
     @property
     def steps(self) -> int:
-        stages = ("single",) if self.recipe == "single" else ("stage1", "stage2")
-        return int(sum(int((self.params.get(s) or {}).get("steps", 0)) for s in stages))
+        """Optimiser steps of every stage the recipe ran (:func:`~sketch2minsurf.training.params.stage_names`)."""
+        from sketch2minsurf.training.params import stage_names
+
+        return int(sum(int((self.params.get(s) or {}).get("steps", 0)) for s in stage_names(self.recipe)))
 
     def beta(self, stage: str) -> float:
         """``stage1`` / ``stage2`` beta; a single-stage recipe has one beta (0 by default) for both."""
-        key = "single" if self.recipe == "single" else stage
+        from sketch2minsurf.training.params import stage_names
+
+        names = stage_names(self.recipe)
+        key = stage if stage in names else names[0]
         return float((self.params.get(key) or {}).get("beta", 0.0))
 
 
@@ -85,28 +92,6 @@ def load_training(train_dir: str | Path) -> TrainingInfo:
         raise ValueError(f"{adapter}: the adapter train.json names is missing; rerun the training stage")
     return TrainingInfo(folder, adapter, _resolve(d["base_model"], folder), d["version"], d["recipe"],
                         {k: str(v) for k, v in (d.get("runs") or {}).items()}, d.get("params") or {})
-
-
-def load_model(base_model: str | Path, adapter: str | Path | None = None, *, dtype: str = "auto",
-               device: str | None = None, trust_remote_code: bool = False):
-    """``(model, processor)`` in eval mode: ``base_model`` with the LoRA ``adapter`` merged in.
-
-    Merging (``merge_and_unload``) makes generation as fast as the base model's.
-    """
-    import torch
-
-    from sketch2minsurf.models.load import load_vlm
-
-    if device is None:
-        device = "cuda" if torch.cuda.is_available() else None
-    model, proc = load_vlm(base_model, dtype=dtype, device=device, trust_remote_code=trust_remote_code)
-    if adapter:
-        if not (Path(adapter) / "adapter_config.json").is_file():
-            raise ValueError(f"{adapter}: not a LoRA adapter folder (no adapter_config.json)")
-        from peft import PeftModel
-
-        model = PeftModel.from_pretrained(model, str(adapter)).merge_and_unload()
-    return model.eval(), proc
 
 
 class _Padding:

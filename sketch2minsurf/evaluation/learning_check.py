@@ -30,19 +30,6 @@ import numpy as np
 __all__ = ["learning_check", "teacher_forced_loss", "generate_descriptions"]
 
 
-def _model(base_model, adapter, dtype="auto"):
-    import torch
-
-    from sketch2minsurf.models.load import load_vlm
-
-    model, proc = load_vlm(base_model, dtype=dtype, device="cuda" if torch.cuda.is_available() else None)
-    if adapter:
-        from peft import PeftModel
-
-        model = PeftModel.from_pretrained(model, str(adapter)).merge_and_unload()
-    return model.eval(), proc
-
-
 def teacher_forced_loss(model, proc, records, image_override=None, batch_size: int = 4, max_length: int = 4096) -> float:
     """Token-mean target cross-entropy over ``records`` (optionally with other records' images)."""
     import torch
@@ -88,6 +75,7 @@ def learning_check(base_model: str | Path, dataset_dir: str | Path, renders_dir:
     from sketch2minsurf.baselines import best_blind_skeleton
     from sketch2minsurf.description import ParseResult, get_version, parse
     from sketch2minsurf.frames import to_frame
+    from sketch2minsurf.models.load import load_model
     from sketch2minsurf.scoring import score_sample
 
     from sketch2minsurf.training.data import load_ground_truth, load_records
@@ -99,7 +87,7 @@ def learning_check(base_model: str | Path, dataset_dir: str | Path, renders_dir:
     gt = load_ground_truth(renders_dir)
     test = load_records(Path(dataset_dir) / test_file, gt, limit=limit)
     train = load_records(Path(dataset_dir) / "train.jsonl", gt)
-    model, proc = _model(base_model, adapter)
+    model, proc = load_model(base_model, adapter)
 
     # 3. Teacher-forced loss, own images against a derangement (shift by one).
     shuffled = {r.id: test[(i + 1) % len(test)].images for i, r in enumerate(test)}

@@ -12,15 +12,15 @@ Importing this package imports neither torch nor transformers; the submodules do
 
 from __future__ import annotations
 
-__all__ = ["load_vlm", "build_tiny", "TinyModelConfig", "train_tokenizer", "S2MSVLProcessor"]
+__all__ = ["load_vlm", "load_model", "build_tiny", "TinyModelConfig", "train_tokenizer", "S2MSVLProcessor"]
 
 
 def __getattr__(name: str):
     # Lazy, so that `import sketch2minsurf.models` stays cheap for the CLI's --help.
-    if name == "load_vlm":
-        from .load import load_vlm
+    if name in ("load_vlm", "load_model"):
+        from . import load
 
-        return load_vlm
+        return getattr(load, name)
     if name in ("build_tiny", "TinyModelConfig"):
         from . import tiny
 

@@ -14,7 +14,7 @@ import importlib
 import json
 from pathlib import Path
 
-__all__ = ["load_vlm", "resolve_dtype"]
+__all__ = ["load_vlm", "load_model", "resolve_dtype"]
 
 
 def resolve_dtype(name: str):
@@ -66,3 +66,24 @@ def load_vlm(path: str | Path, *, dtype: str = "auto", device: str | None = None
     if device and not device.startswith("cuda"):
         model.to(device)
     return model, processor
+
+
+def load_model(base_model: str | Path, adapter: str | Path | None = None, *, dtype: str = "auto",
+               device: str | None = None, trust_remote_code: bool = False):
+    """``(model, processor)`` in eval mode: ``base_model`` with the LoRA ``adapter`` merged in.
+
+    What generation and the learning check read; merging (``merge_and_unload``) makes generation
+    as fast as the base model's. ``device`` defaults to the GPU when there is one.
+    """
+    import torch
+
+    if device is None:
+        device = "cuda" if torch.cuda.is_available() else None
+    model, proc = load_vlm(base_model, dtype=dtype, device=device, trust_remote_code=trust_remote_code)
+    if adapter:
+        if not (Path(adapter) / "adapter_config.json").is_file():
+            raise ValueError(f"{adapter}: not a LoRA adapter folder (no adapter_config.json)")
+        from peft import PeftModel
+
+        model = PeftModel.from_pretrained(model, str(adapter)).merge_and_unload()
+    return model.eval(), proc

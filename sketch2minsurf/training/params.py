@@ -13,11 +13,19 @@ from typing import Any, Mapping
 from sketch2minsurf.description import VERSIONS
 from sketch2minsurf.settings import from_mapping
 
-__all__ = ["LoraParams", "StageParams", "TrainParams", "TrackingParams", "RECIPES"]
+__all__ = ["LoraParams", "StageParams", "TrainParams", "TrackingParams", "RECIPES", "stage_names"]
 
 RECIPES = ("single", "two_stage")
 _SCHEDULERS = ("cosine", "linear", "constant", "constant_with_warmup")
 _DTYPES = ("auto", "float32", "bfloat16", "float16")
+
+
+def stage_names(recipe: str) -> tuple[str, ...]:
+    """The sections of ``train`` a recipe runs, in order: the one rule of single- against
+    two-stage training (the trainer runs them; the evaluation reads a training's steps and betas
+    from them)."""
+    _choice("train.recipe", recipe, RECIPES)
+    return ("single",) if recipe == "single" else ("stage1", "stage2")
 
 
 def _choice(where: str, value: Any, allowed) -> None:
@@ -132,9 +140,7 @@ class TrainParams:
 
     def stages(self) -> list[tuple[str, StageParams]]:
         """The stages this recipe runs, in order."""
-        if self.recipe == "single":
-            return [("single", self.single)]
-        return [("stage1", self.stage1), ("stage2", self.stage2)]
+        return [(name, getattr(self, name)) for name in stage_names(self.recipe)]
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -88,10 +88,16 @@ def test_select_records_is_a_seeded_share_in_file_order():
     assert {r.prompt for r in swapped} == {get_prompt("TextDetailed")} and [r.target for r in swapped] == ["target"] * 3
 
 
-def test_overlay_is_one_level_deep():
-    base = {"single": {"beta": 0.0, "steps": 30}, "lr": 1, "lora": {"rank": 16}}
-    assert overlay(base, {"single": {"steps": 12}, "lr": 2}) == {"single": {"beta": 0.0, "steps": 12}, "lr": 2, "lora": {"rank": 16}}
-    assert base["single"]["steps"] == 30
+def test_overlay_merges_at_every_depth_and_is_the_profiles_rule():
+    from flows.dag import merge_params
+
+    base = {"single": {"beta": 0.0, "steps": 30}, "lr": 1, "lora": {"rank": 16}, "m": {"a": {"x": 1, "y": 2}}}
+    over = {"single": {"steps": 12}, "lr": 2, "m": {"a": {"y": 3}}}
+    want = {"single": {"beta": 0.0, "steps": 12}, "lr": 2, "lora": {"rank": 16}, "m": {"a": {"x": 1, "y": 3}}}
+    assert overlay(base, over) == want
+    assert merge_params(base, over) == want  # rows and profiles merge the same way
+    assert base["single"]["steps"] == 30 and base["m"]["a"]["y"] == 2  # the inputs are left alone
+    assert overlay({"a": {"b": 1}}, {"a": [1]}) == {"a": [1]} and overlay({"a": 1}, {"a": None}) == {"a": None}
 
 
 def test_a_base_model_path_is_linked_and_loads_from_there(tmp_path):

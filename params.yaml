@@ -89,21 +89,20 @@ base_model:
     vision_layers: 4
     vision_heads: 4
     max_position_embeddings: 4096
-    coordinate_channels: true     # Qwen archs: luminance + pixel x, y ramps as the three channels
     conv_stem: 16                 # fast_vlm only: ResNet stem channels (7 x 7 conv, stride 2, max-pool)
     conv_widths: [32, 48, 64, 96] # fast_vlm only: stage widths; stride 4 x 2^(stages - 1) = 32, 7 x 7 tokens at 224 px
     conv_depth: 1                 # fast_vlm only: basic blocks per stage
   pretrain:
     # First the tower alone on the dense targets (vision_steps), then the language model on the
-    # descriptions with the tower frozen: about ten minutes of this machine's two cores. The cap
-    # is a safety stop for a busy machine, above the time the steps take.
+    # descriptions with the tower frozen: 12 to 15 minutes of this machine's two cores. The budget
+    # is the steps; max_minutes is only a safety stop, far above the time the steps take: when it
+    # fires the stage fails and writes no model (raise it on a very busy machine).
     steps: 800
-    max_minutes: 20.0
+    max_minutes: 120.0
     batch_size: 8
     learning_rate: 2.0e-3
     warmup_steps: 20
     weight_decay: 0.01
-    dense_weight: 1.0             # the vision tower's dense targets (nodes, edges, position, count); 0 turns them off
     vision_steps: 500             # dense-only steps of the vision tower before the joint phase
     vision_batch_size: 16
     vision_lr_scale: 0.0          # vision tower's lr in the joint phase, relative; 0 freezes it
@@ -117,12 +116,10 @@ base_model:
 # The LoRA fine-tuning every training of train_rows starts from (stages train@<key>, SPEC section
 # 5). These are the CPU settings for the tiny model; params.gpu.yaml holds the paper's recipe for a
 # real VLM on a GPU node.
+# Every row of train_rows names its dataset version, its recipe (single: beta 0 throughout, or
+# two_stage) and its stages' steps (and a two-stage row its betas), so they are not set here.
 train:
-  version: v4
-  recipe: two_stage               # or single (beta 0 throughout)
-  single: {beta: 0.0, steps: 30}
-  stage1: {beta: 0.5, steps: 15}
-  stage2: {beta: 1.6, steps: 15}
+  single: {beta: 0.0}
   lora: {rank: 16, alpha: 32, dropout: 0.0, target_modules: all-linear}
   tracking: {uri: "sqlite:///mlruns/mlflow.db", artifacts: mlruns/artifacts, experiment: s2ms-train}
   learning_rate: 5.0e-4
@@ -139,7 +136,6 @@ train:
   seed: 0
   num_threads: 2
   trust_remote_code: false
-  max_samples: null
   cache_images: true
 
 # The trainings of the ablation rows: overlays on `train` (deep-merged, as profiles are), one
@@ -173,11 +169,11 @@ train_rows:
 # `base_model` (a tiny architecture pretrained here), or `path:` a local Hugging Face VLM folder
 # (a real VLM on a GPU node; nothing is pretrained then). The default model `tiny` gets the full
 # pretraining budget; the other tiny architectures a shorter one, enough to compare single- and
-# two-stage training within each architecture (not architectures with each other): one minute
-# of joint training from the first step, without the default's separate vision phase.
+# two-stage training within each architecture (not architectures with each other): 60 joint
+# steps from the first step (about a minute), without the default's separate vision phase.
 base_models:
   tiny: {}
-  tiny_qwen2_vl: {model: {arch: qwen2_vl}, pretrain: &short {max_minutes: 1.0, vision_steps: 0, vision_lr_scale: 1.0, count_weight: 1.0, count_class_weight: 0.0}}
+  tiny_qwen2_vl: {model: {arch: qwen2_vl}, pretrain: &short {steps: 60, vision_steps: 0, vision_lr_scale: 1.0, count_weight: 1.0, count_class_weight: 0.0}}
   tiny_qwen2_5_vl: {model: {arch: qwen2_5_vl}, pretrain: *short}
   tiny_llava: {model: {arch: llava}, pretrain: *short}
 

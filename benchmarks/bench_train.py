@@ -33,7 +33,7 @@ def main() -> None:
     import torch
     import yaml
 
-    from sketch2minsurf.models.tiny import TinyModelConfig, build_tiny, make_processor
+    from sketch2minsurf.models.tiny import TinyModelConfig, build_tiny, processor_for
     from sketch2minsurf.models.tokenizer import train_tokenizer
     from sketch2minsurf.training.data import S2MSCollator, load_ground_truth, load_records
     from sketch2minsurf.training.params import TrainParams
@@ -62,7 +62,7 @@ def main() -> None:
         ds, renders = make_tiny_dataset(tmp, n=32)
         recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
     tok = train_tokenizer([r.target for r in recs] + [recs[0].prompt], cfg.vocab_size)
-    proc = make_processor(tok, cfg.image_size, cfg.arch, cfg.coordinate_channels)
+    proc = processor_for(cfg, tok)
     model = attach_lora(build_tiny(cfg, tok), tp)
     model.train()
     args = S2MSConfig(output_dir=str(tmp / "out"), beta=1.6, version=tp.version, report_to="none", use_cpu=True,

@@ -47,7 +47,7 @@ def link_model(path: str | Path, out_dir: str | Path) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from sketch2minsurf.training.pretrain import BaseModelParams
+    from sketch2minsurf.training.pretrain import BaseModelParams, PretrainCapError
     from sketch2minsurf.settings import overlay
     from tasks._cli import read_params
 
@@ -75,7 +75,8 @@ def main(argv: list[str] | None = None) -> int:
             section = overlay(section, entry)
         make_base_model(BaseModelParams.from_dict(section), a.datasets, a.renders, a.out)
 
-    return run_stage(body)
+    # A safety cap that fires fails the stage in one line, like bad input (no model is written).
+    return run_stage(body, errors=(ValueError, PretrainCapError))
 
 
 if __name__ == "__main__":

@@ -52,7 +52,7 @@ SPLITS = ("train", "val", "test")
 class RendersParams:
     """``params.yaml`` section ``renders``."""
 
-    seed: int = field(default=0, metadata={"help": "seed of cameras and hand-drawn styles"})
+    seed: int = field(default=7, metadata={"help": "seed of cameras and hand-drawn styles"})
     workers: int = field(default=2, metadata={"help": "processes (the machine has 2 cores)"})
     decode_cells_per_radius: float = field(
         default=RENDER_DECODE.cells_per_radius, metadata={"help": "decoder grid cells across the thinnest tube's radius"}

@@ -34,7 +34,7 @@ SPLITS = ("test", "val", "train")  # drawing order: test first, so it never depe
 class SubjectsParams:
     """``params.yaml`` section ``subjects``."""
 
-    seed: int = field(default=0, metadata={"help": "base seed; each split adds its own stream"})
+    seed: int = field(default=2025, metadata={"help": "base seed; each split adds its own stream"})
     n_train: int = field(default=3000, metadata={"help": "training subjects (one sample each per version)"})
     n_val: int = field(default=150, metadata={"help": "validation subjects"})
     n_test: int = field(default=100, metadata={"help": "test subjects, shared by the five test sets"})

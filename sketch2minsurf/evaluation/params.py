@@ -55,12 +55,12 @@ class EvaluateParams:
 
     test_sets: tuple[str, ...] = field(default=("line", "overlay", "sketch", "sketch_overlay", "scan"),
                                        metadata={"help": "test files test_<name>.jsonl of the version, in table order"})
-    max_images: int | None = field(default=None, metadata={"help": "first N images of each test set (null: all)"})
+    max_images: int | None = field(default=6, metadata={"help": "first N images of each test set (null: all)"})
     samples: int = field(default=1, metadata={"help": "generations per image (the sampling spread needs > 1)"})
-    batch_size: int = field(default=16, metadata={"help": "images per generate() call (left-padded)"})
-    max_new_tokens: int = field(default=1024, metadata={"help": "generation budget per sample"})
+    batch_size: int = field(default=30, metadata={"help": "images per generate() call (left-padded)"})
+    max_new_tokens: int = field(default=320, metadata={"help": "generation budget per sample"})
     seed: int = field(default=0, metadata={"help": "torch seed of the sampling, per test set"})
-    num_threads: int = field(default=2, metadata={"help": "torch CPU threads"})
+    num_threads: int = field(default=1, metadata={"help": "torch CPU threads"})
     tracking: TrackingParams = field(default_factory=lambda: TrackingParams(experiment="s2ms-eval"))
 
     def __post_init__(self) -> None:

@@ -1,7 +1,7 @@
 """The tiny default VLM: a real transformers architecture built from a small config.
 
 Four architectures are offered, so that the architecture comparison runs on a CPU
-(params.yaml's default is ``fast_vlm``; this module's dataclass default stays ``qwen2_vl``):
+(the default, in params.yaml and here, is ``fast_vlm``):
 
 - ``qwen2_vl``: Qwen2-VL (ViT with 2-D rotary patches, 2 x 2 patch merger, M-RoPE language model);
 - ``qwen2_5_vl``: Qwen2.5-VL (window attention in the vision tower, SwiGLU, RMSNorm);
@@ -45,7 +45,7 @@ MODEL_INFO = "s2ms_model.json"
 class TinyModelConfig:
     """``params.yaml`` section ``base_model.model``: the size of the tiny VLM."""
 
-    arch: str = field(default="qwen2_vl", metadata={"help": f"one of {', '.join(ARCHITECTURES)}"})
+    arch: str = field(default="fast_vlm", metadata={"help": f"one of {', '.join(ARCHITECTURES)}"})
     image_size: int = field(default=224, metadata={"help": "square input side in pixels, a multiple of 28"})
     vocab_size: int = field(default=2048, metadata={"help": "BPE vocabulary trained on the descriptions"})
     hidden_size: int = field(default=128, metadata={"help": "language model width"})
@@ -57,7 +57,6 @@ class TinyModelConfig:
     vision_layers: int = field(default=4, metadata={"help": "vision tower depth"})
     vision_heads: int = field(default=4, metadata={"help": "vision attention heads"})
     max_position_embeddings: int = field(default=4096, metadata={"help": "longest sequence"})
-    coordinate_channels: bool = field(default=True, metadata={"help": "Qwen archs: luminance + x, y ramps as the image's channels"})
     conv_stem: int = field(default=16, metadata={"help": "fast_vlm: channels of the ResNet stem (7 x 7 conv, stride 2, max-pool)"})
     conv_widths: tuple[int, ...] = field(default=(32, 48, 64, 96), metadata={"help": "fast_vlm: ResNet stage widths; each stage after the first halves the grid"})
     conv_depth: int = field(default=1, metadata={"help": "fast_vlm: basic blocks (two 3 x 3 convs) per stage"})
@@ -220,8 +219,9 @@ def make_processor(tokenizer, image_size: int, arch: str = "qwen2_vl", coordinat
 
 
 def processor_for(cfg: TinyModelConfig, tokenizer):
-    """:func:`make_processor` for the model ``cfg`` describes."""
-    return make_processor(tokenizer, cfg.image_size, cfg.arch, cfg.coordinate_channels, stride=token_stride(cfg))
+    """:func:`make_processor` for the model ``cfg`` describes; the Qwen ones with coordinate
+    channels, since their vision towers have no absolute position embedding."""
+    return make_processor(tokenizer, cfg.image_size, cfg.arch, coordinate_channels=True, stride=token_stride(cfg))
 
 
 def save_tiny(model, processor, out_dir: str | Path, info: Mapping[str, Any]) -> None:

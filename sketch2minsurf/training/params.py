@@ -1,8 +1,9 @@
-"""Typed, frozen training settings read from ``params.yaml`` (sections ``train`` and ``base_model``).
+"""Typed, frozen training settings read from ``params.yaml`` (section ``train``; ``base_model`` is in :mod:`.pretrain`).
 
 Every section is a frozen dataclass with ``from_dict``; an unknown key or a bad value is one
-line that names the allowed ones, raised before any model is loaded. The same settings drive the
-tiny CPU model and a 72B VLM on a GPU node: only the numbers change (see the ``gpu`` profile).
+line that names the allowed ones, raised before any model is loaded. The defaults are
+``params.yaml``'s (the CPU settings of the tiny model). The same settings drive the tiny CPU model
+and a 72B VLM on a GPU node: only the numbers change (see the ``gpu`` profile).
 """
 
 from __future__ import annotations
@@ -85,21 +86,20 @@ class TrainParams:
     stage2: StageParams = field(default_factory=lambda: StageParams(1.6, 300))
     lora: LoraParams = field(default_factory=LoraParams)
     tracking: TrackingParams = field(default_factory=TrackingParams)
-    learning_rate: float = field(default=2e-5, metadata={"help": "peak learning rate (paper: 2e-5)"})
+    learning_rate: float = field(default=5e-4, metadata={"help": "peak learning rate (paper: 2e-5)"})
     scheduler: str = field(default="cosine", metadata={"help": f"one of {', '.join(_SCHEDULERS)}"})
     warmup_ratio: float = field(default=0.0, metadata={"help": "fraction of steps warming up"})
-    batch_size: int = field(default=1, metadata={"help": "per-device batch (paper: 1)"})
-    grad_accum: int = field(default=8, metadata={"help": "gradient accumulation steps (paper: 8)"})
-    max_length: int = field(default=4096, metadata={"help": "longest token sequence; longer targets are cut"})
+    batch_size: int = field(default=2, metadata={"help": "per-device batch (paper: 1)"})
+    grad_accum: int = field(default=1, metadata={"help": "gradient accumulation steps (paper: 8)"})
+    max_length: int = field(default=1024, metadata={"help": "longest token sequence; longer targets are cut"})
     dtype: str = field(default="auto", metadata={"help": f"one of {', '.join(_DTYPES)}; auto is bf16 on a GPU"})
     gradient_checkpointing: bool = field(default=False, metadata={"help": "trade compute for memory (GPU)"})
-    save_steps: int = field(default=50, metadata={"help": "checkpoint interval in optimiser steps"})
+    save_steps: int = field(default=10, metadata={"help": "checkpoint interval in optimiser steps"})
     save_total_limit: int = field(default=2, metadata={"help": "checkpoints kept"})
     logging_steps: int = field(default=5, metadata={"help": "curve interval in optimiser steps"})
     seed: int = field(default=0, metadata={"help": "seed of data order and LoRA init"})
     num_threads: int = field(default=2, metadata={"help": "torch CPU threads (the machine has 2 cores)"})
     trust_remote_code: bool = field(default=False, metadata={"help": "run model code shipped in the model folder"})
-    max_samples: int | None = field(default=None, metadata={"help": "use only the first N training records"})
     data_fraction: float = field(default=1.0, metadata={"help": "keep this share of the training records (a seeded draw)"})
     prompt: str | None = field(default=None, metadata={"help": "a prompt name of sketch2minsurf.prompts replacing the dataset's"})
     base_model: str = field(default="tiny", metadata={"help": "key of base_models: the model folder data/models/<key>"})

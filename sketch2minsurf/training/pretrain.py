@@ -21,11 +21,11 @@ What this module does about it:
 - **The vision tower first.** ``vision_steps`` steps train the tower and the head on the dense
   task alone (no language model forward, so they are cheap), so that the image tokens already
   differ from picture to picture when the language model starts.
-- **Then everything together**, ``LM CE + dense_weight x dense loss``, the vision tower at
+- **Then everything together**, ``LM CE + dense loss``, the vision tower at
   ``vision_lr_scale`` times the learning rate, and the answer's first token, which holds the
   node count (the factor of every score), weighted ``count_weight`` in the cross-entropy.
 - **Where a token lies.** The Qwen vision towers have no absolute position embedding, so the
-  processor adds coordinate channels (:mod:`sketch2minsurf.models.processor`, ``base_model.model.coordinate_channels``).
+  processor adds coordinate channels (:mod:`sketch2minsurf.models.processor`).
 
 Recipe (:func:`pretrain_tiny`):
 
@@ -33,8 +33,9 @@ Recipe (:func:`pretrain_tiny`):
 2. build the tiny model and its processor;
 3. the vision phase: ``vision_steps`` AdamW steps (cosine) on the dense loss, ``vision_batch_size``
    images each;
-4. the joint phase: ``steps`` AdamW steps (cosine), batch ``batch_size``; both phases stop at
-   ``max_minutes`` together;
+4. the joint phase: ``steps`` AdamW steps (cosine), batch ``batch_size``. The budget is these
+   steps; ``max_minutes`` is only a safety stop over both phases: when it fires the stage fails
+   (:class:`PretrainCapError`) and writes no model, so a busy machine never yields a smaller one;
 5. save the model folder (safetensors) with ``s2ms_model.json``, the dense head and
    ``pretrain.json`` (the loss curves of both phases).
 """
@@ -54,7 +55,7 @@ import numpy as np
 from sketch2minsurf.models.tiny import TinyModelConfig
 from sketch2minsurf.settings import from_mapping
 
-__all__ = ["PretrainParams", "BaseModelParams", "dense_targets", "dense_loss", "dense_counts", "dense_head_of", "COUNT_CLASSES", "pretrain_tiny", "DENSE_CHANNELS",
+__all__ = ["PretrainParams", "BaseModelParams", "PretrainCapError", "dense_targets", "dense_loss", "dense_counts", "dense_head_of", "COUNT_CLASSES", "pretrain_tiny", "DENSE_CHANNELS",
            "DENSE_HEAD"]
 
 #: Per-cell channels of :func:`dense_targets`: node presence, solid edge, virtual edge (the three
@@ -74,34 +75,45 @@ _CLASSES = slice(10, 10 + COUNT_CLASSES)
 DENSE_HEAD = "dense_head.safetensors"
 
 
+class PretrainCapError(RuntimeError):
+    """The wall-clock safety cap ``base_model.pretrain.max_minutes`` fired; no model was written."""
+
+
+def _check_cap(p: "PretrainParams", t0: float, phase: str, done: int, total: int) -> None:
+    minutes = (time.time() - t0) / 60.0
+    if minutes > p.max_minutes:
+        raise PretrainCapError(
+            f"pretraining hit its safety cap base_model.pretrain.max_minutes = {p.max_minutes:g} after {minutes:.1f} min "
+            f"({phase} phase, step {done} of {total}); no model was written. The budget is the steps, so on a busy or "
+            "slow machine raise max_minutes in params.yaml (base_model.pretrain, or the base_models entry) and rerun"
+        )
+
+
 @dataclass(frozen=True)
 class PretrainParams:
     """``base_model.pretrain``: the from-scratch training of the tiny model."""
 
-    steps: int = field(default=550, metadata={"help": "joint optimiser steps (the cosine schedule's length)"})
-    max_minutes: float = field(default=10.0, metadata={"help": "stop early after this wall time (both phases)"})
+    steps: int = field(default=800, metadata={"help": "joint optimiser steps (the cosine schedule's length)"})
+    max_minutes: float = field(default=120.0, metadata={"help": "safety cap on the wall time of both phases: past it the stage fails, writing no model"})
     batch_size: int = field(default=8, metadata={"help": "records per joint step"})
     learning_rate: float = field(default=2e-3, metadata={"help": "peak learning rate (from scratch)"})
     warmup_steps: int = field(default=20, metadata={"help": "linear warm-up of each phase"})
     weight_decay: float = field(default=0.01, metadata={"help": "AdamW weight decay"})
-    dense_weight: float = field(default=1.0, metadata={"help": "weight of the vision tower's dense loss; 0 turns it off"})
-    vision_steps: int = field(default=0, metadata={"help": "dense-only steps of the vision tower before the joint phase"})
+    vision_steps: int = field(default=500, metadata={"help": "dense-only steps of the vision tower before the joint phase"})
     vision_batch_size: int = field(default=16, metadata={"help": "images per dense-only step"})
-    vision_lr_scale: float = field(default=1.0, metadata={"help": "the vision tower's learning rate in the joint phase, relative"})
-    count_weight: float = field(default=1.0, metadata={"help": "weight of the answer's first token (it holds the node count) in the LM loss"})
-    count_class_weight: float = field(default=0.0, metadata={"help": "weight of the node-count class (every image token) in the dense loss"})
+    vision_lr_scale: float = field(default=0.0, metadata={"help": "the vision tower's learning rate in the joint phase, relative"})
+    count_weight: float = field(default=4.0, metadata={"help": "weight of the answer's first token (it holds the node count) in the LM loss"})
+    count_class_weight: float = field(default=1.0, metadata={"help": "weight of the node-count class (every image token) in the dense loss"})
     max_length: int = field(default=1024, metadata={"help": "longest sequence"})
     seed: int = field(default=0, metadata={"help": "init and data order"})
     num_threads: int = field(default=2, metadata={"help": "torch CPU threads"})
     log_every: int = field(default=20, metadata={"help": "steps between log lines"})
 
     def __post_init__(self) -> None:
-        if self.steps < 1 or self.batch_size < 1 or self.learning_rate <= 0 or self.dense_weight < 0:
-            raise ValueError("params base_model.pretrain: steps >= 1, batch_size >= 1, learning_rate > 0, dense_weight >= 0 needed")
+        if self.steps < 1 or self.batch_size < 1 or self.learning_rate <= 0 or not self.max_minutes > 0:
+            raise ValueError("params base_model.pretrain: steps >= 1, batch_size >= 1, learning_rate > 0, max_minutes > 0 needed")
         if self.vision_steps < 0 or self.vision_batch_size < 1 or self.vision_lr_scale < 0 or self.count_class_weight < 0:
             raise ValueError("params base_model.pretrain: vision_steps >= 0, vision_batch_size >= 1, vision_lr_scale >= 0, count_class_weight >= 0 needed")
-        if self.vision_steps and not self.dense_weight:
-            raise ValueError("params base_model.pretrain: vision_steps train the dense head alone; set dense_weight > 0 or vision_steps: 0")
 
 
 @dataclass(frozen=True)
@@ -270,7 +282,6 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     model.train()
     t0 = time.time()
     log: list[dict[str, float]] = []
-    over_time = False
     # 3. The vision tower alone on the dense task.
     vision_done = 0
     if p.vision_steps:
@@ -294,10 +305,8 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
                 log.append({"phase": "vision", "step": step, "dense_loss": float(dense.detach()), **parts, "lr": sched.get_last_lr()[0],
                             "seconds": round(time.time() - t0, 2)})
                 bar.set_postfix(dense=f"{float(dense.detach()):.4f}")
-            if (time.time() - t0) / 60.0 > p.max_minutes:
-                over_time = True
-                break
-    # 4. Everything together: LM cross-entropy + dense_weight x dense loss. With
+            _check_cap(p, t0, "vision", step + 1, p.vision_steps)
+    # 4. Everything together: LM cross-entropy + dense loss. With
     #    vision_lr_scale 0 the vision tower stays as phase 3 left it (no backward through it,
     #    which makes a joint step about a quarter cheaper) and the dense loss is not computed.
     frozen = p.vision_lr_scale == 0
@@ -312,9 +321,9 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     opt = torch.optim.AdamW(groups, weight_decay=p.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _cosine(s, p.warmup_steps, p.steps))
     batches = _Batches(len(records), rng)
-    bar = tqdm(range(p.steps), desc="pretrain", disable=not progress or over_time)
+    bar = tqdm(range(p.steps), desc="pretrain", disable=not progress)
     step = -1
-    for step in ([] if over_time else bar):
+    for step in bar:
         idx = batches.take(min(p.batch_size, len(records)))
         batch_recs = [records[i] for i in idx]
         batch = collate(batch_recs)
@@ -325,9 +334,9 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
         lm = _lm_loss(out.logits, labels, p.count_weight)
         loss = lm
         dense, parts = torch.zeros(()), {}
-        if p.dense_weight > 0 and captured and not frozen:
+        if captured and not frozen:
             dense, parts = dense_loss(head(captured[0]), dense_of(idx), p.count_class_weight)
-            loss = loss + p.dense_weight * dense
+            loss = loss + dense
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -337,8 +346,7 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
             log.append({"phase": "joint", "step": step, "lm_loss": float(lm.detach()), "dense_loss": float(dense.detach()), **parts,
                         "lr": sched.get_last_lr()[0], "seconds": round(time.time() - t0, 2)})
             bar.set_postfix(lm=f"{float(lm.detach()):.3f}", dense=f"{float(dense.detach()):.4f}")
-        if (time.time() - t0) / 60.0 > p.max_minutes:
-            break
+        _check_cap(p, t0, "joint", step + 1, p.steps)
     hook.remove()
     for x in vision_params:
         x.requires_grad_(True)

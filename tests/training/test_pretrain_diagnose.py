@@ -12,6 +12,10 @@ from sketch2minsurf.training.data import load_ground_truth, load_records
 
 from tiny_fixtures import TINY_MODEL, tiny_model
 
+#: Joint training from the first step, every weight trained: the short recipe of the other tiny
+#: architectures (params.yaml's base_models), so that a test of a few steps needs no vision phase.
+JOINT = {"vision_steps": 0, "vision_lr_scale": 1.0, "count_weight": 1.0, "count_class_weight": 0.0}
+
 
 def test_dense_targets_mark_nodes_and_edges():
     sk = Skeleton.from_dict({"nodes": [{"x": -0.9, "y": 0.9, "z": 0.3, "size": 0.1}, {"x": 0.9, "y": 0.9, "z": 0.0, "size": 0.2}],
@@ -51,7 +55,7 @@ def test_pretrain_saves_a_loadable_model_and_diagnose_reports(tiny_data, tmp_pat
 
     ds, renders = tiny_data
     recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
-    params = BaseModelParams.from_dict({"model": dict(TINY_MODEL), "pretrain": {"steps": 3, "batch_size": 2, "log_every": 1}})
+    params = BaseModelParams.from_dict({"model": dict(TINY_MODEL), "pretrain": {**JOINT, "steps": 3, "batch_size": 2, "log_every": 1}})
     summary = pretrain_tiny(params, recs, tmp_path / "tiny", progress=False)
     assert summary["steps_done"] == 3 and all(np.isfinite(x["dense_loss"]) and x["dense_loss"] > 0 for x in summary["log"])
     model, proc = load_vlm(tmp_path / "tiny", dtype="float32")
@@ -112,7 +116,7 @@ def test_frozen_vision_tower_keeps_its_weights_in_the_joint_phase(arch, tiny_dat
 
     ds, renders = tiny_data
     recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
-    params = BaseModelParams.from_dict({"model": tiny_model(arch), "pretrain": {"steps": 2, "batch_size": 2, "vision_lr_scale": 0.0}})
+    params = BaseModelParams.from_dict({"model": tiny_model(arch), "pretrain": {**JOINT, "steps": 2, "batch_size": 2, "vision_lr_scale": 0.0}})
     pretrain_tiny(params, recs, tmp_path / "tiny", progress=False)
     trained, _ = load_vlm(tmp_path / "tiny", dtype="float32")
     fresh = build_tiny(TinyModelConfig(**tiny_model(arch)), train_tokenizer(_texts(recs), TINY_MODEL["vocab_size"]), seed=0)
@@ -126,8 +130,8 @@ def test_frozen_vision_tower_keeps_its_weights_in_the_joint_phase(arch, tiny_dat
 def test_bad_pretrain_params_name_the_fix():
     with pytest.raises(ValueError, match="unknown key"):
         BaseModelParams.from_dict({"pretrain": {"stepz": 3}})
-    with pytest.raises(ValueError, match="dense_weight > 0"):
-        BaseModelParams.from_dict({"pretrain": {"vision_steps": 5, "dense_weight": 0}})
+    with pytest.raises(ValueError, match="max_minutes > 0"):
+        BaseModelParams.from_dict({"pretrain": {"max_minutes": 0}})
     with pytest.raises(ValueError, match="allowed: model, pretrain"):
         BaseModelParams.from_dict({"tokenizer": {}})
 
@@ -140,10 +144,35 @@ def test_other_architectures_pretrain_and_fine_tune(arch, tiny_data, tracking, t
 
     ds, renders = tiny_data
     recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
-    params = BaseModelParams.from_dict({"model": tiny_model(arch), "pretrain": {"steps": 2, "batch_size": 2}})
+    params = BaseModelParams.from_dict({"model": tiny_model(arch), "pretrain": {**JOINT, "steps": 2, "batch_size": 2}})
     summary = pretrain_tiny(params, recs, tmp_path / arch, progress=False)
     assert all(x["dense_loss"] > 0 for x in summary["log"])  # the dense head found the vision tokens
     p = TrainParams.from_dict({"recipe": "single", "single": {"beta": 0.5, "steps": 1}, "batch_size": 2, "grad_accum": 1,
                                "tracking": tracking.__dict__, "lora": {"rank": 2, "alpha": 4}})
     info = run_stage("single", p.single, p, base_model=tmp_path / arch, records=recs, out_dir=tmp_path / f"{arch}_train")
     assert info["global_step"] == 1 and np.isfinite(info["train_loss"])
+
+
+@pytest.mark.parametrize("vision_steps", [0, 3])
+def test_the_time_cap_fails_the_stage_in_one_line_and_writes_no_model(vision_steps, tiny_data, tmp_path, capsys):
+    """The budget is steps: when the wall-clock safety cap fires, the stage fails (exit 2, one
+    line naming base_model.pretrain.max_minutes and how to raise it) and no model is written."""
+    import yaml
+
+    from sketch2minsurf.training.pretrain import PretrainCapError, pretrain_tiny
+    from tasks.pretrain import main
+
+    ds, renders = tiny_data
+    pretrain = {**JOINT, "steps": 50, "vision_steps": vision_steps, "batch_size": 2, "max_minutes": 1e-6}
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump({"base_model": {"model": dict(TINY_MODEL), "pretrain": pretrain}}))
+    out = tmp_path / "model"
+    assert main(["--params", str(params), "--datasets", str(ds), "--renders", str(renders), "--out", str(out)]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error: ")]
+    assert len(err) == 1 and "base_model.pretrain.max_minutes" in err[0] and "raise max_minutes" in err[0], err
+    assert "step 1 of" in err[0] and ("vision" if vision_steps else "joint") in err[0]
+    assert not out.exists() or not any(out.iterdir())  # no model, no pretrain.json
+    recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
+    with pytest.raises(PretrainCapError, match="no model was written"):
+        pretrain_tiny(BaseModelParams.from_dict({"model": dict(TINY_MODEL), "pretrain": pretrain}), recs, tmp_path / "m2", progress=False)
+    assert not (tmp_path / "m2").exists()

@@ -1,6 +1,6 @@
 """Throughput of data generation on this machine (run on demand; not a test).
 
-    .venv/bin/python benchmarks/bench_data.py [--subjects 200] [--workers 2] [--profile 30]
+    .venv/bin/python -m benchmarks.bench_data [--subjects 200] [--workers 2] [--profile 30]
 
 1. Profile: on one core, the median seconds per subject of each step (draw the subject, fit a
    camera, decode, rasterise + find lines, compose all six modes, encode six PNGs) over
@@ -39,7 +39,6 @@ import json
 import os
 import platform
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -47,17 +46,18 @@ from pathlib import Path
 for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(var, "1")
 
+# Run from the repository root as a module (python -m benchmarks.bench_data), so that the
+# stage modules (tasks.renders, tasks.subjects) import by name.
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-import numpy as np  # noqa: E402
-import yaml  # noqa: E402
+import numpy as np
+import yaml
 
-from sketch2minsurf.render import (  # noqa: E402
+from sketch2minsurf.render import (
     MODES, RenderStyle, png_bytes, render_decode, sample_camera,
 )
-from sketch2minsurf.render.camera import CameraRanges  # noqa: E402
-from sketch2minsurf.subjects import SubjectConfig, generate_subject  # noqa: E402
+from sketch2minsurf.render.camera import CameraRanges
+from sketch2minsurf.subjects import SubjectConfig, generate_subject
 
 
 def profile(n: int, params: dict) -> dict[str, float]:

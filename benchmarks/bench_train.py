@@ -7,7 +7,7 @@ argmax, decode, parse, score) and a plain cross-entropy step (the model's own lo
 see the same machine load. Reports target and total tokens per second, the S2MS overhead, and
 the peak resident memory of the process.
 
-    python benchmarks/bench_train.py [--dataset data/datasets/v4 --renders data/renders] [--steps 10]
+    python -m benchmarks.bench_train [--dataset data/datasets/v4 --renders data/renders] [--steps 10]
 
 Without a dataset it draws synthetic skeletons (the training tests' generator) at 224 pixels.
 """
@@ -18,13 +18,13 @@ import argparse
 import json
 import os
 import resource
-import sys
 import tempfile
 import time
 from pathlib import Path
 
+# Run from the repository root as a module (python -m benchmarks.bench_train), so that the
+# tests' synthetic data (tests.training.tiny_fixtures) imports by name.
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 
@@ -56,8 +56,7 @@ def main() -> None:
     if a.dataset:
         recs = load_records(a.dataset / "train.jsonl", load_ground_truth(a.renders), limit=64)
     else:
-        sys.path.insert(0, str(ROOT / "tests" / "training"))
-        from tiny_fixtures import make_tiny_dataset
+        from tests.training.tiny_fixtures import make_tiny_dataset
 
         ds, renders = make_tiny_dataset(tmp, n=32)
         recs = load_records(ds / "train.jsonl", load_ground_truth(renders))

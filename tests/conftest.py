@@ -2,14 +2,8 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
-
-sys.path.insert(0, str(Path(__file__).parent))
-
-from hypothesis import HealthCheck, settings  # noqa: E402
+from hypothesis import HealthCheck, settings
 
 # CI runs on two shared cores: no deadline (timing is a benchmark's job, not a test's).
 settings.register_profile("default", deadline=None, suppress_health_check=[HealthCheck.too_slow])

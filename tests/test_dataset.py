@@ -16,14 +16,11 @@ import yaml
 from sketch2minsurf.description import VERSIONS, parse
 from sketch2minsurf.frames import to_frame
 from sketch2minsurf.skeleton import Skeleton
+from tasks.dataset import TREATMENTS, SheetParams, VersionParams, make_dataset
+from tasks.renders import RendersParams, make_renders
+from tasks.subjects import SubjectsParams, make_subjects
 
 ROOT = Path(__file__).resolve().parents[1]
-# The stage modules live in tasks/ at the repository root, outside the installed package.
-sys.path.insert(0, str(ROOT))
-
-from tasks.dataset import TREATMENTS, SheetParams, VersionParams, make_dataset  # noqa: E402
-from tasks.renders import RendersParams, make_renders  # noqa: E402
-from tasks.subjects import SubjectsParams, make_subjects  # noqa: E402
 
 TINY = {"n_train": 4, "n_val": 2, "n_test": 3}
 

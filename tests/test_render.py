@@ -3,6 +3,8 @@ stays empty, and one seed gives the same bytes."""
 
 from __future__ import annotations
 
+import glob
+
 import numpy as np
 import pytest
 import trimesh
@@ -226,7 +228,10 @@ def test_render_subject_reports_its_cpu_and_the_pool_split(tmp_path):
     rec = render_subject({"subject": subj, "params": p, "modes": ["shaded"], "out": str(tmp_path)})
     assert "error" not in rec, rec.get("error")
     assert 0 < rec["cpu_seconds"] and rec["seconds"] > 0
-    assert rec["wait_seconds"] is None or rec["wait_seconds"] >= 0
+    if glob.glob("/proc/self/task/*/schedstat"):  # Linux: the run-queue wait is measured
+        assert isinstance(rec["wait_seconds"], float) and rec["wait_seconds"] >= 0
+    else:
+        assert rec["wait_seconds"] is None
     assert (tmp_path / rec["images"]["shaded"]).exists()
     # Two workers for 10 s: 12 CPU-s computing, 6 s waiting for a core, so 2 s of 20 idle.
     use = _pool_use([{"cpu_seconds": 7.0, "wait_seconds": 2.0}, {"cpu_seconds": 5.0, "wait_seconds": 4.0}], 10.0, 2)

@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import json
-import sys
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,9 +18,6 @@ from sketch2minsurf.subjects import (
     generate_subject,
     generate_subjects,
 )
-
-# The stage modules live in tasks/ at the repository root, outside the installed package.
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 @pytest.fixture(scope="module")

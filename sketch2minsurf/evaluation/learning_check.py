@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["learning_check", "teacher_forced_loss", "generate_descriptions"]
+__all__ = ["learning_check", "judge", "pass_rule", "teacher_forced_loss", "generate_descriptions"]
 
 
 def teacher_forced_loss(model, proc, records, image_override=None, batch_size: int = 4, max_length: int = 4096) -> float:
@@ -65,6 +65,51 @@ def generate_descriptions(model, proc, records, max_new_tokens: int = 1024, samp
     return [t[0] for t in texts]
 
 
+def pass_rule(parse_rate: float, mean_score: float, blind_score: float, loss_true: float, loss_shuffled: float,
+              score_margin: float = 0.02, loss_margin: float = 0.02) -> dict[str, bool]:
+    """The check's three conditions (the module docstring): which hold."""
+    return {
+        "parse_rate>=0.9": parse_rate >= 0.9,
+        "beats_blind": mean_score > blind_score + score_margin,
+        "true_below_shuffled": loss_shuffled > loss_true * (1.0 + loss_margin),
+    }
+
+
+def judge(texts, test, train, version: str, *, loss_true: float, loss_shuffled: float, seed: int = 0,
+          score_margin: float = 0.02, loss_margin: float = 0.02) -> dict[str, Any]:
+    """Measurements 1 and 2 of generated ``texts`` (one per ``test`` record, whose ``gt`` is the
+    truth) against the best blind answer chosen on ``train``, and :func:`pass_rule` on them and the
+    two losses of measurement 3."""
+    from sketch2minsurf.baselines import best_blind_skeleton
+    from sketch2minsurf.description import ParseResult, get_version, parse
+    from sketch2minsurf.frames import to_frame
+    from sketch2minsurf.scoring import score_sample
+
+    spec = get_version(version)
+    results = [parse(t, version) for t in texts]
+    metrics = [score_sample(pr, r.gt).metrics for pr, r in zip(results, test)]
+    scores = [m["score"] for m in metrics]
+    parse_ok = float(np.mean([pr.ok for pr in results]))
+    # The best blind answer, chosen on the training skeletons in the version's frame.
+    blind, blind_train = best_blind_skeleton([to_frame(r.gt, spec.frame) for r in train], seed=seed)
+    blind_pr = ParseResult("ok", blind, None, spec.frame)
+    blind_metrics = [score_sample(blind_pr, r.gt).metrics for r in test]
+    blind_test = float(np.mean([m["score"] for m in blind_metrics]))
+    mean_score = float(np.mean(scores))
+    return {
+        "parse_rate": parse_ok, "mean_score": mean_score,
+        "blind_score_test": blind_test, "blind_score_train": float(blind_train),
+        # The score's factor: a wrong node count scores 0, so this is what the model must read.
+        "node_num_acc": float(np.mean([m["node_num_acc"] for m in metrics])),
+        "blind_node_num_acc": float(np.mean([m["node_num_acc"] for m in blind_metrics])),
+        "loss_true_images": loss_true, "loss_shuffled_images": loss_shuffled,
+        "distinct_outputs": len(set(texts)),
+        "margins": {"score": score_margin, "loss_relative": loss_margin},
+        "passed": pass_rule(parse_ok, mean_score, blind_test, loss_true, loss_shuffled, score_margin, loss_margin),
+        "scores": scores,
+    }
+
+
 def learning_check(base_model: str | Path, dataset_dir: str | Path, renders_dir: str | Path, *, adapter: str | Path | None = None,
                    version: str = "v4", test_file: str = "test_overlay.jsonl", limit: int | None = None,
                    max_new_tokens: int = 1024, seed: int = 0, num_threads: int = 2, progress: bool = True,
@@ -72,18 +117,12 @@ def learning_check(base_model: str | Path, dataset_dir: str | Path, renders_dir:
     """The three measurements of the module docstring, as a dict (also what the CLI prints)."""
     import torch
 
-    from sketch2minsurf.baselines import best_blind_skeleton
-    from sketch2minsurf.description import ParseResult, get_version, parse
-    from sketch2minsurf.frames import to_frame
     from sketch2minsurf.models.load import load_model
-    from sketch2minsurf.scoring import score_sample
-
     from sketch2minsurf.training.data import load_ground_truth, load_records
 
     torch.set_num_threads(num_threads)
     torch.manual_seed(seed)
     t0 = time.time()
-    spec = get_version(version)
     gt = load_ground_truth(renders_dir)
     test = load_records(Path(dataset_dir) / test_file, gt, limit=limit)
     train = load_records(Path(dataset_dir) / "train.jsonl", gt)
@@ -94,34 +133,14 @@ def learning_check(base_model: str | Path, dataset_dir: str | Path, renders_dir:
     loss_true = teacher_forced_loss(model, proc, test)
     loss_shuf = teacher_forced_loss(model, proc, test, image_override=shuffled)
 
-    # 1. Parse rate and 2. score of generated descriptions.
+    # 1. Parse rate and 2. score of generated descriptions, against the best blind answer.
     texts = generate_descriptions(model, proc, test, max_new_tokens=max_new_tokens, progress=progress)
-    results = [parse(t, version) for t in texts]
-    metrics = [score_sample(pr, r.gt).metrics for pr, r in zip(results, test)]
-    scores = [m["score"] for m in metrics]
-    parse_ok = float(np.mean([pr.ok for pr in results]))
-
-    # 2. The best blind answer, chosen on the training skeletons in the version's frame.
-    blind, blind_train = best_blind_skeleton([to_frame(r.gt, spec.frame) for r in train], seed=seed)
-    blind_pr = ParseResult("ok", blind, None, spec.frame)
-    blind_metrics = [score_sample(blind_pr, r.gt).metrics for r in test]
-    blind_test = float(np.mean([m["score"] for m in blind_metrics]))
-    distinct = len(set(texts))
+    verdict = judge(texts, test, train, version, loss_true=loss_true, loss_shuffled=loss_shuf, seed=seed,
+                    score_margin=score_margin, loss_margin=loss_margin)
+    scores = verdict.pop("scores")
     return {
         "version": version, "test_file": test_file, "n_test": len(test), "adapter": str(adapter or ""),
-        "parse_rate": parse_ok, "mean_score": float(np.mean(scores)),
-        "blind_score_test": blind_test, "blind_score_train": float(blind_train),
-        # The score's factor: a wrong node count scores 0, so this is what the model must read.
-        "node_num_acc": float(np.mean([m["node_num_acc"] for m in metrics])),
-        "blind_node_num_acc": float(np.mean([m["node_num_acc"] for m in blind_metrics])),
-        "loss_true_images": loss_true, "loss_shuffled_images": loss_shuf,
-        "distinct_outputs": distinct, "seconds": time.time() - t0,
-        "margins": {"score": score_margin, "loss_relative": loss_margin},
-        "passed": {
-            "parse_rate>=0.9": parse_ok >= 0.9,
-            "beats_blind": float(np.mean(scores)) > blind_test + score_margin,
-            "true_below_shuffled": loss_shuf > loss_true * (1.0 + loss_margin),
-        },
+        **verdict, "seconds": time.time() - t0,
         "examples": [{"id": r.id, "text": t[:300], "score": s} for r, t, s in list(zip(test, texts, scores))[:3]],
     }
 

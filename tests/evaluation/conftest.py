@@ -12,14 +12,12 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 _TRAINING = Path(__file__).resolve().parent.parent / "training"
-sys.path.insert(0, str(_TRAINING))
 
 _spec = importlib.util.spec_from_file_location("_s2ms_training_conftest", _TRAINING / "conftest.py")
 _training = importlib.util.module_from_spec(_spec)

@@ -3,16 +3,10 @@ params overlay and reading ``dvc repro``'s outcome. Fast: no Prefect server."""
 
 from __future__ import annotations
 
-import sys
-
 import pytest
 import yaml
 
-from .conftest import ROOT
-
-sys.path.insert(0, str(ROOT))
-
-from flows.dag import (  # noqa: E402
+from flows.dag import (
     DagError,
     Stage,
     _stable_toposort,
@@ -26,6 +20,8 @@ from flows.dag import (  # noqa: E402
     resolve_rows,
     with_upstream,
 )
+
+from .conftest import ROOT
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 

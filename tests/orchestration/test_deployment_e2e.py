@@ -18,11 +18,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from .conftest import BIN, ROOT, TINY_PARAMS, api, run, stop
+from flows.dag import REPORT_STAGES, in_role, read_stages
 
-sys.path.insert(0, str(ROOT))
-
-from flows.dag import REPORT_STAGES, in_role, read_stages  # noqa: E402
+from .conftest import BIN, TINY_PARAMS, api, run, stop
 
 
 def _deployment(repo: Path, name: str) -> dict:

@@ -15,12 +15,10 @@ from pathlib import Path
 import pytest
 import yaml
 
+from tasks.renders import RendersParams, make_renders
+from tasks.subjects import SubjectsParams, make_subjects
+
 from .conftest import ROOT
-
-sys.path.insert(0, str(ROOT))
-
-from tasks.renders import RendersParams, make_renders  # noqa: E402
-from tasks.subjects import SubjectsParams, make_subjects  # noqa: E402
 
 
 def _fanout(args: list[str], env: dict[str, str]) -> tuple[dict, str]:

@@ -4,19 +4,13 @@ run logger disabled, and the retry condition is given real Prefect states."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
+from prefect.logging import disable_run_logger
+from prefect.states import Completed, Failed
 
-from .conftest import ROOT
-
-sys.path.insert(0, str(ROOT))
-
-from prefect.logging import disable_run_logger  # noqa: E402
-from prefect.states import Completed, Failed  # noqa: E402
-
-from flows.steps import DvcLockBusy, StageFailed, _retry_on_lock, repro_stage  # noqa: E402
+from flows.steps import DvcLockBusy, StageFailed, _retry_on_lock, repro_stage
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 

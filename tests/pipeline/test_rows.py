@@ -42,15 +42,18 @@ def test_the_paper_rows_are_there_in_order(params):
 
 
 def test_every_training_resolves(params):
-    for key in params["train_rows"]:
+    for key, row in params["train_rows"].items():
         p = row_params(params["train"], params["train_rows"], key)
-        assert isinstance(p, TrainParams)
+        # every row names its version, recipe and base model, and sets its stages' steps
+        assert (p.version, p.recipe, p.base_model) == (row["version"], row["recipe"], row["base_model"]), key
+        assert [(n, s.steps) for n, s in p.stages()] == [(n, row[n]["steps"]) for n, _ in p.stages()], key
+        assert p.data_fraction == row.get("data_fraction", 1.0) and p.prompt == row.get("prompt"), key
     v22 = row_params(params["train"], params["train_rows"], "v2_2")
     assert v22.data_fraction == 0.5 and v22.recipe == "single"
     v42 = row_params(params["train"], params["train_rows"], "v4_2")
     assert (v42.stage1.beta, v42.stage2.beta) == (0.5, 1.6)
-    # one level deep: the row's steps leave the section's other stage fields alone
-    assert v42.lora == row_params(params["train"], {}, None).lora
+    # merged key by key: the row's stages leave the section's other settings alone
+    assert v42.lora == row_params(params["train"], {}, None).lora == TrainParams.from_dict(params["train"]).lora
 
 
 def test_gpu_profile_holds_the_paper_recipe(params):

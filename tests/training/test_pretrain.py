@@ -1,4 +1,4 @@
-"""Pretraining the tiny model (a few steps) and the learning-check diagnostic, end to end."""
+"""Pretraining the tiny model (a few steps), its safety cap, and the learning check on it, end to end."""
 
 from __future__ import annotations
 

@@ -22,11 +22,12 @@ def _sections():
     from sketch2minsurf.evaluation.surfaces import DecodePredictionsParams
     from sketch2minsurf.training.params import TrainParams
     from sketch2minsurf.training.pretrain import BaseModelParams
+    from tasks.dataset import SheetParams
     from tasks.renders import RendersParams
     from tasks.subjects import SubjectsParams
 
     return {
-        "subjects": SubjectsParams(), "renders": RendersParams(), "base_model": BaseModelParams(),
+        "subjects": SubjectsParams(), "renders": RendersParams(), "dataset.common": SheetParams(), "base_model": BaseModelParams(),
         "train": TrainParams(), "evaluate": EvaluateParams(), "decode_predictions": DecodePredictionsParams(),
     }
 
@@ -58,9 +59,12 @@ def params():
     return yaml.safe_load((ROOT / "params.yaml").read_text(encoding="utf-8"))
 
 
-@pytest.mark.parametrize("section", ["subjects", "renders", "base_model", "train", "evaluate", "decode_predictions"])
+@pytest.mark.parametrize("section", ["subjects", "renders", "dataset.common", "base_model", "train", "evaluate", "decode_predictions"])
 def test_dataclass_defaults_equal_params_yaml(params, section):
-    bad = mismatches(params[section] or {}, _sections()[section], section)
+    value = params
+    for key in section.split("."):
+        value = value[key]
+    bad = mismatches(value or {}, _sections()[section], section)
     assert not bad, "; ".join(bad)
 
 

@@ -131,6 +131,7 @@ def test_baseline_reads_a_rendered_ring(mode, ring_json):
     assert m["ve_connect_acc"] == 0.0 and m["score"] > 0.7
 
 
+@pytest.mark.slow
 def test_baseline_reads_some_hand_drawn_rings(ring_json):
     # Hand-drawn strokes (wobble, overshoot, doubled strokes) often add or merge a node for the
     # thinning baseline, so one sketch proves little either way: over ten stroke seeds of the same

@@ -69,6 +69,7 @@ def _run(params, key, drawn, out):
                        "--out", str(out)])
 
 
+@pytest.mark.slow
 def test_baseline_stage_scores_decodes_and_logs(drawn, store, tmp_path, capsys):
     from mlflow.entities import ViewType
     from mlflow.tracking import MlflowClient

@@ -32,6 +32,7 @@ def _active(store, row, experiment="eval-contract"):
     return c.search_runs([exp.experiment_id], f"tags.`s2ms.row` = '{row}'", run_view_type=ViewType.ACTIVE_ONLY)
 
 
+@pytest.mark.slow
 def test_evaluate_writes_the_contract_files_and_one_run_per_row(train_dir, eval_data, store, tmp_path):
     out = tmp_path / "eval" / "r1"
     params = write_params(tmp_path / "params.yaml", store, "eval-contract", samples=2)

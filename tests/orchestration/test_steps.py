@@ -15,6 +15,7 @@ from flows.steps import DvcLockBusy, StageFailed, _retry_on_lock, repro_stage
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
 
+@pytest.mark.slow
 def test_a_held_dvc_lock_is_the_retryable_failure(repo_copy: Path):
     import zc.lockfile
 

@@ -103,6 +103,7 @@ def test_overlay_merges_at_every_depth_and_is_the_profiles_rule():
     assert overlay({"a": {"b": 1}}, {"a": [1]}) == {"a": [1]} and overlay({"a": 1}, {"a": None}) == {"a": None}
 
 
+@pytest.mark.slow
 def test_a_base_model_path_is_linked_and_loads_from_there(tmp_path):
     vlm = tmp_path / "vlm"
     vlm.mkdir()

@@ -48,6 +48,7 @@ def test_dense_loss_trains_the_count_class_and_dense_counts_reads_it():
     assert dense_targets(many, 2)[:, 10 + COUNT_CLASSES - 1].all()  # more nodes than classes: the last class
 
 
+@pytest.mark.slow
 def test_pretrain_saves_a_loadable_model_and_diagnose_reports(tiny_data, tmp_path):
     from sketch2minsurf.models.load import load_vlm
     from sketch2minsurf.training.pretrain import pretrain_tiny
@@ -90,6 +91,7 @@ def test_lm_loss_is_the_models_loss_and_weights_the_first_answer_token(tiny_mode
     torch.testing.assert_close(_lm_loss(out.logits, labels, 3.0), out.loss + 2 * ce_first / n)
 
 
+@pytest.mark.slow
 def test_vision_phase_trains_the_dense_head_first(tiny_data, tmp_path):
     from sketch2minsurf.training.pretrain import dense_head_of, pretrain_tiny
 
@@ -136,6 +138,7 @@ def test_bad_pretrain_params_name_the_fix():
         BaseModelParams.from_dict({"tokenizer": {}})
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("arch", ["qwen2_5_vl", "llava", "fast_vlm"])
 def test_other_architectures_pretrain_and_fine_tune(arch, tiny_data, tracking, tmp_path):
     from sketch2minsurf.training.pretrain import pretrain_tiny

@@ -27,6 +27,7 @@ def _mlflow(tracking):
     return mlflow
 
 
+@pytest.mark.slow
 def test_two_stage_lora_changes_adapter_only_and_tracks(tiny_model_dir, tiny_data, tracking, tmp_path):
     from safetensors.torch import load_file
 
@@ -80,6 +81,7 @@ class _Crash(TrainerCallback):
             raise RuntimeError("simulated crash")
 
 
+@pytest.mark.slow
 def test_crash_marks_failed_and_rerun_resumes(tiny_model_dir, tiny_data, tracking, tmp_path):
     ds, renders = tiny_data
     recs = load_records(ds / "train.jsonl", load_ground_truth(renders))

@@ -198,6 +198,9 @@ rows:
   v4_0: {name: v4.0, label: "+ Two-stage with line drawings", training: v4_0, version: v3, temperature: 1.0, top_p: 0.95, tables: [ablation]}
   v4_1: {name: v4.1, label: "+ Two-stage with shadow overlay", training: v4_1, version: v4, temperature: 1.0, top_p: 0.95, tables: [ablation]}
   v4_2: {name: v4.2, label: "Best model", training: v4_2, version: v4, temperature: 1.0, top_p: 0.95, tables: [ablation, architecture], arch: fast_vlm}
+  # The best model sampled without the description grammar, as the paper generated: what
+  # constrained decoding adds (every other row generates under the grammar).
+  v4_2_free: {name: v4.2 free, label: "Best model, unconstrained decoding", training: v4_2, version: v4, temperature: 1.0, top_p: 0.95, tables: [ablation], constrained: false}
   qwen2_vl_single: {name: qwen2_vl single, label: "tiny Qwen2-VL", training: qwen2_vl_single, version: v4, temperature: 1.0, top_p: 0.95, tables: [architecture], arch: qwen2_vl}
   qwen2_vl_two_stage: {name: qwen2_vl two-stage, label: "tiny Qwen2-VL (+Reward)", training: qwen2_vl_two_stage, version: v4, temperature: 1.0, top_p: 0.95, tables: [architecture], arch: qwen2_vl}
   qwen2_5_vl_single: {name: qwen2_5_vl single, label: "tiny Qwen2.5-VL", training: qwen2_5_vl_single, version: v4, temperature: 1.0, top_p: 0.95, tables: [architecture], arch: qwen2_5_vl}
@@ -224,6 +227,13 @@ evaluate:
   # One thread: the tiny model's matrices are too small to share, and with two threads a busy
   # machine made generation 30 times slower (10 images: 1.6 s against 49 s at load 7).
   num_threads: 1
+  # Generate under the description grammar of the row's version (sketch2minsurf/grammar.py):
+  # keys in order, an N x N mirrored 0/1/2 matrix, arrays of exactly N numbers, so every text
+  # that ends within max_new_tokens parses. A row's `constrained` overrides it (v4_2_free).
+  constrained: true
+  # The grammar's bounds: node count (the subjects have 3-16 nodes), |coordinate| and size below
+  # the integer limits (camera-frame coordinates lie within about +-3).
+  grammar: {min_nodes: 2, max_nodes: 16, coordinate_limit: 10, size_limit: 10}
   tracking: {uri: "sqlite:///mlruns/mlflow.db", artifacts: mlruns/artifacts, experiment: s2ms-eval}
 
 # Surfaces from the predictions (stage decode_predictions@<row>): each distinct parsed skeleton of

@@ -5,7 +5,8 @@ command runs. The model is a base model folder plus, optionally, a LoRA adapter 
 training folder (its ``train.json`` names the adapter). With ``-o OUT`` the command writes
 ``description.txt`` (the raw model output), ``skeleton.json`` (camera frame, or the version's
 relative frame for v1/v2) and, with ``--decode``, the decoder's ``surface.ply``, ``solid.ply``
-and ``report.json``; without ``-o`` it prints the skeleton JSON. Bad input, or model output
+and ``report.json``; without ``-o`` it prints the skeleton JSON. Generation follows the version's
+description grammar unless ``--free`` is given (see :mod:`sketch2minsurf.grammar`). Bad input, or model output
 that does not parse, is one ``error: ...`` line and exit status 2.
 """
 
@@ -81,6 +82,9 @@ def predict_command(
     top_p: float = typer.Option(0.95, "--top-p", help="nucleus mass when sampling"),
     max_new_tokens: int = typer.Option(1024, "--max-new-tokens", help="generation budget"),
     seed: int = typer.Option(0, "--seed", help="torch seed of the sampling"),
+    constrained: bool = typer.Option(True, "--constrained/--free",
+                                     help="generate under the version's description grammar (every output parses)"),
+    max_nodes: int = typer.Option(16, "--max-nodes", help="most nodes the grammar allows", min=2),
 ) -> None:
     """Sketch to description to skeleton JSON (and to a surface with --decode)."""
     from sketch2minsurf.description import get_version
@@ -108,15 +112,18 @@ def predict_command(
 
         from sketch2minsurf.training.data import Record
 
-        from .generate import generate_texts, load_model
+        from sketch2minsurf.grammar import GrammarLimits
+
+        from .generate import generate_texts, load_model, token_grammar
 
         from transformers.utils import logging as hf_logging
 
         hf_logging.disable_progress_bar()  # stderr keeps to the one line of an error
         net, proc = load_model(model, adapter_dir)
+        grammar = token_grammar(proc, version, GrammarLimits(max_nodes=max_nodes)) if constrained else None
         rec = Record("predict", prompt_text, "", tuple(p.resolve() for p in images), None)
         text = generate_texts(net, proc, [rec], batch_size=1, max_new_tokens=max_new_tokens, temperature=temperature,
-                              top_p=top_p, seed=seed, progress=False)[0][0]
+                              top_p=top_p, seed=seed, progress=False, grammar=grammar)[0][0]
         res = write_prediction(text, version, out, decode)
     except ValueError as e:
         _fail(str(e))

@@ -169,7 +169,7 @@ def evaluate_row(key: str, row: RowParams, params: EvaluateParams, train_dir: st
 
     from sketch2minsurf.training.data import load_ground_truth, select_records
 
-    from .generate import generate_texts, load_model, load_training
+    from .generate import generate_texts, load_model, load_training, token_grammar
 
     t0 = time.time()
     info = load_training(train_dir)
@@ -182,13 +182,15 @@ def evaluate_row(key: str, row: RowParams, params: EvaluateParams, train_dir: st
     n = _images_per_set(sets)
     torch.set_num_threads(params.num_threads)
     model, proc = model if model is not None else load_model(info.base_model, info.adapter)
+    constrained = params.constrained if row.constrained is None else row.constrained
+    grammar = token_grammar(proc, row.version, params.grammar) if constrained else None
 
     lines: list[dict[str, Any]] = []
     for k, (name, recs) in enumerate(sets.items()):
         recs = select_records(recs, prompt=info.prompt)
         texts = generate_texts(model, proc, recs, batch_size=params.batch_size, max_new_tokens=params.max_new_tokens,
                                temperature=row.temperature, top_p=row.top_p, samples=params.samples,
-                               seed=params.seed + k, progress=progress, desc=f"{key} {name}")
+                               seed=params.seed + k, progress=progress, desc=f"{key} {name}", grammar=grammar)
         lines += score_predictions(key, name, recs, [[(t, parse(t, row.version)) for t in ts] for ts in texts])
 
     tags = {"s2ms.name": row.name, "s2ms.label": row.label, "s2ms.method": "model", "s2ms.tables": ",".join(row.tables),
@@ -197,7 +199,7 @@ def evaluate_row(key: str, row: RowParams, params: EvaluateParams, train_dir: st
     run_params = {
         "version": row.version, "training": row.training, "recipe": info.recipe, "steps": info.steps,
         "beta_stage1": info.beta("stage1"), "beta_stage2": info.beta("stage2"), "temperature": row.temperature,
-        "top_p": row.top_p, "samples": params.samples, "images_per_set": n,
+        "top_p": row.top_p, "samples": params.samples, "images_per_set": n, "constrained": constrained,
         "data_fraction": info.params.get("data_fraction", 1.0),
         "prompt": info.prompt or card.get("prompt", spec.prompt),
         "base_model": info.params.get("base_model") or info.base_model.name,
@@ -274,5 +276,6 @@ def evaluate_baseline(key: str, baseline: BaselineParams, params: EvaluateParams
             "s2ms.training_runs": ""}
     run_params = {"version": baseline.version, "training": "none", "recipe": "none", "steps": 0, "beta_stage1": 0.0,
                   "beta_stage2": 0.0, "temperature": "none", "top_p": "none", "samples": 1, "images_per_set": n,
+                  "constrained": "none",
                   "data_fraction": 1.0, "prompt": "none", "base_model": "none"}
     return _finish(key, baseline.name, params, Path(out_dir), lines, tags, run_params, n, 1, t0)

@@ -15,6 +15,12 @@ Sampling uses the row's temperature and top-p (temperature 0 is greedy decoding)
 with ``torch.manual_seed``, so a rerun with the same settings repeats its texts. Records are
 repeated ``samples`` times inside the batches instead of using ``num_return_sequences``: that
 keeps the images of multi-image records in order for every architecture.
+
+With ``grammar`` (a :class:`~sketch2minsurf.grammar.TokenGrammar` of the row's version),
+every step's logits are masked to the tokens the description grammar allows
+(:class:`GrammarLogitsProcessor`): the mask comes before temperature and top-p in
+transformers' processor list, so sampling draws from the allowed tokens only, and every text
+that ends within ``max_new_tokens`` parses.
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-__all__ = ["TrainingInfo", "load_training", "load_model", "generate_texts"]
+__all__ = ["TrainingInfo", "load_training", "load_model", "generate_texts", "GrammarLogitsProcessor", "token_grammar"]
 
 
 @dataclass(frozen=True)
@@ -129,13 +135,83 @@ class _Padding:
             self.tok.pad_token = None
 
 
+class GrammarLogitsProcessor:
+    """A logits processor for ``generate``: each row's next token is one the grammar allows.
+
+    It follows every row of the batch through the grammar (the prompt is the width of the first
+    call's ``input_ids``; each later call adds one token per row) and sets the logits of every
+    other token to ``-inf``. A row whose description is whole may only end; once it has ended,
+    ``generate`` pads it and its logits are left alone. Masks are cached per allowed set.
+    """
+
+    def __init__(self, grammar, batch_size: int):
+        self.grammar = grammar
+        self.states = [grammar.initial] * batch_size
+        self.live = [True] * batch_size
+        self._seen: int | None = None
+        self._masks: dict[tuple[int, ...], Any] = {}
+
+    def _mask(self, ids: tuple[int, ...], width: int, device):
+        m = self._masks.get(ids)
+        if m is None:
+            import torch
+
+            m = torch.ones(width, dtype=torch.bool, device=device)
+            m[[i for i in ids if i < width]] = False  # True: masked out
+            self._masks[ids] = m
+        return m
+
+    def __call__(self, input_ids, scores):
+        import torch
+
+        width = input_ids.shape[1]
+        if self._seen is not None:
+            last = input_ids[:, -1].tolist()
+            for b, tok in enumerate(last):
+                if not self.live[b]:
+                    continue
+                if self.grammar.grammar.accepting(self.states[b]):
+                    self.live[b] = False  # the token was an end of sequence
+                    continue
+                nxt = self.grammar.feed(self.states[b], tok)
+                if nxt is None:
+                    raise RuntimeError(f"constrained decoding: token {tok} left the grammar (row {b}); "
+                                       "another logits processor must have changed the mask")
+                self.states[b] = nxt
+        self._seen = width
+        rows = [b for b in range(len(self.states)) if self.live[b]]
+        if not rows:
+            return scores
+        vocab = scores.shape[-1]
+        mask = torch.stack([self._mask(self.grammar.allowed(self.states[b]), vocab, scores.device) for b in rows])
+        index = torch.tensor(rows, device=scores.device)
+        scores = scores.clone()
+        scores[index] = scores[index].masked_fill(mask, float("-inf"))
+        return scores
+
+
+def token_grammar(proc, version: str, limits=None):
+    """The :class:`~sketch2minsurf.grammar.TokenGrammar` of ``version`` over ``proc``'s
+    tokenizer, built once per tokenizer, version and limits (the vocabulary walk is the cost)."""
+    from sketch2minsurf.grammar import GrammarLimits, TokenGrammar
+
+    tok = getattr(proc, "tokenizer", proc)
+    limits = limits or GrammarLimits()
+    cache = tok.__dict__.setdefault("_s2ms_grammars", {})
+    key = (version, limits)
+    if key not in cache:
+        cache[key] = TokenGrammar.from_tokenizer(tok, version, limits)
+    return cache[key]
+
+
 def generate_texts(model, proc, records: Sequence, *, batch_size: int = 16, max_new_tokens: int = 1024,
                    temperature: float = 0.0, top_p: float = 1.0, samples: int = 1, seed: int | None = 0,
-                   progress: bool = True, desc: str = "generate") -> list[list[str]]:
+                   progress: bool = True, desc: str = "generate", grammar=None) -> list[list[str]]:
     """``samples`` generated descriptions per record: ``out[i][k]`` is sample ``k`` of ``records[i]``.
 
     ``temperature`` 0 is greedy decoding (then every sample is the same text); ``seed`` seeds
-    torch before the first batch (``None`` leaves the generator as it is).
+    torch before the first batch (``None`` leaves the generator as it is). ``grammar`` (from
+    :func:`token_grammar`) constrains every text to the description grammar.
     """
     import torch
     from PIL import Image
@@ -164,6 +240,11 @@ def generate_texts(model, proc, records: Sequence, *, batch_size: int = 16, max_
                 texts.append(templates[key])
                 images.extend(Image.open(p).convert("RGB") for p in r.images)
             enc = proc(text=texts, images=images, padding=True, return_tensors="pt").to(model.device)
+            if grammar is not None:
+                from transformers import LogitsProcessorList
+
+                kw["logits_processor"] = LogitsProcessorList([GrammarLogitsProcessor(grammar, len(batch))])
+                kw["eos_token_id"] = list(grammar.eos_ids)
             ids = model.generate(**enc, max_new_tokens=max_new_tokens, pad_token_id=pad_id, **kw)
             new = ids[:, enc["input_ids"].shape[1]:]
             for (i, k), row in zip(batch, proc.tokenizer.batch_decode(new, skip_special_tokens=True)):

@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Mapping
 
 from sketch2minsurf.description import VERSIONS
+from sketch2minsurf.grammar import GrammarLimits
 from sketch2minsurf.training.params import TrackingParams, from_mapping
 
 __all__ = ["EvaluateParams", "RowParams", "BaselineParams", "METHODS", "row_order", "load_row", "load_baseline"]
@@ -60,6 +61,9 @@ class EvaluateParams:
     max_new_tokens: int = field(default=1024, metadata={"help": "generation budget per sample"})
     seed: int = field(default=0, metadata={"help": "torch seed of the sampling, per test set"})
     num_threads: int = field(default=2, metadata={"help": "torch CPU threads"})
+    constrained: bool = field(default=True, metadata={"help": "generate under the description grammar (a row may override)"})
+    grammar: GrammarLimits = field(default_factory=GrammarLimits,
+                                   metadata={"help": "bounds of the grammar: min_nodes, max_nodes, coordinate_limit, size_limit"})
     tracking: TrackingParams = field(default_factory=lambda: TrackingParams(experiment="s2ms-eval"))
 
     def __post_init__(self) -> None:
@@ -68,10 +72,14 @@ class EvaluateParams:
         for k in ("samples", "batch_size", "max_new_tokens", "num_threads"):
             _int(f"evaluate.{k}", getattr(self, k), 1)
         _int("evaluate.seed", self.seed, 0)
+        if not isinstance(self.constrained, bool):
+            raise ValueError(f"params evaluate.constrained: {self.constrained!r} must be true or false")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | None, where: str = "evaluate") -> "EvaluateParams":
         d = dict(d or {})
+        if "grammar" in d:
+            d["grammar"] = from_mapping(GrammarLimits, d["grammar"], f"{where}.grammar")
         if "tracking" in d:
             d["tracking"] = from_mapping(TrackingParams, {"experiment": "s2ms-eval", **dict(d["tracking"] or {})},
                                          f"{where}.tracking")
@@ -93,9 +101,12 @@ class RowParams:
     label: str = field(default="", metadata={"help": "the row's description in the table"})
     tables: tuple[str, ...] = field(default=("ablation",), metadata={"help": "tables the row appears in"})
     arch: str | None = field(default=None, metadata={"help": "architecture group of the architecture table"})
+    constrained: bool | None = field(default=None, metadata={"help": "generate under the grammar (null: evaluate.constrained)"})
 
     def __post_init__(self) -> None:
         where = f"rows.{self.name}"
+        if self.constrained is not None and not isinstance(self.constrained, bool):
+            raise ValueError(f"params {where}.constrained: {self.constrained!r} must be true, false or left out")
         _version(where, self.version)
         for k in ("name", "training", "label"):
             if not isinstance(getattr(self, k), str) or (k != "label" and not getattr(self, k)):

@@ -34,7 +34,8 @@ def test_every_row_names_an_existing_training_of_its_version(params):
 
 def test_the_paper_rows_are_there_in_order(params):
     names = [r["name"] for r in params["rows"].values() if "ablation" in r["tables"]]
-    assert names == ["v1.0", "v1.1", "v1.2", "v2.0", "v2.1", "v2.2", "v3.0", "v3.1", "v3.2", "v4.0", "v4.1", "v4.2"]
+    assert names == ["v1.0", "v1.1", "v1.2", "v2.0", "v2.1", "v2.2", "v3.0", "v3.1", "v3.2", "v4.0", "v4.1", "v4.2",
+                     "v4.2 free"]  # the best model without constrained decoding, which the paper had not
     rows = params["rows"]
     assert (rows["v1_0"]["temperature"], rows["v1_0"]["top_p"]) == (0.1, 0.5)
     assert (rows["v1_1"]["temperature"], rows["v1_1"]["top_p"]) == (1.0, 0.95)

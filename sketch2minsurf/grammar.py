@@ -1,0 +1,317 @@
+"""The grammar of a description, as a character automaton and as allowed tokens per step.
+
+Sampling at temperature 1.0 from a small model writes texts that are almost descriptions:
+repeated keys, adjacency rows of unequal length, arrays one number short. Generation under the
+grammar of the row's description version (docs/descriptions.md) makes every text parse. The
+grammar of one version is the compact form :func:`sketch2minsurf.description.describe` writes::
+
+    {"node_count":N,"adjacency":[[0,1,...],...],"x":[...],"y":[...],"z":[...],"size":[...]}
+
+- keys in that order, only those of the version (v1 has no ``node_count``, v1 and v2 no
+  ``size``); no spaces;
+- ``node_count`` an integer in ``[min_nodes, max_nodes]``; without it (v1) the length of the
+  first adjacency row sets N, within the same bounds;
+- an N x N adjacency matrix of 0, 1 and 2 with a zero diagonal whose lower triangle mirrors the
+  upper one (so every matrix the grammar allows is a valid one);
+- arrays of exactly N numbers with one or two decimals (``-0.35``, ``1.0``); coordinates with
+  ``|v| < coordinate_limit``, sizes positive (at least 0.01) and below ``size_limit`` (both
+  limits are integers that bound the integer part).
+
+JSON Schema cannot tie an array's length to ``node_count``, so the grammar is a small
+hand-written state machine rather than a schema: the state after each character is a tuple,
+and :meth:`TokenGrammar.allowed` walks a trie of the tokenizer's vocabulary alongside it, so a
+token is allowed exactly when every one of its characters is. Tokens that span several
+adjacency entries (``0,0,1,``) or a key and a bracket (``],"x":[``) need no special case.
+Allowed sets are cached for the states that do not depend on the matrix written so far (the
+number arrays, the keys), which is where the walk is longest.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Iterable, Sequence
+
+from .description import get_version
+
+__all__ = ["GrammarLimits", "DescriptionGrammar", "TokenGrammar"]
+
+# Segment kinds of a description; see DescriptionGrammar.
+_LIT, _COUNT, _MATRIX, _ARRAY = range(4)
+# Number sub-states: start, after '-', integer digits, after '.', one decimal, two decimals.
+_N_START, _N_SIGN, _N_INT, _N_DOT, _N_FRAC1, _N_FRAC2 = range(6)
+# Matrix sub-states: expect the outer '[', a row's '[', an entry, ',' or ']' after an entry,
+# ',' or the outer ']' after a row.
+_M_OPEN, _M_ROW, _M_ENTRY, _M_AFTER_ENTRY, _M_AFTER_ROW = range(5)
+
+
+@dataclass(frozen=True)
+class GrammarLimits:
+    """Bounds the grammar puts on what the model may write (``evaluate.grammar`` in params.yaml)."""
+
+    min_nodes: int = 2
+    max_nodes: int = 16
+    coordinate_limit: int = 10  # |x|, |y|, |z| < this (an integer: it bounds the integer part)
+    size_limit: int = 10
+
+    def __post_init__(self) -> None:
+        for name in ("min_nodes", "max_nodes", "coordinate_limit", "size_limit"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"evaluate.grammar.{name}: {v!r} must be an integer >= 1")
+        if self.min_nodes > self.max_nodes:
+            raise ValueError(f"evaluate.grammar needs min_nodes <= max_nodes (got {self.min_nodes}, {self.max_nodes})")
+
+
+class DescriptionGrammar:
+    """The character automaton of one version's descriptions.
+
+    A state is an immutable tuple ``(segment, sub, n, rows)``: the segment being written, its
+    sub-state, the node count once known and, inside the adjacency matrix only, the rows written
+    so far (strings of digits, needed for the mirrored lower triangle). :meth:`advance` returns
+    the next state or ``None`` when the character breaks the grammar; every state that is not
+    ``None`` can still be completed, so generation never reaches a dead end.
+    """
+
+    def __init__(self, version: str, limits: GrammarLimits | None = None):
+        spec = get_version(version)
+        self.version = version
+        self.limits = limits or GrammarLimits()
+        self.min_nodes = int(self.limits.min_nodes)
+        self.max_nodes = int(self.limits.max_nodes)
+        # Digit strings that begin some allowed node count: a count prefix outside them is a dead end.
+        self._count_prefixes = frozenset(str(m)[:k] for m in range(self.min_nodes, self.max_nodes + 1)
+                                         for k in range(1, len(str(m)) + 1))
+        # Integer parts stay below these bounds: |v| < limit for coordinates.
+        self._int_bound = {"coord": self.limits.coordinate_limit, "size": self.limits.size_limit}
+        segs: list[tuple] = []
+        if spec.node_count:
+            segs += [(_LIT, '{"node_count":'), (_COUNT,), (_LIT, ',"adjacency":')]
+        else:
+            segs += [(_LIT, '{"adjacency":')]
+        segs += [(_MATRIX,)]
+        for key in ("x", "y", "z"):
+            segs += [(_LIT, f',"{key}":['), (_ARRAY, "coord")]
+        if spec.sizes:
+            segs += [(_LIT, ',"size":['), (_ARRAY, "size")]
+        segs += [(_LIT, "}")]
+        self._segs = tuple(segs)
+        self.initial = self._enter(0, None)
+
+    # ------------------------------------------------------------------ states
+    def _enter(self, seg: int, n: int | None) -> tuple:
+        if seg >= len(self._segs):
+            return (seg, None, n, None)
+        kind = self._segs[seg][0]
+        if kind == _LIT:
+            return (seg, 0, n, None)
+        if kind == _COUNT:
+            return (seg, 0, None, None)  # sub: the digits' value so far (0: none yet)
+        if kind == _MATRIX:
+            return (seg, (_M_OPEN, 0, 0), n, ())
+        return (seg, (0, _N_START, 0, False), n, None)
+
+    def accepting(self, state: tuple) -> bool:
+        """The text so far is a whole description."""
+        return state[0] >= len(self._segs)
+
+    def cache_key(self, state: tuple) -> tuple | None:
+        """``state`` itself when it does not hold the matrix rows (so it recurs), else None."""
+        return state if state[3] is None else None
+
+    def advance(self, state: tuple, ch: str) -> tuple | None:
+        seg, sub, n, rows = state
+        if seg >= len(self._segs):
+            return None
+        desc = self._segs[seg]
+        kind = desc[0]
+        if kind == _LIT:
+            text = desc[1]
+            if ch != text[sub]:
+                return None
+            if sub + 1 == len(text):
+                return self._enter(seg + 1, n)
+            return (seg, sub + 1, n, None)
+        if kind == _COUNT:
+            if "0" <= ch <= "9":
+                if sub == 0 and ch == "0":
+                    return None
+                v = sub * 10 + (ord(ch) - 48)
+                return (seg, v, None, None) if str(v) in self._count_prefixes else None
+            if sub >= self.min_nodes:
+                nxt = self._enter(seg + 1, sub)
+                return self.advance(nxt, ch)
+            return None
+        if kind == _MATRIX:
+            return self._advance_matrix(seg, sub, n, rows, ch)
+        return self._advance_array(seg, sub, n, desc[1], ch)
+
+    def _advance_matrix(self, seg: int, sub: tuple, n: int | None, rows: tuple, ch: str) -> tuple | None:
+        phase, i, cur = sub[0], sub[1], sub[2]
+        if phase == _M_OPEN:
+            return (seg, (_M_ROW, 0, ""), n, rows) if ch == "[" else None
+        if phase == _M_ROW:
+            return (seg, (_M_ENTRY, i, ""), n, rows) if ch == "[" else None
+        if phase == _M_ENTRY:
+            j = len(cur)
+            if j == i:
+                ok = ch == "0"
+            elif j < i:
+                ok = ch == rows[j][i]  # the lower triangle mirrors the upper one
+            else:
+                ok = ch in "012"
+            return (seg, (_M_AFTER_ENTRY, i, cur + ch), n, rows) if ok else None
+        if phase == _M_AFTER_ENTRY:
+            width = len(cur)
+            if n is None:  # v1: the first row's length is the node count
+                if ch == "," and width < self.max_nodes:
+                    return (seg, (_M_ENTRY, i, cur), n, rows)
+                if ch == "]" and width >= self.min_nodes:
+                    return (seg, (_M_AFTER_ROW, i, ""), width, rows + (cur,))
+                return None
+            if ch == "," and width < n:
+                return (seg, (_M_ENTRY, i, cur), n, rows)
+            if ch == "]" and width == n:
+                return (seg, (_M_AFTER_ROW, i, ""), n, rows + (cur,))
+            return None
+        # _M_AFTER_ROW
+        if ch == "," and i + 1 < n:
+            return (seg, (_M_ROW, i + 1, ""), n, rows)
+        if ch == "]" and i + 1 == n:
+            return self._enter(seg + 1, n)
+        return None
+
+    def _advance_array(self, seg: int, sub: tuple, n: int, what: str, ch: str) -> tuple | None:
+        """One number of an array after its '[': ``sub`` is (index, number state, integer part,
+        whether a decimal so far was nonzero)."""
+        k, ns, v, nonzero = sub
+        bound = self._int_bound[what]
+        digit = "0" <= ch <= "9"
+        if ns == _N_START:
+            if ch == "-" and what == "coord":
+                return (seg, (k, _N_SIGN, 0, False), n, None)
+            if digit and ord(ch) - 48 < bound:
+                return (seg, (k, _N_INT, ord(ch) - 48, False), n, None)
+            return None
+        if ns == _N_SIGN:
+            if digit and ord(ch) - 48 < bound:
+                return (seg, (k, _N_INT, ord(ch) - 48, False), n, None)
+            return None
+        if ns == _N_INT:
+            if digit:
+                w = v * 10 + (ord(ch) - 48)
+                # no leading zero, and the integer part stays below the bound
+                return (seg, (k, _N_INT, w, False), n, None) if v > 0 and w < bound else None
+            return (seg, (k, _N_DOT, v, v > 0), n, None) if ch == "." else None
+        if ns == _N_DOT:
+            return (seg, (k, _N_FRAC1, v, nonzero or ch != "0"), n, None) if digit else None
+        if ns == _N_FRAC1 and digit:
+            nz = nonzero or ch != "0"
+            if what == "size" and not nz:
+                return None  # a size of 0.00
+            return (seg, (k, _N_FRAC2, v, nz), n, None)
+        # a whole number: a separator or the closing bracket; a size of 0.0 must go on
+        if what == "size" and not nonzero:
+            return None
+        if ch == "," and k + 1 < n:
+            return (seg, (k + 1, _N_START, 0, False), n, None)
+        if ch == "]" and k + 1 == n:
+            return self._enter(seg + 1, n)
+        return None
+
+
+class TokenGrammar:
+    """A :class:`DescriptionGrammar` over a tokenizer's vocabulary.
+
+    ``vocab`` is the text of every token id (``None`` for special tokens, which the grammar
+    never allows); ``eos_ids`` end the text once the description is whole.
+    :meth:`allowed` gives the ids allowed after a state and :meth:`feed` the state after a token.
+    """
+
+    def __init__(self, grammar: DescriptionGrammar, vocab: Sequence[str | None], eos_ids: Iterable[int]):
+        self.grammar = grammar
+        self.vocab = list(vocab)
+        self.eos_ids = tuple(sorted(set(int(i) for i in eos_ids)))
+        if not self.eos_ids:
+            raise ValueError("the tokenizer has no end-of-sequence token; constrained decoding needs one to stop")
+        # The trie: node = (children by character, ids of the tokens that end here).
+        self._root: tuple[dict, list] = ({}, [])
+        for tid, text in enumerate(self.vocab):
+            if not text:
+                continue
+            node = self._root
+            for ch in text:
+                node = node[0].setdefault(ch, ({}, []))
+            node[1].append(tid)
+        self._cache: dict[tuple, tuple[int, ...]] = {}
+
+    @classmethod
+    def from_tokenizer(cls, tokenizer, version: str, limits: GrammarLimits | None = None) -> "TokenGrammar":
+        """The grammar of ``version`` over a Hugging Face tokenizer's vocabulary.
+
+        Each id is decoded on its own; special tokens are left out, and the end of text is the
+        tokenizer's ``eos_token_id`` (one id or several).
+        """
+        size = len(tokenizer)
+        special = set(getattr(tokenizer, "all_special_ids", []) or [])
+        vocab: list[str | None] = []
+        for tid in range(size):
+            if tid in special:
+                vocab.append(None)
+                continue
+            text = tokenizer.decode([tid], skip_special_tokens=False, clean_up_tokenization_spaces=False)
+            vocab.append(text if text and "\ufffd" not in text else None)
+        eos = tokenizer.eos_token_id
+        eos_ids = eos if isinstance(eos, (list, tuple)) else ([] if eos is None else [eos])
+        return cls(DescriptionGrammar(version, limits), vocab, eos_ids)
+
+    @property
+    def initial(self) -> tuple:
+        return self.grammar.initial
+
+    def allowed(self, state: tuple) -> tuple[int, ...]:
+        """Ids of the tokens whose every character the grammar allows after ``state`` (the
+        end-of-sequence ids once the description is whole)."""
+        key = self.grammar.cache_key(state)
+        if key is not None:
+            hit = self._cache.get(key)
+            if hit is not None:
+                return hit
+        g = self.grammar
+        if g.accepting(state):
+            out = self.eos_ids
+        else:
+            found: list[int] = []
+            stack = [(self._root, state)]
+            advance = g.advance
+            while stack:
+                (children, _), s = stack.pop()
+                for ch, child in children.items():
+                    s2 = advance(s, ch)
+                    if s2 is not None:
+                        found.extend(child[1])
+                        if child[0]:
+                            stack.append((child, s2))
+            out = tuple(sorted(found))
+        if key is not None:
+            self._cache[key] = out
+        return out
+
+    def feed(self, state: tuple, token_id: int) -> tuple | None:
+        """The state after ``token_id``; ``None`` when the token breaks the grammar."""
+        text = self.vocab[token_id] if 0 <= token_id < len(self.vocab) else None
+        if not text:
+            return None
+        for ch in text:
+            state = self.grammar.advance(state, ch)
+            if state is None:
+                return None
+        return state
+
+    def accepts(self, text: str) -> bool:
+        """Whether ``text`` is a whole description under this grammar (for tests and checks)."""
+        state = self.grammar.initial
+        for ch in text:
+            state = self.grammar.advance(state, ch)
+            if state is None:
+                return False
+        return self.grammar.accepting(state)

@@ -107,16 +107,37 @@ class DescriptionGrammar:
         if kind == _COUNT:
             return (seg, 0, None, None)  # sub: the digits' value so far (0: none yet)
         if kind == _MATRIX:
-            return (seg, (_M_OPEN, 0, 0), n, ())
+            return (seg, (_M_OPEN, 0, ""), n, ())
         return (seg, (0, _N_START, 0, False), n, None)
 
     def accepting(self, state: tuple) -> bool:
         """The text so far is a whole description."""
         return state[0] >= len(self._segs)
 
-    def cache_key(self, state: tuple) -> tuple | None:
-        """``state`` itself when it does not hold the matrix rows (so it recurs), else None."""
-        return state if state[3] is None else None
+    def cache_key(self, state: tuple, span: int) -> tuple | None:
+        """A key shared by the states that allow the same strings of up to ``span`` numbers,
+        or None inside the matrix (there the rows written so far matter).
+
+        Past the matrix only the numbers left in the current array and the node count matter,
+        and only up to ``span``: a token that cannot reach an array's end cannot tell 5 numbers
+        left from 9.
+        """
+        seg, sub, n, rows = state
+        if rows is not None:
+            return None
+        if n is None:
+            return state
+        if seg < len(self._segs) and self._segs[seg][0] == _ARRAY:
+            k, ns, v, nonzero = sub
+            what = self._segs[seg][1]
+            # The integer part matters only while digits may still follow it (and then only
+            # whether it is zero), a nonzero decimal only for sizes.
+            if ns != _N_INT:
+                v = 0
+            elif v * 10 >= self._int_bound[what]:
+                v = -1
+            return (seg, min(n - k, span), ns, v, nonzero and what == "size", min(n, span))
+        return (seg, sub, min(n, span))
 
     def advance(self, state: tuple, ch: str) -> tuple | None:
         seg, sub, n, rows = state
@@ -144,6 +165,68 @@ class DescriptionGrammar:
         if kind == _MATRIX:
             return self._advance_matrix(seg, sub, n, rows, ch)
         return self._advance_array(seg, sub, n, desc[1], ch)
+
+    def matrix_window(self, state: tuple, limit: int) -> tuple[list, tuple | None] | None:
+        """What the next ``limit`` characters may be, for a state inside a matrix of known size.
+
+        Inside the matrix every character is fixed but the free entries of the upper triangle,
+        so the rest of the matrix is a template: ``items[d]`` is a character, ``"F"`` (one of
+        0, 1, 2) or an int ``p`` (the same character as the free entry at position ``p``: an
+        entry of the lower triangle that mirrors one in the window). ``post`` is the state after
+        the matrix's closing bracket when the window reaches it (``len(items)`` characters
+        ahead), else None. ``None`` for states outside a matrix or while v1's first row sets N.
+        """
+        seg, sub, n, rows = state
+        if seg >= len(self._segs) or self._segs[seg][0] != _MATRIX or n is None:
+            return None
+        phase, i, cur = sub
+        items: list = []
+        free: dict[tuple[int, int], int] = {}  # (row, column) of a free entry -> its position
+
+        def entry(r: int, c: int) -> None:
+            if c == r:
+                items.append("0")
+            elif c > r:
+                free[(r, c)] = len(items)
+                items.append("F")
+            elif c < len(rows):
+                items.append(rows[c][r])
+            elif c == i and r < len(cur):
+                items.append(cur[r])
+            else:
+                items.append(free[(c, r)])
+
+        # Where the text goes on: row r from column c0, with its '[' first (open_) and a ','
+        # before column c0 (comma); body False: row r is closed already.
+        if phase == _M_OPEN:
+            items.append("[")
+            r, c0, open_, comma, body = 0, 0, True, False, True
+        elif phase == _M_ROW:
+            r, c0, open_, comma, body = i, 0, True, False, True
+        elif phase == _M_ENTRY:
+            r, c0, open_, comma, body = i, len(cur), False, False, True
+        elif phase == _M_AFTER_ENTRY:
+            r, c0, open_, comma, body = i, len(cur), False, True, True
+        else:
+            r, c0, open_, comma, body = i, n, False, False, False
+        while True:
+            if body:
+                if open_:
+                    items.append("[")
+                for c in range(c0, n):
+                    if c > c0 or comma:
+                        items.append(",")
+                    entry(r, c)
+                    if len(items) >= limit:
+                        return items[:limit], None
+                items.append("]")
+            if r + 1 == n:
+                items.append("]")
+                return (items, self._enter(seg + 1, n)) if len(items) <= limit else (items[:limit], None)
+            items.append(",")
+            if len(items) >= limit:
+                return items[:limit], None
+            r, c0, open_, comma, body = r + 1, 0, True, False, True
 
     def _advance_matrix(self, seg: int, sub: tuple, n: int | None, rows: tuple, ch: str) -> tuple | None:
         phase, i, cur = sub[0], sub[1], sub[2]
@@ -242,6 +325,12 @@ class TokenGrammar:
             for ch in text:
                 node = node[0].setdefault(ch, ({}, []))
             node[1].append(tid)
+        self._longest = max((len(t) for t in self.vocab if t), default=1)
+        # Most numbers one token can touch: numbers are separated by ',' or closed by ']', so a
+        # token with k of them touches at most k + 1 numbers (one more for the array after).
+        # Only tokens made of the characters that can follow the matrix count.
+        after = set('0123456789.-,]":[}xyzsie')
+        self._span = max((t.count(",") + t.count("]") for t in self.vocab if t and set(t) <= after), default=0) + 2
         self._cache: dict[tuple, tuple[int, ...]] = {}
 
     @classmethod
@@ -271,7 +360,7 @@ class TokenGrammar:
     def allowed(self, state: tuple) -> tuple[int, ...]:
         """Ids of the tokens whose every character the grammar allows after ``state`` (the
         end-of-sequence ids once the description is whole)."""
-        key = self.grammar.cache_key(state)
+        key = self.grammar.cache_key(state, self._span)
         if key is not None:
             hit = self._cache.get(key)
             if hit is not None:
@@ -281,20 +370,59 @@ class TokenGrammar:
             out = self.eos_ids
         else:
             found: list[int] = []
-            stack = [(self._root, state)]
-            advance = g.advance
-            while stack:
-                (children, _), s = stack.pop()
-                for ch, child in children.items():
-                    s2 = advance(s, ch)
-                    if s2 is not None:
-                        found.extend(child[1])
-                        if child[0]:
-                            stack.append((child, s2))
+            window = g.matrix_window(state, self._longest)
+            if window is None:
+                self._walk(self._root, state, found)
+            else:
+                self._walk_window(*window, found)
             out = tuple(sorted(found))
         if key is not None:
             self._cache[key] = out
         return out
+
+    def generic_allowed(self, state: tuple) -> tuple[int, ...]:
+        """:meth:`allowed` by the character automaton alone, uncached (the reference the matrix
+        templates are tested against)."""
+        if self.grammar.accepting(state):
+            return self.eos_ids
+        found: list[int] = []
+        self._walk(self._root, state, found)
+        return tuple(sorted(found))
+
+    def _walk(self, node: tuple, state: tuple, found: list[int]) -> None:
+        """Ids of the tokens below trie ``node`` whose characters the automaton takes from ``state``."""
+        advance = self.grammar.advance
+        stack = [(node, state)]
+        while stack:
+            (children, _), s = stack.pop()
+            for ch, child in children.items():
+                s2 = advance(s, ch)
+                if s2 is not None:
+                    found.extend(child[1])
+                    if child[0]:
+                        stack.append((child, s2))
+
+    def _walk_window(self, items: list, post: tuple | None, found: list[int]) -> None:
+        """The trie walked along a matrix template (:meth:`DescriptionGrammar.matrix_window`):
+        a dictionary look-up per character instead of an automaton step, so the matrix, where
+        the allowed set depends on every row written so far and cannot be cached, stays cheap."""
+        stack = [(self._root, 0, "")]
+        end = len(items)
+        while stack:
+            node, d, path = stack.pop()
+            if d == end:
+                if post is not None and node[0]:
+                    self._walk(node, post, found)
+                continue
+            it = items[d]
+            chars = "012" if it == "F" else path[it] if type(it) is int else it
+            children = node[0]
+            for ch in chars:
+                child = children.get(ch)
+                if child is not None:
+                    found.extend(child[1])
+                    if child[0]:
+                        stack.append((child, d + 1, path + ch))
 
     def feed(self, state: tuple, token_id: int) -> tuple | None:
         """The state after ``token_id``; ``None`` when the token breaks the grammar."""

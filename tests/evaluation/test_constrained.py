@@ -99,6 +99,7 @@ def test_random_walks_over_allowed_tokens_always_finish_and_parse(version):
         for _ in range(2000):
             ids = tg.allowed(state)
             assert ids, f"dead end after {text!r}"
+            assert ids == tg.generic_allowed(state), text  # the matrix template and the cache are exact
             tid = rng.choice(ids)
             if tid == eos:
                 break
@@ -143,6 +144,7 @@ def test_the_tokenizer_writes_every_training_target_inside_the_grammar(model, re
         state = tg.initial
         for tid in ids:
             assert tid in tg.allowed(state)
+            assert tg.allowed(state) == tg.generic_allowed(state)
             state = tg.feed(state, tid)
         assert set(tg.allowed(state)) == set(tg.eos_ids)
 

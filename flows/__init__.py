@@ -1,4 +1,4 @@
-"""Prefect flows that orchestrate the DVC pipeline (SPEC section 8).
+"""Prefect flows that orchestrate the DVC pipeline (docs/pipeline.md, docs/orchestration.md).
 
 ``dvc.yaml`` stays the one definition of the DAG and of every path: the flows read the stage
 graph from DVC and run each stage with ``dvc repro``, adding retries where I/O can fail, logs,

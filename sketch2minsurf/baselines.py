@@ -11,7 +11,7 @@
    edges; short spurs are pruned; a run that closes on itself gets nodes along it so that every
    edge joins two distinct nodes.
 4. Node sizes come from the distance transform (scipy) at the node, positions from the pixel
-   through the camera frame of SPEC section 2, and z = 0: a drawing shows no depth.
+   through the camera frame (docs/frames.md), and z = 0: a drawing shows no depth.
 
 **Prior** (:func:`most_common_skeleton`): always answer with the most common training skeleton:
 skeletons are grouped by structure (node count, edge counts per type, degree sequence) and the

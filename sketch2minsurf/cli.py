@@ -1,4 +1,4 @@
-"""The ``s2ms`` command line (SPEC section 7).
+"""The ``s2ms`` command line (docs/cli.md).
 
 Every command exits 0 on success and 2 on bad input, with a one-line reason on stderr. Commands
 that belong to heavier parts of the system (the decoder, the renderer) import them only when
@@ -97,7 +97,7 @@ def score_command(
     gt: Path = typer.Argument(..., help="Ground truth: a skeleton JSON file, or a .jsonl file in the same order."),
     indent: Optional[int] = typer.Option(None, help="Indent the JSON output."),
 ) -> None:
-    """Score predictions against ground truth (SPEC section 4); JSON on stdout."""
+    """Score predictions against ground truth (docs/metrics.md); JSON on stdout."""
     truths = _read_ground_truth(gt)
     preds = _read_predictions(pred)
     if len(preds) != len(truths):

@@ -1,4 +1,4 @@
-"""Descriptions: the one-line JSON a model reads and writes (SPEC sections 2 and 3).
+"""Descriptions: the one-line JSON a model reads and writes (docs/descriptions.md).
 
 :func:`describe` serialises a camera-frame :class:`~sketch2minsurf.skeleton.Skeleton` into the
 description of a dataset version (``v1`` .. ``v4``): which keys, which frame, numbers rounded to
@@ -8,7 +8,7 @@ edges parsed back from a description carry the default operator ``link``.
 
 :func:`parse` is total: whatever text (or bytes) it is given, it returns a :class:`ParseResult`
 whose ``status`` is ``ok`` (with a valid skeleton), ``parse_failed`` (no usable description) or
-``invalid`` (a description whose skeleton breaks a rule of SPEC section 1), each failure with a
+``invalid`` (a description whose skeleton breaks a rule of docs/skeleton.md), each failure with a
 one-line reason. It never raises.
 """
 
@@ -46,7 +46,7 @@ __all__ = [
 
 @dataclass(frozen=True)
 class VersionSpec:
-    """What a dataset version encodes (SPEC section 3)."""
+    """What a dataset version encodes (docs/descriptions.md, the four versions)."""
 
     name: str
     prompt: str  # name of the prompt in sketch2minsurf.prompts

@@ -1,4 +1,4 @@
-"""Coordinate frames of SPEC section 2: the camera frame and the relative frame.
+"""Coordinate frames (docs/frames.md): the camera frame and the relative frame.
 
 The **camera frame** is the canonical frame of every subject skeleton: x to the right, y up, z
 towards the viewer, origin at the image centre, units such that the image spans x in [-1, 1]
@@ -26,7 +26,7 @@ __all__ = [
 ]
 
 FRAMES = ("camera", "relative")
-#: Nodes whose y is within this distance of the largest y count as "top" (SPEC section 2).
+#: Nodes whose y is within this distance of the largest y count as "top" (docs/frames.md).
 TOP_TOLERANCE = 0.05
 
 

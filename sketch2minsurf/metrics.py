@@ -1,4 +1,4 @@
-"""Structural metrics and the score of a predicted skeleton against the ground truth (SPEC 4).
+"""Structural metrics and the score of a prediction against the ground truth (docs/metrics.md).
 
 All seven metrics and the score lie in [0, 1]:
 

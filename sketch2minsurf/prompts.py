@@ -1,4 +1,4 @@
-"""The three instruction prompts of the datasets (SPEC section 3), written out in full.
+"""The three instruction prompts of the datasets (docs/descriptions.md), written out in full.
 
 - ``TextSimple`` (v1): a short request for the skeleton as matrices.
 - ``TextExact`` (v2): what the picture is, and the exact output format, coordinates relative to
@@ -6,7 +6,7 @@
 - ``TextDetailed`` (v3, v4): ``TextExact`` plus a step-by-step method, camera-frame coordinates
   and node sizes.
 
-The names are the SPEC's prompt names on purpose, and each prompt is a plain top-level string
+The names are the paper's prompt names on purpose, and each prompt is a plain top-level string
 literal: DVC reads this file as a params file, so every dataset stage depends on *its own*
 prompt only (``sketch2minsurf/prompts.py: [TextSimple]`` in ``dvc.yaml``) and rewording one
 prompt reruns only the versions that use it. Keep them literals (no f-strings, no joins), or

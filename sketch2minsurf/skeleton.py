@@ -1,4 +1,4 @@
-"""The skeleton: nodes with positions and sizes, solid and virtual edges (SPEC section 1).
+"""The skeleton: nodes with positions and sizes, solid and virtual edges (docs/skeleton.md).
 
 A :class:`Skeleton` is immutable and array-backed, in the manner of trimesh: ``positions`` is an
 ``(n, 3)`` float array, ``sizes`` an ``(n,)`` float array (``nan`` where a prediction gave no
@@ -36,7 +36,7 @@ __all__ = [
     "atomic_write_text",
 ]
 
-#: Adjacency codes of the description format (SPEC section 2): 0 none, 1 solid, 2 virtual.
+#: Adjacency codes of the description format (docs/descriptions.md): 0 none, 1 solid, 2 virtual.
 SOLID = 1
 VIRTUAL = 2
 EDGE_TYPES: dict[str, int] = {"solid": SOLID, "virtual": VIRTUAL}
@@ -71,7 +71,7 @@ class _cached:
 
 
 class SkeletonError(ValueError):
-    """A skeleton breaks a rule of SPEC section 1; the message names the node or edge."""
+    """A skeleton breaks a rule of docs/skeleton.md; the message names the node or edge."""
 
 
 def _check_nodes(pos: np.ndarray, sz: np.ndarray) -> None:

@@ -1,5 +1,5 @@
 """What every stage's command line does with bad input: one ``error: ...`` line on stderr and
-exit status 2 (SPEC section 7), instead of a traceback."""
+exit status 2 (docs/cli.md), instead of a traceback."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The surface decoder (SPEC section 6): skeleton to relaxed minimal surface and watertight shell.
+"""The surface decoder (docs/decoder.md): skeleton to relaxed minimal surface and watertight shell.
 
 ``build_surface`` gives the multi-tube surface alone (fast, for rendering); ``decode`` adds the
 curvature relaxation, the thickened shell and the checks of the report; ``write_outputs`` writes

@@ -1,6 +1,6 @@
 """The decoder's entry points: ``decode`` a skeleton, then ``write_outputs`` to a folder.
 
-``decode`` reads as the recipe of SPEC section 6: check the skeleton, build the multi-tube surface,
+``decode`` reads as the recipe of docs/decoder.md: check the skeleton, build the multi-tube surface,
 relax it towards a minimal surface under the skeletal constraint, check the result, thicken it
 into a shell, check that, and collect everything into the report. Nothing is written until
 ``write_outputs``, so bad input never leaves files behind.
@@ -40,7 +40,7 @@ __all__ = ["DecodeResult", "decode", "write_outputs", "as_skeleton", "parse_form
 
 @dataclass
 class DecodeResult:
-    """The relaxed open ``surface``, the closed ``solid`` shell and the ``report`` (SPEC section 6)."""
+    """The relaxed open ``surface``, the closed ``solid`` shell, the ``report`` (docs/decoder.md)."""
 
     surface: trimesh.Trimesh
     solid: trimesh.Trimesh

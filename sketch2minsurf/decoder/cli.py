@@ -2,7 +2,7 @@
 
 The function is a thin shell over :func:`~sketch2minsurf.decoder.api.decode` and
 :func:`~sketch2minsurf.decoder.api.write_outputs`: it turns bad input into one ``error: ...``
-line on stderr and exit status 2 (SPEC section 7), and prints a one-line summary on success.
+line on stderr and exit status 2 (docs/cli.md), and prints a one-line summary on success.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ __all__ = ["decode_command"]
 
 
 def decode_command(
-    skeleton: Path = typer.Argument(..., help="skeleton JSON file (SPEC section 1)"),
+    skeleton: Path = typer.Argument(..., help="skeleton JSON file (docs/skeleton.md)"),
     out: Path = typer.Option(..., "-o", "--out", help="output folder"),
     alpha: float = typer.Option(0.6, "--alpha", help="skeletal constraint, cross-sections >= alpha x size"),
     thickness: Optional[float] = typer.Option(
@@ -31,7 +31,7 @@ def decode_command(
         None, "--resolution", help="grid cells along the longest side (default from the sizes)"
     ),
 ) -> None:
-    """Decode SKELETON into surface.ply, solid.ply and report.json in OUT (SPEC section 6)."""
+    """Decode SKELETON into surface.ply, solid.ply and report.json in OUT (docs/decoder.md)."""
     from .api import decode, parse_formats, write_outputs
     from .pipes import DecodeError
 

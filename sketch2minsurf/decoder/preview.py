@@ -1,6 +1,6 @@
 """A quick look at a decoded surface: an orthographic, flat-shaded PNG drawn with Pillow.
 
-The view is the camera frame of SPEC section 2 (x right, y up, z towards the viewer), so the
+The view is the camera frame of docs/frames.md (x right, y up, z towards the viewer), so the
 picture lines up with the sketch the skeleton came from. Faces are painted back to front (the
 painter's algorithm) with a two-sided Lambert shade; this is a preview for a person, not the
 renderer that produces training images, and it needs nothing beyond numpy and Pillow.

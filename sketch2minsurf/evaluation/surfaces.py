@@ -89,7 +89,7 @@ class DecodePredictionsParams:
         default_factory=dict,
         metadata={"help": "DecodeConfig fields, over this stage's fast settings (FAST_DECODER)"},
     )
-    alpha: float = field(default=0.6, metadata={"help": "skeletal constraint of the relaxation (SPEC 6)"})
+    alpha: float = field(default=0.6, metadata={"help": "skeletal constraint of the relaxation (docs/decoder.md)"})
     missing_size: float | None = field(
         default=0.15,
         metadata={"help": "size for predictions without sizes, x median edge length (null: decode failure)"},

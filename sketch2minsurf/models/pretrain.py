@@ -15,7 +15,7 @@ What this module does about it:
   and y, and the picture's node count (squared error, everywhere, and as one of
   ``COUNT_CLASSES`` classes with a cross-entropy in every cell, weighted ``count_class_weight``,
   so that each image token carries the count as one direction per value). The targets come straight
-  from the ground-truth skeleton through the camera frame of SPEC section 2. The head is
+  from the ground-truth skeleton through the camera frame (docs/frames.md). The head is
   thrown away afterwards (the saved model is the plain architecture; its weights are kept
   beside it for diagnostics, :func:`dense_head_of`).
 - **The vision tower first.** ``vision_steps`` steps train the tower and the head on the dense
@@ -132,7 +132,7 @@ def dense_targets(gt, grid: int) -> np.ndarray:
     t[..., 9] = gt.n_nodes / 10.0
     t[..., 10 + min(gt.n_nodes, COUNT_CLASSES - 1)] = 1.0
     pos = gt.positions
-    # camera x in [-1, 1] spans the image width; y = 1 is the top row (SPEC section 2).
+    # camera x in [-1, 1] spans the image width; y = 1 is the top row (docs/frames.md).
     col = np.clip((pos[:, 0] + 1.0) / 2.0 * grid, 0, grid - 1e-6)
     row = np.clip((1.0 - pos[:, 1]) / 2.0 * grid, 0, grid - 1e-6)
     sizes = np.nan_to_num(gt.sizes, nan=0.0)

@@ -1,4 +1,4 @@
-"""Rendering subjects: cameras, the camera frame, and the six image styles (SPEC sections 2, 3).
+"""Rendering subjects: cameras, the camera frame, and the six image styles (docs/frames.md).
 
 The recipe for one subject:
 

@@ -2,12 +2,13 @@
 
 A :class:`Camera` is an orthographic view given by ``azimuth`` and ``elevation`` (degrees, the
 direction the camera looks *from*, z up in the world) and an image-plane ``roll``. Applying it
-rotates world coordinates so that x points right, y up and z towards the viewer (SPEC section
-2). :func:`fit_to_view` then scales and centres the rotated skeleton uniformly so that its
-decoded surface fills ``fill`` of the half-width of the image: the result *is* the camera-frame
-skeleton, the ground truth the descriptions are written from, and the renderer draws it with the
-fixed camera of :func:`sketch2minsurf.frames.camera_to_pixel` (x = -1 at the centre of column 0,
-x = 1 at the centre of column 749, y = 1 at the centre of row 0).
+rotates world coordinates so that x points right, y up and z towards the viewer (the camera
+frame of docs/frames.md). :func:`fit_to_view` then scales and centres the rotated skeleton
+uniformly so that its decoded surface fills ``fill`` of the half-width of the image: the result
+*is* the camera-frame skeleton, the ground truth the descriptions are written from, and the
+renderer draws it with the fixed camera of :func:`sketch2minsurf.frames.camera_to_pixel`
+(x = -1 at the centre of column 0, x = 1 at the centre of column 749, y = 1 at the centre of
+row 0).
 """
 
 from __future__ import annotations

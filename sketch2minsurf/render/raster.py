@@ -2,7 +2,7 @@
 
 One :class:`Rasterizer` holds a VTK render window for the life of a process and swaps the mesh
 in for every subject, because opening a window costs far more than drawing into one. The camera
-is fixed to the camera frame of SPEC section 2: orthographic, looking down -z from +z, y up, and
+is fixed to the camera frame of docs/frames.md: orthographic, looking down -z from +z, y up, and
 a parallel scale of ``size / (size - 1)`` so that x = -1 and x = 1 fall on the *centres* of the
 first and last pixel columns (:func:`sketch2minsurf.frames.camera_to_pixel`).
 

@@ -1,4 +1,4 @@
-"""LoRA fine-tuning with the S2MS loss (SPEC section 5), on transformers and peft.
+"""LoRA fine-tuning with the S2MS loss (docs/training.md), on transformers and peft.
 
 Read it as a recipe, one module per step: ``params`` (typed, frozen settings from
 ``params.yaml``), ``data`` (ShareGPT records and their ground truth into model batches),

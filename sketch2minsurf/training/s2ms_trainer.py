@@ -2,7 +2,7 @@
 
 Per sample i, with ``CE_i`` the summed cross-entropy of its target tokens:
 
-1. ``Accuracy_i`` is the score (SPEC section 4) of the description decoded from the model's own
+1. ``Accuracy_i`` is the score (docs/metrics.md) of the description decoded from the model's own
    teacher-forced argmax over the target span, parsed in the version's frame and scored with
    :func:`sketch2minsurf.scoring.score_sample` (0 when it does not parse);
 2. ``f_i = 1 + beta (1 - Accuracy_i)`` is a plain float: no gradient flows through the reward;

@@ -1,4 +1,4 @@
-# The data part of the DAG (SPEC section 8). Every path lives here; stage code takes paths as
+# The data part of the DAG (docs/pipeline.md). Every path lives here; stage code takes paths as
 # arguments. Commands call `python`: run `dvc repro` with the project's .venv active
 # (`source .venv/bin/activate`, or PATH=.venv/bin:$PATH).
 # Stages that read rendered images depend on data/renders/index.jsonl, which records the SHA-256
@@ -119,7 +119,7 @@ stages:
         - data/train/${key}
 
   # Each table row: batched generation on the five test sets of its version, parsed and scored
-  # (SPEC section 4), logged to MLflow (experiment s2ms-eval, one run per row).
+  # (docs/metrics.md), logged to MLflow (experiment s2ms-eval, one run per row).
   evaluate:
     foreach: ${rows}
     do:

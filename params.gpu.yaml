@@ -6,7 +6,7 @@
 base_models:
   vlm: {path: /models/Qwen2.5-VL-72B-Instruct}
 
-# The paper's recipe (SPEC section 5): LoRA rank 64 / alpha 128 on all linear layers, lr 2e-5
+# The paper's recipe (docs/training.md): LoRA rank 64 / alpha 128 on all linear layers, lr 2e-5
 # cosine, batch 1 x 8 accumulation, max length 4096, bf16, 600 steps in total.
 train:
   lora: {rank: 64, alpha: 128, dropout: 0.0, target_modules: all-linear}

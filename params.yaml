@@ -70,7 +70,7 @@ dataset:
     v3: {prompt: TextDetailed, images: [line, shaded], test_images: ["{treatment}", shaded]}
     v4: {prompt: TextDetailed, images: [overlay], test_images: ["{treatment}"]}
 
-# The tiny default VLM (stage base_model, SPEC section 8): built from config and pretrained from
+# The tiny default VLM (stage base_model, docs/training.md): built from config and pretrained from
 # scratch on the pooled training sets of v1-v4, so every ablation row fine-tunes it with LoRA as
 # it would a pretrained VLM. Sized for this machine's two CPU cores. The default is transformers'
 # FastVLM wiring with a small ResNet tower: the from-scratch ViT of the Qwen architectures does
@@ -114,9 +114,9 @@ base_model:
     num_threads: 2
     log_every: 20
 
-# The LoRA fine-tuning every training of train_rows starts from (stages train@<key>, SPEC section
-# 5). These are the CPU settings for the tiny model; params.gpu.yaml holds the paper's recipe for a
-# real VLM on a GPU node.
+# The LoRA fine-tuning every training of train_rows starts from (stages train@<key>,
+# docs/training.md). These are the CPU settings for the tiny model; params.gpu.yaml holds the
+# paper's recipe for a real VLM on a GPU node.
 train:
   version: v4
   recipe: two_stage               # or single (beta 0 throughout)

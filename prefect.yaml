@@ -1,4 +1,4 @@
-# Prefect deployments of the pipeline (SPEC section 8). The flows run the DVC stages of dvc.yaml;
+# Prefect deployments of the pipeline (docs/orchestration.md). The flows run the DVC stages of dvc.yaml;
 # nothing here repeats the DAG. Deploy from the repository root of the checkout the workers run in:
 #
 #   prefect work-pool create s2ms-process --type process

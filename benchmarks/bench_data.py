@@ -10,7 +10,8 @@
    end (process start-up included), then extrapolated linearly to the 3,000 training subjects of
    the default params. ``--subjects 3000`` measures the full run instead of extrapolating.
 
-The target (issue 4): 3,000 subjects with all six renders in at most 10 minutes on 2 cores.
+The target: 3,000 subjects (the paper's training-set size) with all six renders in at most 10
+minutes on 2 cores.
 The machine is shared, so the CPU seconds per subject are printed beside the wall time, and the
 stage's summary splits the workers' wall time three ways (``tasks.renders._pool_use``):
 computing (CPU seconds), waiting for a core while runnable (the run-queue time of
@@ -18,18 +19,8 @@ computing (CPU seconds), waiting for a core while runnable (the run-queue time o
 idle (start-up, the parent's serial parts, the tail of the last tasks, I/O). Only "idle" is the
 pool's own waste; "waiting" is the price of a shared machine.
 
-Measured 2026-12-14 11:50-11:56 UTC, ``--subjects 3000 --workers 2 --profile 0``, main at db58f06,
-nothing else running (load average 1.2-2.3, the run itself): 3,000 subjects with all six modes in
-325.8 s wall (5.6 min; target 10 min), 0.213 CPU-s per subject, utilisation 0.98, idle 0.00,
-waiting for a core 0.13; one subject failed (DecodeError, pipes touching) and was reported.
-
-Measured 2026-12-14 09:24-09:28 UTC, ``--subjects 150 --workers 2 --profile 0``, old (commit
-604cdad) and new (main at fd24341) side by side, load average 6-8.5 from other sessions: CPU
-per subject 0.295 -> 0.275 s (the PNG encoder's RLE strategy, the sketch widths computed at
-once), so 7.4 -> 6.9 min for 3,000 subjects on two uncontended cores. Wall 164.5 -> 160.5 s;
-the workers computed 13 % of it, waited for a core 90 % (threads summed, hence over 100 %) and
-were idle 0 %: the wall time measured the other sessions' load, not an underused pool. (An
-earlier pair with 80 subjects: 0.328 -> 0.307 CPU-s per subject, idle 0.5 %.)
+The measured figures, with the machine's load and the commands, are in
+``benchmarks/RESULTS-pipeline.md``.
 """
 
 from __future__ import annotations

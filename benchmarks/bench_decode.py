@@ -10,46 +10,13 @@ median seconds of
 * the build alone at render resolution (``--render-resolution`` cells, no remeshing), the
   setting a renderer needs for a picture,
 
-together with the per-stage medians from the reports. Issue 3's targets are 0.5 s for the full
-decode and 0.05 s for the build at render resolution; the script prints both next to the medians.
+together with the per-stage medians from the reports. The targets are 0.5 s for the full
+decode and 0.05 s for the build at render resolution: a designer who edits a skeleton should see
+the surface within about half a second, and the renders stage builds one surface per subject for
+thousands of subjects. The script prints both targets next to the medians.
 
-Figures of 2026-12-14 on the shared two-core development machine (3 skeletons x 3 runs, median
-17 249 faces; load average 1.2-1.3, mostly the two benchmark runs themselves, so CPU time is the
-fairer figure). Before and after the speed-ups of issue 3, measured side by side (the old
-decoder from a copy on ``PYTHONPATH``, each run pinned to its own core):
-
-* before (decoder of commit 7593109): full decode 3.27 s wall / 2.42 s CPU (relax 1.98 s,
-  build 0.84, shell 0.38, checks 0.10 s wall); build alone at the default grid 0.61 s CPU;
-  build at render resolution 64 without remeshing 0.046 s CPU.
-* after: full decode 2.81 s wall / 1.98 s CPU (relax 1.48 s, build 0.81, shell 0.34, checks
-  0.11 s wall); build alone at the default grid 0.61 s CPU; build at render resolution 64
-  0.047 s CPU, within the 0.05 s target.
-
-Second round (09:22 UTC, load average 7 from other sessions, old and new side by side on their
-own cores; old = commit 604cdad, new = main at fd24341): full decode 1.45 s -> 1.14 s CPU
-(5.68 -> 3.90 s wall), relax stage 2.87 -> 1.66 s wall; builds unchanged (0.44 s CPU default
-grid, 0.038 s at render resolution). The constrained stop rule now uses the free rule's area
-tolerance (about half the flow steps on grid16, areas within 0.03 %).
-
-After the second and third rounds the 0.5 s full-decode target was NOT met (1.14 s CPU; 0.96-1.0
-s in quieter runs): relaxation was about 42 % of it, pymeshlab's isotropic remeshing 31 %,
-pymeshlab's self-intersection counts 13 %.
-
-Fourth round (15:25 UTC, load average 2.4 from another session's pipeline, old and new one after
-the other on core 1, twice; old = main at 2a939bd, new = branch decoder-round4): the default
-build is now marching cubes at 1.8 cells per radius evened out on the exact level set
-(tangential smoothing, Newton projection, valence-equalising edge flips) instead of pymeshlab's
-remeshing at 3.0 cells, 10 056 faces instead of 17 249. Full decode 1.34 / 1.38 s -> 0.58 /
-0.61 s CPU (0.43-0.44 of the old time), build at the default grid 0.53 -> 0.11 s CPU, build
-at render resolution 64 unchanged (0.039-0.043 s CPU). At this load the old decoder takes
-1.34-1.38 s instead of its 1.0-1.13 s on a quieter machine; scaled by the measured ratio
-the new one takes about 0.43-0.50 s there, so the target is met by that estimate, not by a
-direct measurement on a quiet core. See ``benchmarks/RESULTS-decoder.md``.
-
-Then the default grid went to 1.6 cells per radius (with one retry on a 1.25x finer grid when a
-build's topology is wrong), measured on a quiet machine (15:41 UTC, load 1.1, old and new one
-after the other on core 1): full decode **0.478 / 0.458 s** CPU (8 035 faces), the old decoder
-1.407 / 1.322 s beside it; build at render resolution 0.039-0.043 s. Both targets met.
+The measured figures, before and after each change to the decoder, with the machine's load and
+the commands that produced them, are in ``benchmarks/RESULTS-decoder.md``.
 """
 
 from __future__ import annotations

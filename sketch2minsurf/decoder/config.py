@@ -23,8 +23,10 @@ class DecodeConfig:
     # --- build (implicit multi-tube field, marching cubes) ---
     cells_per_radius: float = field(
         # With the 'smooth' remesher the grid sets the mesh density: 1.6 cells give edges of
-        # about 0.57 x the smallest size (1.8 cells 0.51; pymeshlab's remeshing at 3.0 cells, the
-        # default until round 4 of the speed-ups, 0.4). For that older mesh, pass
+        # about 0.57 x the smallest size (1.8 cells 0.51): the finest grid at which a 16-node
+        # skeleton decodes within its half-second budget (benchmarks/RESULTS-decoder.md); a
+        # build that fuses two tubes at this grid is retried finer (refine_factor). For a
+        # denser mesh (edges about 0.4 x the size, at about three times the cost), pass
         # remesher="isotropic", cells_per_radius=3.0.
         default=1.6, metadata={"help": "grid cells across the smallest tube radius (default grid)"}
     )

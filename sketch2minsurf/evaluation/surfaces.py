@@ -1,4 +1,4 @@
-"""Surfaces from a row's predictions (stage ``decode_predictions@<row>``, issue 6).
+"""Surfaces from a row's predictions (stage ``decode_predictions@<row>``, docs/pipeline.md).
 
 :func:`decode_row` reads ``<eval_dir>/predictions.jsonl`` and, as a recipe:
 

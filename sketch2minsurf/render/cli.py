@@ -1,6 +1,6 @@
 """``s2ms render``: one image of a camera-frame skeleton's decoded surface.
 
-The lead's :mod:`sketch2minsurf.cli` registers :func:`render_command`; it is kept here so the
+The main app, :mod:`sketch2minsurf.cli`, registers :func:`render_command`; it is kept here so the
 renderer's options live beside the renderer. The skeleton is taken as already in the camera
 frame and drawn with exactly the camera-frame camera: a node at (x, y) lands on pixel column
 (x + 1) / 2 x 749 and row (1 - y) / 2 x 749 of the 750 x 750 image.

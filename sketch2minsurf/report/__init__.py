@@ -1,4 +1,4 @@
-"""The study's tables rebuilt from the MLflow store alone (issue 6, docs/evaluation-contract.md).
+"""The study's tables rebuilt from the MLflow store alone (docs/evaluation-contract.md).
 
 ``store`` reads the ACTIVE evaluation runs (one per row, in ``s2ms.order``), ``table`` turns them
 into the ablation and architecture tables as data, ``render`` writes Markdown, LaTeX and bar

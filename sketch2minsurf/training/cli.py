@@ -1,4 +1,4 @@
-"""Typer commands of the training package, for the lead to register on the ``s2ms`` app.
+"""Typer commands of the training package, registered on the ``s2ms`` app by ``sketch2minsurf.cli``.
 
 ``learning_check_command`` is the diagnostic of the learning check: register it with
 ``app.command("learning-check")(learning_check_command)`` in ``sketch2minsurf/cli.py``.

@@ -128,8 +128,8 @@ def test_rollback_to_latest_clean_iterate(monkeypatch):
 
 
 def test_benchmark_skeleton_converges():
-    # Regression: vertices held back by the fold and contact guards used to keep the stop
-    # rule from ever seeing a settled surface, so the flow ran to max_iterations.
+    # Vertices held back by the fold and contact guards must still let the stop rule see a
+    # settled surface; otherwise the flow runs to max_iterations on an ordinary skeleton.
     from sketch2minsurf.decoder import decode
     from sketch2minsurf.decoder.examples import grid16
 

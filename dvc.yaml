@@ -4,19 +4,33 @@
 # Stages that read rendered images depend on data/renders/index.jsonl, which records the SHA-256
 # of every image, rather than on the data/renders folder: any change to an image changes the
 # index, and DVC does not walk ~20,000 files once per stage (a no-op `dvc repro` gets faster).
+# The code deps (tasks/, sketch2minsurf/) are each stage's real imports and the report's deps are
+# every metrics file below: both are generated, `python -m tasks._deps --write` rewrites them after
+# a module is moved or a row is added (tests/pipeline/test_deps.py fails until then).
 stages:
   subjects:
     cmd: python -m tasks.subjects --params params.yaml --out data/subjects
     deps:
       - tasks/subjects.py
       - tasks/_cli.py
-      - sketch2minsurf/settings.py
-      - sketch2minsurf/io.py
-      - sketch2minsurf/subjects.py
-      - sketch2minsurf/skeleton.py
-      - sketch2minsurf/decoder/pipes.py
+      - sketch2minsurf/__init__.py
+      - sketch2minsurf/_lazy.py
+      - sketch2minsurf/decoder/__init__.py
+      - sketch2minsurf/decoder/build.py
+      - sketch2minsurf/decoder/checks.py
       - sketch2minsurf/decoder/config.py
+      - sketch2minsurf/decoder/pipes.py
+      - sketch2minsurf/decoder/relax.py
+      - sketch2minsurf/frames.py
+      - sketch2minsurf/io.py
+      - sketch2minsurf/render/__init__.py
       - sketch2minsurf/render/camera.py
+      - sketch2minsurf/render/lines.py
+      - sketch2minsurf/render/raster.py
+      - sketch2minsurf/render/styles.py
+      - sketch2minsurf/settings.py
+      - sketch2minsurf/skeleton.py
+      - sketch2minsurf/subjects.py
     params:
       - subjects
     outs:
@@ -26,14 +40,24 @@ stages:
     cmd: python -m tasks.renders --params params.yaml --subjects data/subjects --out data/renders
     deps:
       - tasks/renders.py
-      - tasks/subjects.py
       - tasks/_cli.py
-      - sketch2minsurf/settings.py
-      - sketch2minsurf/io.py
-      - sketch2minsurf/skeleton.py
-      - sketch2minsurf/render
-      - sketch2minsurf/decoder
+      - sketch2minsurf/__init__.py
+      - sketch2minsurf/_lazy.py
+      - sketch2minsurf/decoder/__init__.py
+      - sketch2minsurf/decoder/build.py
+      - sketch2minsurf/decoder/checks.py
+      - sketch2minsurf/decoder/config.py
+      - sketch2minsurf/decoder/pipes.py
+      - sketch2minsurf/decoder/relax.py
       - sketch2minsurf/frames.py
+      - sketch2minsurf/io.py
+      - sketch2minsurf/render/__init__.py
+      - sketch2minsurf/render/camera.py
+      - sketch2minsurf/render/lines.py
+      - sketch2minsurf/render/raster.py
+      - sketch2minsurf/render/styles.py
+      - sketch2minsurf/settings.py
+      - sketch2minsurf/skeleton.py
       - data/subjects
     params:
       - renders
@@ -48,13 +72,13 @@ stages:
         --renders data/renders --out data/datasets/${key}
       deps:
         - tasks/dataset.py
-        - tasks/subjects.py
         - tasks/_cli.py
-        - sketch2minsurf/settings.py
-        - sketch2minsurf/io.py
-        - sketch2minsurf/skeleton.py
+        - sketch2minsurf/__init__.py
         - sketch2minsurf/description.py
         - sketch2minsurf/frames.py
+        - sketch2minsurf/io.py
+        - sketch2minsurf/settings.py
+        - sketch2minsurf/skeleton.py
         - data/renders/index.jsonl
       params:
         - dataset.common
@@ -75,11 +99,18 @@ stages:
         --renders data/renders --out data/models/${key}
       deps:
         - tasks/pretrain.py
-        - tasks/subjects.py
         - tasks/_cli.py
-        - sketch2minsurf/settings.py
+        - sketch2minsurf/__init__.py
+        - sketch2minsurf/description.py
+        - sketch2minsurf/frames.py
+        - sketch2minsurf/io.py
         - sketch2minsurf/models
+        - sketch2minsurf/prompts.py
+        - sketch2minsurf/settings.py
+        - sketch2minsurf/skeleton.py
+        - sketch2minsurf/training/__init__.py
         - sketch2minsurf/training/data.py
+        - sketch2minsurf/training/params.py
         - data/datasets/v1
         - data/datasets/v2
         - data/datasets/v3
@@ -102,13 +133,28 @@ stages:
       deps:
         - tasks/train.py
         - tasks/_cli.py
-        - sketch2minsurf/settings.py
-        - sketch2minsurf/training
-        - sketch2minsurf/models
-        - sketch2minsurf/scoring.py
-        - sketch2minsurf/metrics.py
+        - sketch2minsurf/__init__.py
         - sketch2minsurf/description.py
+        - sketch2minsurf/frames.py
+        - sketch2minsurf/io.py
+        - sketch2minsurf/metrics.py
+        - sketch2minsurf/models/__init__.py
+        - sketch2minsurf/models/load.py
+        - sketch2minsurf/models/processor.py
+        - sketch2minsurf/models/tiny.py
+        - sketch2minsurf/models/tokenizer.py
         - sketch2minsurf/prompts.py
+        - sketch2minsurf/scoring.py
+        - sketch2minsurf/settings.py
+        - sketch2minsurf/skeleton.py
+        - sketch2minsurf/training/__init__.py
+        - sketch2minsurf/training/callback.py
+        - sketch2minsurf/training/data.py
+        - sketch2minsurf/training/params.py
+        - sketch2minsurf/training/run.py
+        - sketch2minsurf/training/s2ms_config.py
+        - sketch2minsurf/training/s2ms_trainer.py
+        - sketch2minsurf/training/tracking.py
         - data/models/${item.base_model}
         - data/datasets/${item.version}
         - data/renders/index.jsonl
@@ -129,18 +175,31 @@ stages:
       deps:
         - tasks/evaluate.py
         - tasks/_cli.py
-        - sketch2minsurf/evaluation
-        - sketch2minsurf/models
+        - sketch2minsurf/__init__.py
+        - sketch2minsurf/_lazy.py
+        - sketch2minsurf/baselines.py
+        - sketch2minsurf/description.py
+        - sketch2minsurf/evaluation/__init__.py
+        - sketch2minsurf/evaluation/evaluate.py
+        - sketch2minsurf/evaluation/generate.py
+        - sketch2minsurf/evaluation/params.py
+        - sketch2minsurf/evaluation/tracking.py
+        - sketch2minsurf/frames.py
+        - sketch2minsurf/io.py
+        - sketch2minsurf/metrics.py
+        - sketch2minsurf/models/__init__.py
+        - sketch2minsurf/models/load.py
+        - sketch2minsurf/models/processor.py
+        - sketch2minsurf/models/tiny.py
+        - sketch2minsurf/models/tokenizer.py
+        - sketch2minsurf/prompts.py
+        - sketch2minsurf/scoring.py
+        - sketch2minsurf/settings.py
+        - sketch2minsurf/skeleton.py
+        - sketch2minsurf/training/__init__.py
         - sketch2minsurf/training/data.py
         - sketch2minsurf/training/params.py
         - sketch2minsurf/training/tracking.py
-        - sketch2minsurf/scoring.py
-        - sketch2minsurf/metrics.py
-        - sketch2minsurf/description.py
-        - sketch2minsurf/frames.py
-        - sketch2minsurf/skeleton.py
-        - sketch2minsurf/prompts.py
-        - sketch2minsurf/io.py
         - data/train/${item.training}
         - data/datasets/${item.version}
         - data/renders/index.jsonl
@@ -165,19 +224,47 @@ stages:
         --dataset data/datasets/${item.version} --renders data/renders --out data/eval/${key}
       deps:
         - tasks/baseline.py
-        - tasks/evaluate.py
         - tasks/_cli.py
-        - sketch2minsurf/evaluation
+        - sketch2minsurf/__init__.py
+        - sketch2minsurf/_lazy.py
         - sketch2minsurf/baselines.py
-        - sketch2minsurf/decoder
-        - sketch2minsurf/scoring.py
-        - sketch2minsurf/metrics.py
+        - sketch2minsurf/decoder/__init__.py
+        - sketch2minsurf/decoder/api.py
+        - sketch2minsurf/decoder/build.py
+        - sketch2minsurf/decoder/checks.py
+        - sketch2minsurf/decoder/config.py
+        - sketch2minsurf/decoder/export.py
+        - sketch2minsurf/decoder/pipes.py
+        - sketch2minsurf/decoder/preview.py
+        - sketch2minsurf/decoder/relax.py
+        - sketch2minsurf/decoder/shell.py
         - sketch2minsurf/description.py
+        - sketch2minsurf/evaluation/__init__.py
+        - sketch2minsurf/evaluation/evaluate.py
+        - sketch2minsurf/evaluation/generate.py
+        - sketch2minsurf/evaluation/params.py
+        - sketch2minsurf/evaluation/sheets.py
+        - sketch2minsurf/evaluation/surfaces.py
+        - sketch2minsurf/evaluation/tracking.py
         - sketch2minsurf/frames.py
+        - sketch2minsurf/io.py
+        - sketch2minsurf/metrics.py
+        - sketch2minsurf/models/__init__.py
+        - sketch2minsurf/models/load.py
+        - sketch2minsurf/models/processor.py
+        - sketch2minsurf/models/tiny.py
+        - sketch2minsurf/models/tokenizer.py
+        - sketch2minsurf/prompts.py
+        - sketch2minsurf/render/__init__.py
+        - sketch2minsurf/render/camera.py
+        - sketch2minsurf/render/lines.py
+        - sketch2minsurf/render/raster.py
+        - sketch2minsurf/render/styles.py
+        - sketch2minsurf/scoring.py
+        - sketch2minsurf/settings.py
         - sketch2minsurf/skeleton.py
         - sketch2minsurf/subjects.py
-        - sketch2minsurf/prompts.py
-        - sketch2minsurf/io.py
+        - sketch2minsurf/training/__init__.py
         - sketch2minsurf/training/data.py
         - sketch2minsurf/training/params.py
         - sketch2minsurf/training/tracking.py
@@ -211,16 +298,35 @@ stages:
       deps:
         - tasks/decode_predictions.py
         - tasks/_cli.py
-        - sketch2minsurf/evaluation/surfaces.py
+        - sketch2minsurf/__init__.py
+        - sketch2minsurf/_lazy.py
+        - sketch2minsurf/decoder/__init__.py
+        - sketch2minsurf/decoder/api.py
+        - sketch2minsurf/decoder/build.py
+        - sketch2minsurf/decoder/checks.py
+        - sketch2minsurf/decoder/config.py
+        - sketch2minsurf/decoder/export.py
+        - sketch2minsurf/decoder/pipes.py
+        - sketch2minsurf/decoder/preview.py
+        - sketch2minsurf/decoder/relax.py
+        - sketch2minsurf/decoder/shell.py
+        - sketch2minsurf/description.py
+        - sketch2minsurf/evaluation/__init__.py
         - sketch2minsurf/evaluation/sheets.py
+        - sketch2minsurf/evaluation/surfaces.py
         - sketch2minsurf/evaluation/tracking.py
-        - sketch2minsurf/evaluation/params.py
-        - sketch2minsurf/training/tracking.py
-        - sketch2minsurf/subjects.py
         - sketch2minsurf/frames.py
-        - sketch2minsurf/skeleton.py
         - sketch2minsurf/io.py
-        - sketch2minsurf/decoder
+        - sketch2minsurf/render/__init__.py
+        - sketch2minsurf/render/camera.py
+        - sketch2minsurf/render/lines.py
+        - sketch2minsurf/render/raster.py
+        - sketch2minsurf/render/styles.py
+        - sketch2minsurf/settings.py
+        - sketch2minsurf/skeleton.py
+        - sketch2minsurf/subjects.py
+        - sketch2minsurf/training/__init__.py
+        - sketch2minsurf/training/tracking.py
         - data/eval/${key}/predictions.jsonl
         - data/eval/${key}/run.json
         - data/datasets/${item.version}
@@ -235,18 +341,66 @@ stages:
             cache: false
 
   # The ablation and architecture tables, rebuilt from the MLflow store alone (Markdown, LaTeX,
-  # bar charts); the folders below are deps only so that the report runs after every row.
+  # bar charts). The store is not a DVC file, so the report depends on every row's metrics files
+  # (the numbers the store holds): `dvc status` calls the report stale whenever a row changed.
   report:
     cmd: python -m tasks.report --params params.yaml --out reports
     deps:
       - tasks/report.py
       - tasks/_cli.py
-      - sketch2minsurf/report
-      - data/eval
-      - data/surfaces
+      - sketch2minsurf/__init__.py
+      - sketch2minsurf/_lazy.py
+      - sketch2minsurf/io.py
+      - sketch2minsurf/report/__init__.py
+      - sketch2minsurf/report/build.py
+      - sketch2minsurf/report/render.py
+      - sketch2minsurf/report/store.py
+      - sketch2minsurf/report/table.py
+      - sketch2minsurf/settings.py
+      - data/eval/v1_0/metrics.json
+      - data/eval/v1_1/metrics.json
+      - data/eval/v1_2/metrics.json
+      - data/eval/v2_0/metrics.json
+      - data/eval/v2_1/metrics.json
+      - data/eval/v2_2/metrics.json
+      - data/eval/v3_0/metrics.json
+      - data/eval/v3_1/metrics.json
+      - data/eval/v3_2/metrics.json
+      - data/eval/v4_0/metrics.json
+      - data/eval/v4_1/metrics.json
+      - data/eval/v4_2/metrics.json
+      - data/eval/qwen2_vl_single/metrics.json
+      - data/eval/qwen2_vl_two_stage/metrics.json
+      - data/eval/qwen2_5_vl_single/metrics.json
+      - data/eval/qwen2_5_vl_two_stage/metrics.json
+      - data/eval/llava_single/metrics.json
+      - data/eval/llava_two_stage/metrics.json
+      - data/eval/classical/metrics.json
+      - data/eval/prior/metrics.json
+      - data/eval/classical/surfaces/summary.json
+      - data/eval/prior/surfaces/summary.json
+      - data/surfaces/v1_0/summary.json
+      - data/surfaces/v1_1/summary.json
+      - data/surfaces/v1_2/summary.json
+      - data/surfaces/v2_0/summary.json
+      - data/surfaces/v2_1/summary.json
+      - data/surfaces/v2_2/summary.json
+      - data/surfaces/v3_0/summary.json
+      - data/surfaces/v3_1/summary.json
+      - data/surfaces/v3_2/summary.json
+      - data/surfaces/v4_0/summary.json
+      - data/surfaces/v4_1/summary.json
+      - data/surfaces/v4_2/summary.json
+      - data/surfaces/qwen2_vl_single/summary.json
+      - data/surfaces/qwen2_vl_two_stage/summary.json
+      - data/surfaces/qwen2_5_vl_single/summary.json
+      - data/surfaces/qwen2_5_vl_two_stage/summary.json
+      - data/surfaces/llava_single/summary.json
+      - data/surfaces/llava_two_stage/summary.json
     params:
       - report
       - evaluate.tracking
+      - evaluate.test_sets
     outs:
       - reports:
           cache: false

@@ -14,15 +14,19 @@ into ``params.yaml``) by which a deployment selects a profile such as the GPU on
 
 from __future__ import annotations
 
+import io
 import os
 import sys
+from copy import deepcopy
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 import yaml
+from ruamel.yaml.comments import CommentedMap, CommentedSeq
 
 from sketch2minsurf.io import atomic_write_text
+from tasks._deps import round_trip_yaml
 
 # Roles, by stage name or foreach group. Evaluation stages are re-run per ablation row by the
 # `reevaluate` flow (`<group>@<row>`); report stages are re-run after them, and the Markdown
@@ -234,15 +238,24 @@ def merge_params(base: Mapping[str, Any], overlay: Mapping[str, Any]) -> dict[st
 def apply_params_overlay(root: str | os.PathLike[str], overlay: str | os.PathLike[str]) -> dict[str, Any]:
     """Merge the YAML file ``overlay`` into ``root/params.yaml`` (rewritten atomically); returns
     the merged params. The merged file is what DVC then tracks, so dvc.lock records the values
-    a run really used. A relative ``overlay`` is taken from ``root``."""
+    a run really used. A relative ``overlay`` is taken from ``root``.
+
+    The file is edited through a round-trip YAML parser: its comments, key order, flow styles
+    and anchors stay, and only the values the overlay sets change. When the overlay changes the
+    rows, the report stage's deps in ``root/dvc.yaml`` (every row's metrics files) are
+    regenerated with them (:mod:`tasks._deps`)."""
     root = Path(root)
     ov = Path(overlay) if Path(overlay).is_absolute() else root / overlay
     target = root / "params.yaml"
     if not ov.is_file():
         raise DagError(f"params overlay {ov} not found; give an existing YAML file or leave params_overlay empty")
+    rt = round_trip_yaml()
     try:
-        base = yaml.safe_load(target.read_text(encoding="utf-8")) or {}
+        text = target.read_text(encoding="utf-8")
+        base = yaml.safe_load(text) or {}
         extra = yaml.safe_load(ov.read_text(encoding="utf-8")) or {}
+        tree = rt.load(text)
+        extra_tree = rt.load(ov.read_text(encoding="utf-8"))
     except (OSError, yaml.YAMLError) as e:
         raise DagError(f"cannot read params for the overlay: {' '.join(str(e).split())}") from e
     if not isinstance(extra, Mapping) or not isinstance(base, Mapping):
@@ -255,7 +268,107 @@ def apply_params_overlay(root: str | os.PathLike[str], overlay: str | os.PathLik
         raise DagError(f"{ov}: replace_sections must list sections that the overlay itself gives")
     merged = {**merge_params(base, extra), **{k: extra[k] for k in replace}}
     if merged != base:
-        header = f"# params.yaml with {ov.name} merged in by the Prefect flow (flows/dag.py)\n"
-        # never leave a half-written params file behind
-        atomic_write_text(target, header + yaml.safe_dump(merged, sort_keys=False))
+        if tree is None:
+            tree = CommentedMap()
+        _strip_comments(extra_tree)
+        extra_tree.pop("replace_sections", None)
+        _merge_tree(tree, extra_tree, set(replace), _shared_nodes(tree))
+        buf = io.StringIO()
+        rt.dump(tree, buf)
+        out = _with_header(buf.getvalue(), f"# params.yaml with {ov.name} merged in by the Prefect flow (flows/dag.py)\n")
+        if yaml.safe_load(out) != merged:  # the round trip must give exactly the merge's values
+            raise DagError(f"merging {ov} into {target} kept the comments but changed other values; "
+                           "report this with both files")
+        atomic_write_text(target, out)  # never leave a half-written params file behind
+        from tasks._deps import REPORT_STAGES, write
+
+        if (root / "dvc.yaml").is_file():
+            write(root, stages=REPORT_STAGES)
     return merged
+
+
+# The round trip keeps what safe_dump would strip; these helpers edit its tree in place.
+
+
+def _shared_nodes(tree: Any) -> set[int]:
+    """ids of the mappings and lists that appear more than once (an anchor and its aliases)."""
+    seen: set[int] = set()
+    shared: set[int] = set()
+    todo = [tree]
+    while todo:
+        node = todo.pop()
+        if not isinstance(node, (CommentedMap, CommentedSeq)):
+            continue
+        if id(node) in seen:
+            shared.add(id(node))
+            continue
+        seen.add(id(node))
+        todo.extend(node.values() if isinstance(node, CommentedMap) else node)
+    return shared
+
+
+def _detach(node: Any) -> Any:
+    """A copy of an aliased node, without its anchor: changing it leaves the other aliases alone."""
+    copy = deepcopy(node)
+    todo = [copy]
+    while todo:
+        n = todo.pop()
+        if isinstance(n, (CommentedMap, CommentedSeq)):
+            n.anchor.value = None
+            todo.extend(n.values() if isinstance(n, CommentedMap) else n)
+    return copy
+
+
+def _strip_comments(node: Any) -> None:
+    """Drop an overlay's own comments: they describe the overlay, not params.yaml."""
+    if isinstance(node, (CommentedMap, CommentedSeq)):
+        node.ca.items.clear()
+        node.ca.comment = None
+        node.ca.end = None
+        for v in node.values() if isinstance(node, CommentedMap) else node:
+            _strip_comments(v)
+
+
+def _trailing_comment(node: Any) -> Any:
+    """The comment token that follows a block mapping's last value (the next section's comment)."""
+    while isinstance(node, CommentedMap) and len(node):
+        last = next(reversed(node))
+        item = node.ca.items.get(last)
+        if item and len(item) > 2 and item[2] is not None:
+            return item[2]
+        node = node[last]
+    return None
+
+
+def _merge_tree(node: CommentedMap, overlay: Mapping[str, Any], replace: set[str], shared: set[int]) -> None:
+    """merge_params on the round-trip tree: mappings merge key by key, anything else replaces."""
+    for k, v in overlay.items():
+        cur = node.get(k)
+        if k not in replace and isinstance(v, Mapping) and isinstance(cur, Mapping):
+            if id(cur) in shared:
+                cur = _detach(cur)
+                node[k] = cur
+            last = next(reversed(cur), None)
+            _merge_tree(cur, v, set(), shared)
+            # Keys the overlay adds go after the old last one: so must the comment that followed it.
+            item = cur.ca.items.get(last) if last is not None else None
+            if item and len(item) > 2 and item[2] is not None and next(reversed(cur)) != last and not cur.fa.flow_style():
+                cur.ca.items.setdefault(next(reversed(cur)), [None, None, None, None])[2] = item[2]
+                item[2] = None
+            continue
+        tail = _trailing_comment(cur)
+        node[k] = v
+        if tail is not None:
+            # The comment after the old value introduces whatever follows it; keep it there.
+            if isinstance(v, CommentedMap) and len(v) and not v.fa.flow_style():
+                v.ca.items.setdefault(next(reversed(v)), [None, None, None, None])[2] = tail
+            else:
+                node.ca.items.setdefault(k, [None, None, None, None])[2] = tail
+
+
+def _with_header(text: str, header: str) -> str:
+    """``text`` with ``header`` as its first line, replacing an earlier merge's header."""
+    lines = text.splitlines(keepends=True)
+    while lines and lines[0].startswith("# params.yaml with ") and "merged in by the Prefect flow" in lines[0]:
+        lines.pop(0)
+    return header + "".join(lines)

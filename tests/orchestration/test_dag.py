@@ -119,6 +119,68 @@ def test_params_overlay_can_replace_whole_sections(tmp_path):
         apply_params_overlay(tmp_path, "bad.yaml")
 
 
+def _comments(text: str, dropped_sections: tuple[str, ...] = ()) -> list[str]:
+    """The comment lines of a params file, less the indented ones inside ``dropped_sections``."""
+    out, section = [], None
+    for line in text.splitlines():
+        if line[:1].isalpha():
+            section = line.split(":", 1)[0]
+        body = line.split(" #", 1)[1] if " #" in line and not line.lstrip().startswith("#") else None
+        if line.lstrip().startswith("#") and not (line.startswith(" ") and section in dropped_sections):
+            out.append(line.strip())
+        elif body is not None and section not in dropped_sections:
+            out.append("#" + body.rstrip())
+    return out
+
+
+@pytest.mark.parametrize("profile", ["params.gpu.yaml", "tests/orchestration/params.tiny.yaml"])
+def test_a_profile_keeps_the_comments_and_anchors_of_params_yaml(tmp_path, profile):
+    import shutil
+
+    original = (ROOT / "params.yaml").read_text()
+    (tmp_path / "params.yaml").write_text(original)
+    shutil.copy(ROOT / profile, tmp_path / "profile.yaml")
+    over = yaml.safe_load((ROOT / profile).read_text())
+    replaced = tuple(over.get("replace_sections") or ())
+    merged = apply_params_overlay(tmp_path, "profile.yaml")
+    text = (tmp_path / "params.yaml").read_text()
+    assert yaml.safe_load(text) == merged
+    assert text.splitlines()[0] == "# params.yaml with profile.yaml merged in by the Prefect flow (flows/dag.py)"
+    # Every comment stays (those inside a section the profile replaces go with it), in order.
+    assert _comments(text)[1:] == _comments(original, replaced)
+    if "base_models" not in replaced:
+        assert "&short" in text and text.count("*short") == original.count("*short") > 0
+    # Applying it again changes nothing: the header is not repeated.
+    apply_params_overlay(tmp_path, "profile.yaml")
+    assert (tmp_path / "params.yaml").read_text() == text
+
+
+def test_a_profile_that_changes_an_aliased_value_changes_that_alias_only(tmp_path):
+    (tmp_path / "params.yaml").write_text(
+        "# the models\nbase_models:\n  a: {pretrain: &short {steps: 1, lr: 2}}  # shared\n"
+        "  b: {pretrain: *short}\n  c: {pretrain: *short}\n")
+    (tmp_path / "over.yaml").write_text("base_models: {c: {pretrain: {steps: 5}}}\n")
+    merged = apply_params_overlay(tmp_path, "over.yaml")
+    got = yaml.safe_load((tmp_path / "params.yaml").read_text())
+    assert got == merged
+    assert [got["base_models"][k]["pretrain"] for k in "abc"] == [{"steps": 1, "lr": 2}] * 2 + [{"steps": 5, "lr": 2}]
+    text = (tmp_path / "params.yaml").read_text()
+    assert "&short" in text and "*short" in text and "# the models" in text and "# shared" in text
+
+
+def test_a_profile_that_drops_rows_regenerates_the_report_deps(repo_copy):
+    from tasks._deps import stale
+
+    apply_params_overlay(repo_copy, "tests/orchestration/params.tiny.yaml")
+    assert stale(repo_copy) == []
+    report = next(s for s in read_stages(repo_copy) if s.name == "report")
+    tiny = yaml.safe_load((ROOT / "tests/orchestration/params.tiny.yaml").read_text())
+    assert set(report.upstream) == {f"{g}@{k}" for k in tiny["rows"] for g in ("evaluate", "decode_predictions")} | {
+        f"baseline@{k}" for k in tiny["baselines"]}
+    deps = yaml.safe_load((repo_copy / "dvc.yaml").read_text())["stages"]["report"]["deps"]
+    assert "data/eval/v4_2/metrics.json" in deps and "data/eval/v1_0/metrics.json" not in deps
+
+
 def test_rows_resolve_from_keys_or_table_names(tmp_path):
     (tmp_path / "params.yaml").write_text("rows: {v4_2: {name: v4.2}}\nbaselines: {prior: {name: prior}}\n")
     assert resolve_rows(tmp_path, ["v4.2", "v4_2", "prior", "v9"]) == ["v4_2", "v4_2", "prior", "v9"]

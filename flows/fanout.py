@@ -1,7 +1,7 @@
 """Rendering and decoding fanned out onto Dask through Prefect's ``DaskTaskRunner``.
 
-The per-item work is the project's own: ``tasks.renders.render_subject`` (one subject's camera,
-decoded surface and images, exactly as the ``renders`` stage does it) and
+The per-item work is the project's own: ``tasks.renders.render_chunk`` (the ``renders`` stage's
+job function: each subject's camera, decoded surface and images) and
 ``sketch2minsurf.decoder.decode`` (one skeleton to surface, shell and report). Each item is one
 Prefect task, mapped over a Dask cluster: a local one by default (``workers`` processes, one
 thread each, since VTK and the decoder are single-threaded), or an existing scheduler given by
@@ -11,9 +11,11 @@ the index files.
 
 Two flows:
 
-- ``render-fanout``: the subjects of a ``subjects`` stage output rendered into ``out``, with the
-  same ``index.jsonl`` / ``failures.jsonl`` records as the ``renders`` stage (the stage stays
-  what ``dvc repro`` runs; this is the same work spread wider).
+- ``render-fanout``: the subjects of a ``subjects`` stage output rendered into ``out``: the
+  stage's own jobs (``tasks.renders.render_jobs``), run ``--chunk`` subjects per task, and its
+  own end (``tasks.renders.finish_renders``): the same ``index.jsonl``, ``failures.jsonl`` and
+  ``summary.json``, and the same failure threshold, which exits 2 with one line (the stage
+  stays what ``dvc repro`` runs; this is the same work spread wider).
 - ``decode-fanout``: every skeleton of a JSONL file (predictions, one per line; a null or
   invalid line is counted as a failure with its reason) decoded into ``out/<line>/``.
 
@@ -55,49 +57,40 @@ def _write_jsonl(path: Path, rows: list[dict[str, Any]]) -> None:
 # --- rendering ------------------------------------------------------------------------------
 
 
-@task(cache_policy=NO_CACHE, task_run_name="render {job[subject][id]}")
-def render_one(job: dict[str, Any]) -> dict[str, Any]:
-    """Camera, decode and images for one subject (never raises: failures come back as records)."""
-    from tasks.renders import render_subject
+@task(cache_policy=NO_CACHE, task_run_name="render {jobs[0][subject][id]}")
+def render_many(jobs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The renders stage's own job function over a chunk of subjects (never raises: failures come
+    back as records)."""
+    from tasks.renders import render_chunk
 
-    return render_subject(job)
-
-
-def render_jobs(subjects: Path, out: Path, params_file: Path, limit: int | None = None) -> list[dict[str, Any]]:
-    """One job per subject, as the renders stage builds them from its params section."""
-    from tasks.renders import SPLITS, RendersParams
-    from tasks._cli import load_section
-
-    params = RendersParams.from_dict(load_section(str(params_file), "renders"))
-    pdict = params.to_dict()
-    jobs = []
-    for split in SPLITS:
-        path = subjects / f"{split}.jsonl"
-        if not path.is_file():
-            raise ValueError(f"{path}: missing; run the subjects stage first (dvc repro subjects)")
-        for line in path.read_text(encoding="utf-8").splitlines():
-            if line.strip():
-                jobs.append({"subject": json.loads(line), "params": pdict,
-                             "modes": list(params.modes.get(split, ())), "out": str(out)})
-    return jobs[:limit] if limit is not None else jobs
+    return render_chunk(jobs)
 
 
 @flow(name="render-fanout", task_runner=dask_runner())
-def render_fanout(subjects: str, out: str, params_file: str = "params.yaml", limit: int | None = None) -> dict[str, int]:
-    """Render every subject (or the first ``limit``) as one Dask-mapped task each."""
+def render_fanout(subjects: str, out: str, params_file: str = "params.yaml", limit: int | None = None,
+                  chunk: int = 1, workers: int | None = None) -> dict[str, int]:
+    """Render every subject (or the first ``limit``) as Dask-mapped tasks of ``chunk`` subjects,
+    then finish as the stage does: index, failures, summary, and the failure threshold (a
+    RuntimeError, after the files are written). ``workers`` is recorded in the summary."""
+    import time
+
+    from tasks._cli import load_section
+    from tasks.renders import RendersParams, finish_renders, render_jobs
+
     log = get_run_logger()
+    if chunk < 1:
+        raise ValueError(f"chunk = {chunk}: give at least 1 subject per task")
     out_dir = Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    jobs = render_jobs(Path(subjects), out_dir, Path(params_file), limit)
-    log.info("rendering %d subjects on Dask", len(jobs))
-    results = render_one.map(jobs).result()
-    ok = [r for r in results if "error" not in r]
-    failed = [r for r in results if "error" in r]
-    for r in failed:
-        log.warning("render failed: %s (seed %s): %s", r["id"], r["seed"], r["error"])
-    _write_jsonl(out_dir / "index.jsonl", ok)
-    _write_jsonl(out_dir / "failures.jsonl", failed)
-    return {"rendered": len(ok), "failed": len(failed)}
+    params = RendersParams.from_dict(load_section(str(params_file), "renders"))
+    jobs = render_jobs(params, Path(subjects), out_dir, limit)
+    chunks = [jobs[i:i + chunk] for i in range(0, len(jobs), chunk)]
+    log.info("rendering %d subjects on Dask in %d tasks", len(jobs), len(chunks))
+    t0 = time.perf_counter()
+    results = [r for part in render_many.map(chunks).result() for r in part]
+    summary = finish_renders(params, jobs, results, out_dir, time.perf_counter() - t0, workers)
+    failed = sum(s["failed"] for s in summary["splits"].values())
+    return {"rendered": len(jobs) - failed, "failed": failed}
 
 
 # --- decoding -------------------------------------------------------------------------------
@@ -156,6 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--subjects", required=True)
     r.add_argument("--params", default="params.yaml", help="params file with the 'renders' section")
     r.add_argument("--limit", type=int, default=None, help="render only the first N subjects")
+    r.add_argument("--chunk", type=int, default=1, help="subjects per Dask task")
     d = sub.add_parser("decode", help="decode every skeleton of a JSONL file")
     d.add_argument("--skeletons", required=True)
     d.add_argument("--alpha", type=float, default=0.6)
@@ -166,12 +160,19 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--address", default=None, help="an existing Dask scheduler (tcp://host:8786)")
     a = ap.parse_args(argv)
     runner = dask_runner(a.workers, a.address)
-    if a.what == "render":
-        res = render_fanout.with_options(task_runner=runner)(a.subjects, a.out, a.params, a.limit)
-    else:
-        res = decode_fanout.with_options(task_runner=runner)(a.skeletons, a.out, a.alpha, a.resolution)
+    try:
+        if a.what == "render":
+            res = render_fanout.with_options(task_runner=runner)(a.subjects, a.out, a.params, a.limit, a.chunk,
+                                                                 None if a.address else a.workers)
+        else:
+            res = decode_fanout.with_options(task_runner=runner)(a.skeletons, a.out, a.alpha, a.resolution)
+    except (ValueError, RuntimeError) as e:
+        # Bad input, or more renders failed than the stage's threshold allows (the files say which).
+        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
     # Items that failed are counted in the result (and listed in the index files), not an error
-    # of the fan-out: a prediction that does not decode is data, as in the stages.
+    # of the fan-out: a prediction that does not decode is data, as in the stages. Renders past
+    # the stage's failure threshold are the error above, as in the renders stage.
     print(json.dumps(res))
     return 0
 

@@ -18,6 +18,11 @@ and reason of each subject that did not decode or render) and ``summary.json``. 
 than ``max_failed_fraction`` of a split fails the stage, so a broken decoder cannot silently
 shrink the datasets.
 
+The stage is three steps that any runner can share: :func:`render_jobs` (one job per subject),
+:func:`render_subject` (one job; :func:`render_chunk` for a list of them) and
+:func:`finish_renders` (the index, failure and summary files and the threshold). This module
+runs the jobs on a process pool; ``flows/fanout.py`` runs the same jobs on a Dask cluster.
+
 Run by ``dvc.yaml``::
 
     python -m tasks.renders --params params.yaml --subjects data/subjects --out data/renders
@@ -231,37 +236,35 @@ def _pool_use(results: list[dict[str, Any]], wall: float, workers: int) -> dict[
     return out
 
 
-def make_renders(
-    params: RendersParams, subjects_dir: str | Path, out_dir: str | Path, progress: bool = True
-) -> dict[str, Any]:
-    """Render every subject of every split into ``out_dir``; returns the summary."""
-    from tqdm import tqdm
-
-    subjects_dir, out = Path(subjects_dir), Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    pdict = params.to_dict()
+def render_jobs(params: RendersParams, subjects_dir: str | Path, out_dir: str | Path,
+                limit: int | None = None) -> list[dict[str, Any]]:
+    """One :func:`render_subject` job per subject of every split (the first ``limit`` only when given)."""
+    subjects_dir, pdict = Path(subjects_dir), params.to_dict()
     jobs = []
     for split in SPLITS:
         modes = params.modes.get(split, ())
         for subj in _read_split(subjects_dir, split):
-            jobs.append({"subject": subj, "params": pdict, "modes": list(modes), "out": str(out)})
-    t0 = time.perf_counter()
-    results: list[dict[str, Any]] = []
-    bar = tqdm(total=len(jobs), desc="renders", unit="subject", disable=not progress, file=sys.stderr)
-    if params.workers == 1 or len(jobs) <= 1:
-        for job in jobs:
-            results.append(render_subject(job))
-            bar.update()
-    else:
-        import multiprocessing as mp
+            jobs.append({"subject": subj, "params": pdict, "modes": list(modes), "out": str(out_dir)})
+    return jobs[:limit] if limit is not None else jobs
 
-        # spawn, not fork: each worker opens its own off-screen GL context from a clean state.
-        with mp.get_context("spawn").Pool(params.workers) as pool:
-            for r in pool.imap(render_subject, jobs, chunksize=2):
-                results.append(r)
-                bar.update()
-    bar.close()
-    wall = time.perf_counter() - t0
+
+def render_chunk(jobs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """:func:`render_subject` over a list of jobs, in order: one task of a fan-out."""
+    return [render_subject(job) for job in jobs]
+
+
+def finish_renders(params: RendersParams, jobs: list[dict[str, Any]], results: list[dict[str, Any]],
+                   out_dir: str | Path, wall: float, workers: int | None) -> dict[str, Any]:
+    """The stage's end, however the jobs ran: ``index.jsonl``, ``failures.jsonl`` and
+    ``summary.json`` from the results (in job order), then the failure threshold.
+
+    ``workers`` is how many processes shared the work (None when unknown: the summary then
+    leaves out how they spent their time). Raises RuntimeError, after writing the files, when
+    more of a split failed than ``max_failed_fraction``.
+    """
+    out = Path(out_dir)
+    if len(results) != len(jobs):
+        raise RuntimeError(f"{len(results)} render results for {len(jobs)} subjects; every job must return one record")
     ok = [r for r in results if "error" not in r]
     failed = [r for r in results if "error" in r]
     for r in failed:
@@ -278,10 +281,10 @@ def make_renders(
         "splits": per_split,
         "failures": dict(Counter(r["error"].split(":")[0] for r in failed)),
         "wall_seconds": round(wall, 2),
-        "workers": params.workers,
+        "workers": workers,
         "median_seconds_per_subject": round(float(np.median(secs)), 3) if secs else None,
-        **_pool_use(results, wall, params.workers if len(jobs) > 1 else 1),
-        "params": pdict,
+        **(_pool_use(results, wall, workers if len(jobs) > 1 else 1) if workers is not None else {}),
+        "params": params.to_dict(),
     }
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     for split, c in per_split.items():
@@ -292,6 +295,35 @@ def make_renders(
                 "for seeds and reasons, fix the cause or raise the threshold"
             )
     return summary
+
+
+def make_renders(
+    params: RendersParams, subjects_dir: str | Path, out_dir: str | Path, progress: bool = True
+) -> dict[str, Any]:
+    """Render every subject of every split into ``out_dir`` on ``params.workers`` processes;
+    returns the summary (:func:`finish_renders`)."""
+    from tqdm import tqdm
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = render_jobs(params, subjects_dir, out)
+    t0 = time.perf_counter()
+    results: list[dict[str, Any]] = []
+    bar = tqdm(total=len(jobs), desc="renders", unit="subject", disable=not progress, file=sys.stderr)
+    if params.workers == 1 or len(jobs) <= 1:
+        for job in jobs:
+            results.append(render_subject(job))
+            bar.update()
+    else:
+        import multiprocessing as mp
+
+        # spawn, not fork: each worker opens its own off-screen GL context from a clean state.
+        with mp.get_context("spawn").Pool(params.workers) as pool:
+            for r in pool.imap(render_subject, jobs, chunksize=2):
+                results.append(r)
+                bar.update()
+    bar.close()
+    return finish_renders(params, jobs, results, out, time.perf_counter() - t0, params.workers)
 
 
 def main(argv: list[str] | None = None) -> int:

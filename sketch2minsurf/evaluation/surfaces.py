@@ -60,6 +60,7 @@ __all__ = [
     "decode_row",
     "summarise",
     "log_to_run",
+    "run_metrics",
     "SURFACES",
     "SUMMARY",
     "SHEET",
@@ -440,12 +441,19 @@ def log_to_run(run_json: str | Path, summary: Mapping[str, Any], sheet: str | Pa
         return None
     from .tracking import reopen_row_run
 
-    # With no parsed prediction there is nothing to rate: the table then shows the rates as
-    # not measured instead of as zeros (summary.json keeps 0.0 with `parsed: 0`).
-    metrics = ({k: float(summary[k]) for k in ("manifold_rate", "watertight_rate", "decode_failure_rate")}
-               if summary.get("parsed") else {"parsed_predictions": 0.0})
     artifacts = [sheet] if sheet is not None and Path(sheet).is_file() else []
-    return reopen_row_run(path, metrics, artifacts, artifact_path="sheets")
+    return reopen_row_run(path, run_metrics(summary), artifacts, artifact_path="sheets")
+
+
+def run_metrics(summary: Mapping[str, Any]) -> dict[str, float]:
+    """What ``summary.json`` adds to the row's MLflow run: the three rates.
+
+    With no parsed prediction there is nothing to rate: the table then shows the rates as not
+    measured instead of as zeros (``summary.json`` keeps 0.0 with ``parsed: 0``).
+    """
+    if not summary.get("parsed"):
+        return {"parsed_predictions": 0.0}
+    return {k: float(summary[k]) for k in ("manifold_rate", "watertight_rate", "decode_failure_rate")}
 
 
 def _jsonable(obj: Any) -> Any:

@@ -100,3 +100,11 @@ def test_train_eval_deployment_runs_the_pipeline(repo_copy: Path, tmp_path: Path
                          capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-4000:]
     assert eval_rows() == rows
+    # 6. DVC knows what the report reads: up to date after the re-evaluation, stale as soon as a
+    # row's metrics file changes (the report's deps are every row's metrics files).
+    dvc = [sys.executable, "-m", "dvc", "status", "report"]
+    assert "up to date" in run(dvc, cwd=repo, env=env)
+    metrics = repo / "data" / "eval" / "v4_2" / "metrics.json"
+    metrics.write_text(metrics.read_text().replace("{", '{"edited": 1, ', 1))
+    status = run(dvc, cwd=repo, env=env)
+    assert "changed deps" in status and "data/eval/v4_2/metrics.json" in status, status

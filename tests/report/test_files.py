@@ -40,7 +40,7 @@ def _evaluate(root, params, key: str, seed: int) -> None:
     from sketch2minsurf.metrics import METRIC_KEYS
 
     rng = np.random.default_rng(seed)
-    lines = [{"row": key, "test_set": s, "id": f"{s}-{j}", "status": "ok" if rng.uniform() > 0.2 else "parse_error",
+    lines = [{"row": key, "test_set": s, "id": f"{s}-{j}", "status": "ok" if rng.uniform() > 0.2 else "parse_failed",
               "metrics": {m: float(rng.uniform()) for m in METRIC_KEYS}} for s in TEST_SETS for j in range(3)]
     tags, run_params = contract_tags(key)
     out = root / "data" / "eval" / key

@@ -5,11 +5,13 @@ the same graph ``dvc dag`` draws), so ``dvc.yaml`` stays the one definition of t
 added there is run by the ``train-eval`` flow with no change here. The only thing the flows
 need to be told is a stage's *role*, for the ``reevaluate`` flow and for the Markdown artifact:
 ``EVALUATION_STAGES`` and ``REPORT_STAGES`` list stage names or ``foreach`` group names (the part
-of ``evaluate@v4_2`` before the ``@``). A later stage wires in by adding its name to one of them.
+of ``evaluate@v4_2`` before the ``@``). A later stage wires in by adding its name to one of them
+(``REPORT_STAGES`` is defined in ``tasks/_deps.py``, which also gives those stages their deps).
 
 Also here: the command line and environment for running ``dvc`` with the project's interpreter,
 reading ``dvc repro``'s outcome for a stage, and the params overlay (a YAML file deep-merged
-into ``params.yaml``) by which a deployment selects a profile such as the GPU one.
+into ``params.yaml``, comments and anchors kept) by which a deployment selects a profile such
+as the GPU one.
 """
 
 from __future__ import annotations
@@ -24,15 +26,16 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import yaml
 from ruamel.yaml.comments import CommentedMap, CommentedSeq
+from ruamel.yaml.error import YAMLError as RoundTripError
 
 from sketch2minsurf.io import atomic_write_text
-from tasks._deps import round_trip_yaml
+from tasks._deps import REPORT_STAGES, round_trip_yaml, write as write_deps
 
 # Roles, by stage name or foreach group. Evaluation stages are re-run per ablation row by the
 # `reevaluate` flow (`<group>@<row>`); report stages are re-run after them, and the Markdown
-# file among a report stage's outputs is published as the flows' artifact.
+# file among a report stage's outputs is published as the flows' artifact. REPORT_STAGES lives
+# with the deps tool, which makes those stages depend on every metrics file.
 EVALUATION_STAGES: tuple[str, ...] = ("evaluate", "decode_predictions", "baseline")
-REPORT_STAGES: tuple[str, ...] = ("report",)
 
 
 class DagError(ValueError):
@@ -256,7 +259,7 @@ def apply_params_overlay(root: str | os.PathLike[str], overlay: str | os.PathLik
         extra = yaml.safe_load(ov.read_text(encoding="utf-8")) or {}
         tree = rt.load(text)
         extra_tree = rt.load(ov.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as e:
+    except (OSError, yaml.YAMLError, RoundTripError) as e:
         raise DagError(f"cannot read params for the overlay: {' '.join(str(e).split())}") from e
     if not isinstance(extra, Mapping) or not isinstance(base, Mapping):
         raise DagError(f"{ov} and {target} must each hold a YAML mapping of sections")
@@ -277,13 +280,11 @@ def apply_params_overlay(root: str | os.PathLike[str], overlay: str | os.PathLik
         rt.dump(tree, buf)
         out = _with_header(buf.getvalue(), f"# params.yaml with {ov.name} merged in by the Prefect flow (flows/dag.py)\n")
         if yaml.safe_load(out) != merged:  # the round trip must give exactly the merge's values
-            raise DagError(f"merging {ov} into {target} kept the comments but changed other values; "
-                           "report this with both files")
+            raise DagError(f"merging {ov} into {target} would change values the overlay does not set "
+                           "(a YAML construct the round trip cannot edit); merge that part by hand")
         atomic_write_text(target, out)  # never leave a half-written params file behind
-        from tasks._deps import REPORT_STAGES, write
-
         if (root / "dvc.yaml").is_file():
-            write(root, stages=REPORT_STAGES)
+            write_deps(root, stages=REPORT_STAGES)
     return merged
 
 

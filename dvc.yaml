@@ -185,6 +185,7 @@ stages:
         - sketch2minsurf/evaluation/params.py
         - sketch2minsurf/evaluation/tracking.py
         - sketch2minsurf/frames.py
+        - sketch2minsurf/grammar.py
         - sketch2minsurf/io.py
         - sketch2minsurf/metrics.py
         - sketch2minsurf/models/__init__.py
@@ -247,6 +248,7 @@ stages:
         - sketch2minsurf/evaluation/surfaces.py
         - sketch2minsurf/evaluation/tracking.py
         - sketch2minsurf/frames.py
+        - sketch2minsurf/grammar.py
         - sketch2minsurf/io.py
         - sketch2minsurf/metrics.py
         - sketch2minsurf/models/__init__.py
@@ -369,6 +371,7 @@ stages:
       - data/eval/v4_0/metrics.json
       - data/eval/v4_1/metrics.json
       - data/eval/v4_2/metrics.json
+      - data/eval/v4_2_free/metrics.json
       - data/eval/qwen2_vl_single/metrics.json
       - data/eval/qwen2_vl_two_stage/metrics.json
       - data/eval/qwen2_5_vl_single/metrics.json
@@ -391,6 +394,7 @@ stages:
       - data/surfaces/v4_0/summary.json
       - data/surfaces/v4_1/summary.json
       - data/surfaces/v4_2/summary.json
+      - data/surfaces/v4_2_free/summary.json
       - data/surfaces/qwen2_vl_single/summary.json
       - data/surfaces/qwen2_vl_two_stage/summary.json
       - data/surfaces/qwen2_5_vl_single/summary.json

@@ -65,6 +65,27 @@ def train_dir(tiny_model_dir, tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def model(train_dir):
+    """``(model, processor)``: the training folder's base model with its adapter merged."""
+    from sketch2minsurf.evaluation.generate import load_model, load_training
+
+    info = load_training(train_dir)
+    return load_model(info.base_model, info.adapter, dtype="float32")
+
+
+@pytest.fixture(scope="session")
+def records(eval_data):
+    """Four tiny records with prompts of four lengths, so a batch of them must be padded."""
+    from dataclasses import replace
+
+    from sketch2minsurf.training.data import load_records
+
+    ds, _ = eval_data
+    recs = load_records(ds / "train.jsonl")[:4]
+    return [replace(r, prompt=r.prompt + " Be brief." * (3 * i)) for i, r in enumerate(recs)]
+
+
+@pytest.fixture(scope="session")
 def store(tmp_path_factory):
     """One MLflow SQLite store for the session (creating one costs seconds); tests use their own experiments."""
     return tmp_path_factory.mktemp("mlruns")

@@ -116,22 +116,6 @@ def test_random_walks_over_allowed_tokens_always_finish_and_parse(version):
         assert tg.accepts(text)
 
 
-@pytest.fixture(scope="module")
-def model(train_dir):
-    from sketch2minsurf.evaluation.generate import load_model, load_training
-
-    info = load_training(train_dir)
-    return load_model(info.base_model, info.adapter, dtype="float32")
-
-
-@pytest.fixture(scope="module")
-def records(eval_data):
-    from sketch2minsurf.training.data import load_records
-
-    ds, _ = eval_data
-    return load_records(ds / "train.jsonl")[:3]
-
-
 def test_the_tokenizer_writes_every_training_target_inside_the_grammar(model, records):
     """The token sequence the model is trained on is allowed step by step: the mask never
     forbids what the model learnt to write."""

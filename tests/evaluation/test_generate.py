@@ -3,27 +3,12 @@
 from __future__ import annotations
 
 import json
-from dataclasses import replace
 
 import pytest
 from PIL import Image
 
 from sketch2minsurf.evaluation.generate import generate_texts, load_model, load_training
 from sketch2minsurf.training.data import conversation, load_records
-
-
-@pytest.fixture(scope="module")
-def model(train_dir):
-    info = load_training(train_dir)
-    return load_model(info.base_model, info.adapter, dtype="float32")
-
-
-@pytest.fixture(scope="module")
-def records(eval_data):
-    ds, _ = eval_data
-    recs = load_records(ds / "train.jsonl")[:4]
-    # Prompts of four lengths, so a batch of them must be padded.
-    return [replace(r, prompt=r.prompt + " Be brief." * (3 * i)) for i, r in enumerate(recs)]
 
 
 def test_greedy_batched_equals_one_at_a_time(model, records):

@@ -530,7 +530,7 @@ def build_surface(
     if wrong:
         raise DecodeError(
             f"the built surface has {wrong}; pipes probably touch where the skeleton has no "
-            "edge, or the resolution is too coarse for the smallest size"
+            "edge, or the resolution is too coarse for the smallest size", "topology"
         )
     return mesh
 

@@ -23,14 +23,26 @@ import numpy as np
 from ..skeleton import SOLID, Skeleton
 from .config import DEFAULT_CONFIG, DecodeConfig
 
-__all__ = ["DecodeError", "Tubes", "OpenEnd", "make_tubes", "check_skeleton", "open_ends", "EXTENSION"]
+__all__ = [
+    "DecodeError", "Tubes", "OpenEnd", "make_tubes", "check_skeleton", "open_ends", "EXTENSION",
+    "coincident_pairs", "junction_violations", "clearance_violations", "open_end_violations",
+]
 
 #: Length of an open end's prolongation past its node, in units of the node's size.
 EXTENSION = 1.5
 
 
 class DecodeError(ValueError):
-    """The skeleton cannot be decoded as given; the message names the nodes or edges and the rule."""
+    """The skeleton cannot be decoded as given; the message names the nodes or edges and the rule.
+
+    ``rule`` names the broken rule for code that reacts to it (the skeleton repair): one of
+    ``size``, ``coincide``, ``junction``, ``clearance``, ``overlap``, ``open_end``, ``topology``,
+    or ``None`` for errors that are not about the skeleton's shape.
+    """
+
+    def __init__(self, message: str, rule: str | None = None) -> None:
+        super().__init__(message)
+        self.rule = rule
 
 
 @dataclass(frozen=True)
@@ -206,46 +218,75 @@ def check_skeleton(skeleton: Skeleton, config: DecodeConfig = DEFAULT_CONFIG) ->
     if missing.size:
         raise DecodeError(
             f"node{'s' if missing.size > 1 else ''} {_list(missing)} ha{'ve' if missing.size > 1 else 's'} "
-            "no size; the decoder needs a size (tube radius) on every node"
+            "no size; the decoder needs a size (tube radius) on every node", "size"
         )
     zero = np.flatnonzero(sz <= 0)
     if zero.size:
         raise DecodeError(
-            f"node{'s' if zero.size > 1 else ''} {_list(zero)}: size is 0; give every node a size > 0"
+            f"node{'s' if zero.size > 1 else ''} {_list(zero)}: size is 0; give every node a size > 0", "size"
         )
-    pos = skeleton.positions
-    n = skeleton.n_nodes
-    scale = max(float(np.ptp(pos, axis=0).max()), float(sz.max()))
-    if n > 1:
-        from scipy.spatial import cKDTree
-
-        pairs = cKDTree(pos).query_pairs(1e-6 * scale, output_type="ndarray")
-        if len(pairs):
-            i, j = sorted(map(int, pairs[0]))
-            raise DecodeError(f"nodes {i} and {j} coincide; move one of them or delete it")
-    deg = skeleton.degree()
-    for end in open_ends(skeleton):
+    pairs = coincident_pairs(skeleton)
+    if len(pairs):
+        i, j = sorted(map(int, pairs[0]))
+        raise DecodeError(f"nodes {i} and {j} coincide; move one of them or delete it", "coincide")
+    for end, other, L in junction_violations(skeleton):
         a, b = skeleton.edges[end.edge]
-        other = int(b if a == end.node else a)
-        L = float(np.linalg.norm(pos[other] - pos[end.node]))
-        if deg[other] > 1 and L < 1.5 * max(sz[end.node], sz[other]):
-            raise DecodeError(
-                f"edge {end.edge} (nodes {a}-{b}): open end at node {end.node} is too close to the "
-                f"junction at node {other} (length {L:.3g} < 1.5 x size); lengthen the edge or "
-                "make it virtual"
-            )
+        raise DecodeError(
+            f"edge {end.edge} (nodes {a}-{b}): open end at node {end.node} is too close to the "
+            f"junction at node {other} (length {L:.3g} < 1.5 x size); lengthen the edge or "
+            "make it virtual", "junction"
+        )
     tubes = make_tubes(skeleton)
     _check_tube_clearance(skeleton, tubes, config)
     _check_open_end_clearance(skeleton, tubes, config)
 
 
-def _check_open_end_clearance(skeleton: Skeleton, tubes: Tubes, config: DecodeConfig) -> None:
+def coincident_pairs(skeleton: Skeleton) -> np.ndarray:
+    """(k, 2) pairs of nodes closer than 1e-6 of the skeleton's scale: the decoder's "coincide"."""
+    pos, sz = skeleton.positions, skeleton.sizes
+    if skeleton.n_nodes < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    from scipy.spatial import cKDTree
+
+    scale = max(float(np.ptp(pos, axis=0).max()), float(np.nanmax(sz)) if not np.isnan(sz).all() else 0.0)
+    return cKDTree(pos).query_pairs(1e-6 * scale, output_type="ndarray")
+
+
+def junction_violations(skeleton: Skeleton) -> list[tuple[OpenEnd, int, float]]:
+    """``(open end, junction node, edge length)`` of every open end closer than 1.5 sizes to a junction."""
+    pos, sz = skeleton.positions, skeleton.sizes
+    deg = skeleton.degree()
+    out = []
+    for end in open_ends(skeleton):
+        a, b = skeleton.edges[end.edge]
+        other = int(b if a == end.node else a)
+        L = float(np.linalg.norm(pos[other] - pos[end.node]))
+        if deg[other] > 1 and L < 1.5 * max(sz[end.node], sz[other]):
+            out.append((end, other, L))
+    return out
+
+
+@dataclass(frozen=True)
+class OpenEndViolation:
+    """Another tube ``tube`` inside the cut disc of open end ``end``: ``dist`` < ``need``."""
+
+    end: OpenEnd
+    tube: int
+    dist: float
+    need: float
+    point: np.ndarray  # closest point on the end's prolongation
+    other_point: np.ndarray  # closest point on the other tube's axis
+
+
+def open_end_violations(skeleton: Skeleton, tubes: Tubes, config: DecodeConfig = DEFAULT_CONFIG) -> list[OpenEndViolation]:
+    """Every open end whose cut disc another tube enters (the closest such tube per end)."""
     # The plane cut at an open end reaches 1.6 sizes from the end's axis (build.cut_open_ends);
     # no other tube may come into that disc, or the cut would open a hole in it too.
     ends = open_ends(skeleton)
     if not ends or len(tubes.edge) < 2:
-        return
+        return []
     margin = 1.0 + config.clearance
+    out = []
     for end in ends:
         tip = end.center - end.axis * EXTENSION * end.radius
         others = np.flatnonzero(tubes.edge != end.edge)
@@ -254,15 +295,25 @@ def _check_open_end_clearance(skeleton: Skeleton, tubes: Tubes, config: DecodeCo
             np.repeat(end.center[None], k, 0), np.repeat(tip[None], k, 0), tubes.start[others], tubes.end[others]
         )
         ry = tubes.radius_at(others, t * tubes.length[others])
-        bad = np.flatnonzero(dist < 1.6 * end.radius + margin * ry)
+        need = 1.6 * end.radius + margin * ry
+        bad = np.flatnonzero(dist < need)
         if bad.size:
-            y = others[bad[np.argmin(dist[bad])]]
-            a, b = skeleton.edges[end.edge]
-            raise DecodeError(
-                f"edge {end.edge} (nodes {a}-{b}): the open end at node {end.node} is too close to "
-                f"the pipe of {_label(tubes, y)}; move them apart, reduce the sizes or make the "
-                "edge virtual"
-            )
+            w = bad[np.argmin(dist[bad])]
+            y = others[w]
+            out.append(OpenEndViolation(
+                end, int(y), float(dist[w]), float(need[w]), end.center + (tip - end.center) * s[w],
+                tubes.start[y] + (tubes.end[y] - tubes.start[y]) * t[w]))
+    return out
+
+
+def _check_open_end_clearance(skeleton: Skeleton, tubes: Tubes, config: DecodeConfig) -> None:
+    for v in open_end_violations(skeleton, tubes, config):
+        a, b = skeleton.edges[v.end.edge]
+        raise DecodeError(
+            f"edge {v.end.edge} (nodes {a}-{b}): the open end at node {v.end.node} is too close to "
+            f"the pipe of {_label(tubes, v.tube)}; move them apart, reduce the sizes or make the "
+            "edge virtual", "open_end"
+        )
 
 
 def _label(tubes: Tubes, k: int) -> str:
@@ -272,36 +323,50 @@ def _label(tubes: Tubes, k: int) -> str:
     return f"edge {tubes.edge[k]} (nodes {a}-{b})"
 
 
-def _check_tube_clearance(skeleton: Skeleton, tubes: Tubes, config: DecodeConfig) -> None:
+@dataclass(frozen=True)
+class ClearanceViolations:
+    """Tube pairs the clearance rules refuse, as arrays (one entry per offending pair).
+
+    ``cross``: tubes ``i``, ``j`` sharing no node whose axes come ``dist`` close, under
+    ``need``; ``pi``, ``pj`` are the closest points on the two axes. ``overlap``: tube ``x``'s far
+    end (``far_pt``) comes ``dist`` close to tube ``y`` (closest axis point ``y_pt``) beyond
+    their shared node ``c``, under ``need``.
+    """
+
+    cross: dict[str, np.ndarray]
+    overlap: dict[str, np.ndarray]
+
+
+def clearance_violations(skeleton: Skeleton, tubes: Tubes, config: DecodeConfig = DEFAULT_CONFIG) -> ClearanceViolations:
+    """All tube pairs that cut through each other or overlap beyond a shared node."""
+    empty = {k: np.zeros(0) for k in ("i", "j", "dist", "need", "ri", "rj")}
     k = len(tubes.edge)
     if k < 2:
-        return
+        return ClearanceViolations(empty, {})
     ii, jj = np.triu_indices(k, 1)
     na, nb = tubes.nodes[ii], tubes.nodes[jj]
     shared = (na[:, :1] == nb).any(axis=1) | (na[:, 1:] == nb).any(axis=1)
     margin = 1.0 + config.clearance
     # 1. Tubes with no node in common must stay apart.
+    cross = empty
     sel = ~shared
     if sel.any():
         i, j = ii[sel], jj[sel]
         s, t, dist = _segment_closest(tubes.start[i], tubes.end[i], tubes.start[j], tubes.end[j])
         ri = tubes.radius_at(i, s * tubes.length[i])
         rj = tubes.radius_at(j, t * tubes.length[j])
-        bad = np.flatnonzero(dist < margin * (ri + rj))
-        if bad.size:
-            w = bad[np.argmin(dist[bad] - margin * (ri[bad] + rj[bad]))]
-            raise DecodeError(
-                f"pipes of {_label(tubes, i[w])} and {_label(tubes, j[w])} cut through each other "
-                f"(axes {dist[w]:.3g} apart, radii {ri[w]:.3g} + {rj[w]:.3g}); move the nodes apart "
-                "or reduce their sizes"
-            )
+        bad = dist < margin * (ri + rj)
+        pi = tubes.start[i] + (tubes.end[i] - tubes.start[i]) * s[:, None]
+        pj = tubes.start[j] + (tubes.end[j] - tubes.start[j]) * t[:, None]
+        cross = {"i": i[bad], "j": j[bad], "dist": dist[bad], "need": (margin * (ri + rj))[bad],
+                 "ri": ri[bad], "rj": rj[bad], "pi": pi[bad], "pj": pj[bad]}
     # 2. Tubes sharing a node: the far end of one must not enter the other. For two straight
     # segments from one point the closest approach away from that point is at a far end.
     sel = shared & (tubes.edge[ii] >= 0) & (tubes.edge[jj] >= 0)
     xs = np.concatenate([ii[sel], jj[sel]])
     ys = np.concatenate([jj[sel], ii[sel]])
     if xs.size == 0:
-        return
+        return ClearanceViolations(cross, {})
     nx, ny = tubes.nodes[xs], tubes.nodes[ys]
     # The shared node: whichever of x's two nodes also belongs to y (pairs sharing both nodes
     # cannot occur: one edge per pair of nodes).
@@ -316,13 +381,29 @@ def _check_tube_clearance(skeleton: Skeleton, tubes: Tubes, config: DecodeConfig
     # ``y`` closes a loop that the skeleton does not have.
     along = np.where(ny[:, 0] == c, s, 1 - s) * tubes.length[ys]
     r_c = skeleton.sizes[c]
-    bad = np.flatnonzero((dist < margin * (r_far + ry)) & (along > r_c + r_far))
-    if bad.size:
-        w = bad[0]
+    bad = (dist < margin * (r_far + ry)) & (along > r_c + r_far)
+    y_pt = tubes.start[ys] + (tubes.end[ys] - tubes.start[ys]) * s[:, None]
+    overlap = {"x": xs[bad], "y": ys[bad], "c": c[bad], "dist": dist[bad], "need": (margin * (r_far + ry))[bad],
+               "far": np.where(c_is_0, nx[:, 1], nx[:, 0])[bad], "far_pt": far_pt[bad], "y_pt": y_pt[bad]}
+    return ClearanceViolations(cross, overlap)
+
+
+def _check_tube_clearance(skeleton: Skeleton, tubes: Tubes, config: DecodeConfig) -> None:
+    v = clearance_violations(skeleton, tubes, config)
+    cr = v.cross
+    if len(cr["i"]):
+        w = int(np.argmin(cr["dist"] - cr["need"]))
         raise DecodeError(
-            f"pipes of {_label(tubes, xs[w])} and {_label(tubes, ys[w])} overlap beyond their "
-            f"shared node {c[w]} (the angle between them is too small for their sizes); "
-            "open the angle or reduce the sizes"
+            f"pipes of {_label(tubes, cr['i'][w])} and {_label(tubes, cr['j'][w])} cut through each other "
+            f"(axes {cr['dist'][w]:.3g} apart, radii {cr['ri'][w]:.3g} + {cr['rj'][w]:.3g}); move the nodes apart "
+            "or reduce their sizes", "clearance"
+        )
+    ov = v.overlap
+    if ov and len(ov["x"]):
+        raise DecodeError(
+            f"pipes of {_label(tubes, ov['x'][0])} and {_label(tubes, ov['y'][0])} overlap beyond their "
+            f"shared node {ov['c'][0]} (the angle between them is too small for their sizes); "
+            "open the angle or reduce the sizes", "overlap"
         )
 
 

@@ -30,16 +30,27 @@ def decode_command(
     resolution: Optional[int] = typer.Option(
         None, "--resolution", help="grid cells along the longest side (default from the sizes)"
     ),
+    repair: bool = typer.Option(
+        False, "--repair", help="change a skeleton the decoder refuses as little as it takes (report.json lists the changes)"
+    ),
 ) -> None:
-    """Decode SKELETON into surface.ply, solid.ply and report.json in OUT (SPEC section 6)."""
+    """Decode SKELETON into surface.ply, solid.ply and report.json in OUT (SPEC section 6).
+
+    With --repair a skeleton the decoder refuses is changed as little as it takes to be accepted
+    (sizes filled or shrunk, coincident nodes merged or moved apart, crossing pipes separated);
+    report.json lists every change under "repair" (empty when nothing changed).
+    """
     from .api import decode, parse_formats, write_outputs
     from .pipes import DecodeError
 
     try:
         parse_formats(format)  # reject a bad --format before the slow part
-        result = decode(
-            skeleton, alpha=alpha, thickness=thickness, resolution=resolution, progress=sys.stderr.isatty()
-        )
+        if repair:
+            result = _decode_repaired(skeleton, alpha, thickness, resolution)
+        else:
+            result = decode(
+                skeleton, alpha=alpha, thickness=thickness, resolution=resolution, progress=sys.stderr.isatty()
+            )
         write_outputs(result, out, format, preview=preview)
     except DecodeError as e:
         typer.echo(f"error: {e}", err=True)
@@ -48,8 +59,35 @@ def decode_command(
         typer.echo(f"error: cannot write to {out}: {e}", err=True)
         raise typer.Exit(2) from e
     r = result.report
+    fixed = f", {len(r['repair'])} repair(s)" if repair else ""
     typer.echo(
         f"{out}: genus {r['genus']}, {r['boundary_loops']} boundary loop(s), area {r['area']:.4g}, "
         f"relaxation {r['relaxation']['stopped']} after {r['relaxation']['iterations']} steps, "
-        f"solid {'watertight' if r['solid']['watertight'] else 'NOT watertight'}, {r['seconds']:.2f} s"
+        f"solid {'watertight' if r['solid']['watertight'] else 'NOT watertight'}{fixed}, {r['seconds']:.2f} s"
     )
+
+
+def _decode_repaired(path: Path, alpha: float, thickness: Optional[float], resolution: Optional[int]):
+    """The skeleton file read, its impossible edges dropped, repaired and decoded."""
+    import json
+
+    from .api import as_skeleton
+    from .pipes import DecodeError
+    from .repair import clean_edges, decode_repaired
+
+    try:
+        obj = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as e:
+        raise DecodeError(f"{path}: no such file") from e
+    except (OSError, UnicodeDecodeError) as e:
+        raise DecodeError(f"{path}: cannot read ({e})") from e
+    except json.JSONDecodeError as e:
+        raise DecodeError(f"{path}: not valid JSON ({e.msg} at line {e.lineno} column {e.colno})") from e
+    obj, dropped = clean_edges(obj)
+    try:
+        sk = as_skeleton(obj)
+    except DecodeError as e:
+        raise DecodeError(f"{path}: {e}") from e
+    result, _ = decode_repaired(sk, alpha, thickness, resolution=resolution, progress=sys.stderr.isatty())
+    result.report["repair"] = [a.to_dict() for a in dropped] + result.report["repair"]
+    return result

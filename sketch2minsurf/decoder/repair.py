@@ -54,7 +54,10 @@ from .pipes import (
     open_end_violations,
 )
 
-__all__ = ["RepairConfig", "RepairAction", "RepairError", "repair", "repair_topology", "decode_repaired"]
+__all__ = [
+    "RepairConfig", "RepairAction", "RepairError", "repair", "repair_topology", "decode_repaired", "clean_edges",
+    "DEFAULT_REPAIR",
+]
 
 
 @dataclass(frozen=True)
@@ -430,6 +433,34 @@ _FIXES = {
     "overlap": _fix_clearance,
     "open_end": _fix_open_ends,
 }
+
+
+def clean_edges(obj: Any) -> tuple[Any, list[RepairAction]]:
+    """A skeleton JSON object without the edges a skeleton may not have: self-loops and second
+    edges between the same two nodes (the first one stays). Anything else is left for
+    :meth:`Skeleton.from_dict` to accept or refuse."""
+    if not isinstance(obj, Mapping) or not isinstance(obj.get("edges"), list):
+        return obj, []
+    keep, loops, dupes = [], [], []
+    seen: set[tuple[Any, Any]] = set()
+    for j, ed in enumerate(obj["edges"]):
+        a, b = (ed.get("source"), ed.get("target")) if isinstance(ed, Mapping) else (None, None)
+        if not (isinstance(a, int) and isinstance(b, int)):
+            keep.append(ed)
+            continue
+        if a == b:
+            loops.append(j)
+        elif (min(a, b), max(a, b)) in seen:
+            dupes.append(j)
+        else:
+            seen.add((min(a, b), max(a, b)))
+            keep.append(ed)
+    acts = []
+    if loops:
+        acts.append(RepairAction("drop_edges", edges=tuple(loops), detail="self-loops (an edge joins two distinct nodes)"))
+    if dupes:
+        acts.append(RepairAction("drop_edges", edges=tuple(dupes), detail="second edges between the same two nodes"))
+    return ({**obj, "edges": keep} if acts else obj), acts
 
 
 def repair(skeleton: Skeleton | Mapping[str, Any], config: DecodeConfig = DEFAULT_CONFIG,

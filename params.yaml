@@ -232,6 +232,10 @@ decode_predictions:
   max_skeletons: null
   sheet_count: 8
   decoder: {}
+  # Repair skeletons the decoder refuses (fill missing sizes, shrink sizes that do not fit,
+  # separate crossing pipes, merge or spread coincident nodes) and record every change in
+  # surfaces.jsonl; the scores stay those of the unrepaired prediction. false: decode as predicted.
+  repair: true
 
 # The tables (stage report), rebuilt from the MLflow store alone.
 report:

@@ -5,7 +5,9 @@ command runs. The model is a base model folder plus, optionally, a LoRA adapter 
 training folder (its ``train.json`` names the adapter). With ``-o OUT`` the command writes
 ``description.txt`` (the raw model output), ``skeleton.json`` (camera frame, or the version's
 relative frame for v1/v2) and, with ``--decode``, the decoder's ``surface.ply``, ``solid.ply``
-and ``report.json``; without ``-o`` it prints the skeleton JSON. Bad input, or model output
+and ``report.json`` (a skeleton the decoder refuses is repaired first, the changes listed under
+``repair`` in the report; ``--no-repair`` refuses it instead); without ``-o`` it prints the
+skeleton JSON. Bad input, or model output
 that does not parse, is one ``error: ...`` line and exit status 2.
 """
 
@@ -38,16 +40,21 @@ def _adapter(path: Optional[Path]) -> tuple[Optional[Path], Optional[str]]:
     return path, None
 
 
-def write_prediction(text: str, version: str, out: Optional[Path], decode: bool = False) -> dict:
+def write_prediction(text: str, version: str, out: Optional[Path], decode: bool = False, repair: bool = True) -> dict:
     """Parse ``text`` (the model's output) in ``version``'s frame and write what the command writes.
 
-    Returns ``{"status", "reason", "skeleton", "files"}``; raises ``ValueError`` when the text
-    does not parse (after writing ``description.txt`` so the output can be read).
+    With ``decode`` and ``repair`` a skeleton the decoder refuses is repaired first
+    (:func:`sketch2minsurf.decoder.repair.decode_repaired`); ``skeleton.json`` stays the model's
+    skeleton and ``report.json`` lists the changes under ``repair``.
+
+    Returns ``{"status", "reason", "skeleton", "files", "repair"}``; raises ``ValueError`` when
+    the text does not parse (after writing ``description.txt`` so the output can be read).
     """
     from sketch2minsurf.description import parse
     from sketch2minsurf.io import atomic_write_text
 
     files = []
+    fixes: Optional[list] = None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         files.append(atomic_write_text(out / "description.txt", text + "\n"))
@@ -63,10 +70,18 @@ def write_prediction(text: str, version: str, out: Optional[Path], decode: bool 
         if pr.frame != "camera":
             raise ValueError(f"version {version} writes the relative frame; decode needs sizes and the camera frame (use v3 or v4)")
         try:
-            files += write_outputs(decode_skeleton(pr.skeleton), out)
+            if repair:
+                from sketch2minsurf.decoder.repair import decode_repaired
+
+                result, actions = decode_repaired(pr.skeleton)
+                fixes = [a.to_dict() for a in actions]
+            else:
+                result = decode_skeleton(pr.skeleton)
+            files += write_outputs(result, out)
         except DecodeError as e:
             raise ValueError(f"the predicted skeleton did not decode: {e}") from e
-    return {"status": pr.status, "reason": pr.reason, "skeleton": pr.skeleton, "files": [str(f) for f in files]}
+    return {"status": pr.status, "reason": pr.reason, "skeleton": pr.skeleton, "files": [str(f) for f in files],
+            "repair": fixes}
 
 
 def predict_command(
@@ -77,6 +92,9 @@ def predict_command(
     prompt: Optional[str] = typer.Option(None, "--prompt", help="prompt name (default: the training's, else the version's)"),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="output folder (description.txt, skeleton.json, surface)"),
     decode: bool = typer.Option(False, "--decode/--no-decode", help="also decode the skeleton into a surface (needs -o)"),
+    repair: bool = typer.Option(
+        True, "--repair/--no-repair", help="with --decode: repair a skeleton the decoder refuses (report.json lists the changes)"
+    ),
     temperature: float = typer.Option(0.0, "--temperature", help="0 is greedy decoding"),
     top_p: float = typer.Option(0.95, "--top-p", help="nucleus mass when sampling"),
     max_new_tokens: int = typer.Option(1024, "--max-new-tokens", help="generation budget"),
@@ -117,13 +135,14 @@ def predict_command(
         rec = Record("predict", prompt_text, "", tuple(p.resolve() for p in images), None)
         text = generate_texts(net, proc, [rec], batch_size=1, max_new_tokens=max_new_tokens, temperature=temperature,
                               top_p=top_p, seed=seed, progress=False)[0][0]
-        res = write_prediction(text, version, out, decode)
+        res = write_prediction(text, version, out, decode, repair)
     except ValueError as e:
         _fail(str(e))
     if out is None:
         typer.echo(res["skeleton"].to_json())
     else:
-        typer.echo(f"{out}: {res['skeleton'].n_nodes} nodes, {res['skeleton'].n_edges} edges; wrote "
+        fixed = f", {len(res['repair'])} repair(s)" if res.get("repair") is not None else ""
+        typer.echo(f"{out}: {res['skeleton'].n_nodes} nodes, {res['skeleton'].n_edges} edges{fixed}; wrote "
                    + ", ".join(Path(f).name for f in res["files"]))
 
 

@@ -10,7 +10,8 @@ as :func:`sketch2minsurf.evaluation.surfaces.decode_row` picks them):
 3. the predicted skeleton in the same axes (the truth faint behind it), titled with the score, or
    the parse failure and its reason;
 4. the decoded surface (:func:`sketch2minsurf.decoder.preview.render_preview`, a flat-shaded
-   orthographic view in the camera frame), titled with its checks, or the decode failure.
+   orthographic view in the camera frame), titled with its checks, or the decode failure; a
+   surface of a repaired skeleton is titled in amber with ``REPAIRED`` and the kinds of change.
 
 Skeletons are drawn in the x-y plane (x right, y up, as in the image): solid edges as full lines,
 virtual edges dashed, nodes as circles of their size where they have one. The figure is drawn
@@ -32,6 +33,8 @@ from ..skeleton import SOLID, Skeleton
 __all__ = ["write_sheet", "draw_skeleton", "truth_skeleton", "DatasetTests"]
 
 _OK, _BAD, _TRUTH, _PRED = "#1a7f37", "#c62828", "#555555", "#1f5fbf"
+#: Title colour of a surface decoded from a repaired skeleton: good, but not the model's own.
+_REPAIRED = "#b26a00"
 
 
 class DatasetTests:
@@ -158,9 +161,12 @@ def _surface_title(res: Mapping[str, Any] | None, status: str) -> tuple[str, str
     yes = lambda b: "yes" if b else "NO"  # noqa: E731
     text = (f"manifold {yes(res['edge_manifold'])}, watertight {yes(res['watertight'])}\n"
             f"genus {res.get('genus')}, {res.get('boundary_loops')} boundary loops")
-    if res.get("sizes") == "filled":
+    if res.get("repaired"):
+        acts = sorted({a.get("action", "?") for a in res.get("repair") or []})
+        text += "\n" + _wrap(f"REPAIRED ({len(res.get('repair') or [])} changes: {', '.join(acts)})", 46, 2)
+    elif res.get("sizes") == "filled":
         text += "\n(sizes filled in)"
-    return text, _OK if good else _BAD
+    return text, (_REPAIRED if res.get("repaired") else _OK) if good else _BAD
 
 
 def write_sheet(path: str | Path, lines: Sequence[Mapping[str, Any]], results: Sequence[Mapping[str, Any] | None],

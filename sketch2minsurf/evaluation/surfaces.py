@@ -33,6 +33,16 @@ prediction without sizes is decoded with every size set to ``missing_size`` time
 edge length of the predicted skeleton (0.15: the subjects' own ratio is 0.10 to 0.18, median
 0.13), and its line says ``sizes: "filled"``; ``missing_size: null`` makes such predictions
 decode failures instead.
+
+Repair. With ``repair`` on (the default), a skeleton the decoder refuses is first changed as
+little as it takes to be accepted (:func:`sketch2minsurf.decoder.repair.repair`: sizes filled
+as above or shrunk to fit, coincident nodes merged or moved apart, crossing pipes separated) and
+a build with the wrong topology is repaired once more and decoded again. Each line records the
+changes under ``repair`` (empty when none) and ``repaired``; ``summary.json`` counts the parsed
+predictions whose skeleton was repaired (``repaired``, ``repaired_share``). Only the surface
+comes from the repaired skeleton: the scores in ``predictions.jsonl`` are the evaluation's, of
+the prediction as the model wrote it, and this stage never rescores. ``repair: false`` decodes
+the predictions as they are.
 """
 
 from __future__ import annotations
@@ -99,6 +109,10 @@ class DecodePredictionsParams:
         default=True,
         metadata={"help": "decode again with the decoder's defaults where the fast settings give no manifold, watertight result"},
     )
+    repair: bool = field(
+        default=True,
+        metadata={"help": "repair skeletons the decoder refuses, recording the changes (false: decode them as they are)"},
+    )
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | None) -> "DecodePredictionsParams":
@@ -116,6 +130,8 @@ class DecodePredictionsParams:
             raise ValueError(f"params decode_predictions.missing_size = {p.missing_size!r}: a number > 0 or null")
         if not isinstance(p.retry_default, bool):
             raise ValueError(f"params decode_predictions.retry_default = {p.retry_default!r}: true or false")
+        if not isinstance(p.repair, bool):
+            raise ValueError(f"params decode_predictions.repair = {p.repair!r}: true or false")
         return p
 
     def decode_config(self, fast: bool = True):
@@ -145,7 +161,7 @@ class DecodePredictionsParams:
         changed = lambda c: {k: v for k, v in c.to_dict().items() if v != default[k]}  # noqa: E731
         return {"decoder": changed(self.decode_config()), "retry_decoder": changed(self.decode_config(fast=False)),
                 "alpha": float(self.alpha), "missing_size": self.missing_size, "max_skeletons": self.max_skeletons,
-                "retry_default": bool(self.retry_default)}
+                "retry_default": bool(self.retry_default), "repair": bool(self.repair)}
 
 
 def _as_params(params: Any) -> DecodePredictionsParams:
@@ -206,36 +222,63 @@ def decode_skeleton(sk: Skeleton, params: DecodePredictionsParams, config=None) 
     """Decode one skeleton; returns ``(line fields, surface mesh or None)``, never raises on bad input.
 
     1. The decoder's input rules (:func:`~sketch2minsurf.decoder.pipes.check_skeleton`): a
-       skeleton that breaks one fails at once, with the rule as its reason.
-    2. Decode with the stage's fast settings.
+       skeleton that breaks one fails at once, with the rule as its reason; with ``repair`` on it
+       is repaired instead (:func:`~sketch2minsurf.decoder.repair.repair`) and fails only where
+       the repair gives up.
+    2. Decode with the stage's fast settings; with ``repair`` on, a build of the wrong topology
+       is repaired (:func:`~sketch2minsurf.decoder.repair.repair_topology`) and decoded again.
     3. If that gives no edge-manifold surface with a watertight shell, or fails, decode again with
        the decoder's own defaults (under the ``decoder`` overrides), so that a failure is never an
        artifact of the coarse grid or the thin shell; the line says ``retried`` and why.
     """
     from ..decoder import DecodeError
     from ..decoder.pipes import check_skeleton
+    from ..decoder.repair import RepairConfig, repair, repair_topology
 
     config = config if config is not None else params.decode_config()
     t = time.perf_counter()
-    sk2, sizes = _filled(sk, params.missing_size)
+    actions: list = []
+    if params.repair:
+        sk2, sizes = sk, ("predicted" if sk.has_sizes else "filled")
+        settings = RepairConfig(size_factor=params.missing_size)
+    else:
+        sk2, sizes = _filled(sk, params.missing_size)
     out: dict[str, Any] = {"edge_manifold": False, "watertight": False, "genus": None, "boundary_loops": None,
                            "error": None, "seconds": 0.0, "sizes": sizes, "nodes": sk.n_nodes, "edges": sk.n_edges}
     mesh = None
     try:
-        check_skeleton(sk2, config)
+        if params.repair:
+            sk2, actions = repair(sk, config, settings)
+        else:
+            check_skeleton(sk2, config)
     except DecodeError as e:
         out["error"] = " ".join(str(e).split())
     except Exception as e:  # noqa: BLE001 - one skeleton's failure must never stop the row
         out["error"] = f"decoder failed ({type(e).__name__}): {' '.join(str(e).split())}"[:500]
     else:
         fields, mesh = _decode_once(sk2, params.alpha, config)
+        for _ in range(settings.max_decodes - 1 if params.repair else 0):
+            if fields.get("rule") != "topology":
+                break
+            try:
+                sk2, more = repair_topology(sk2, config, settings)
+            except DecodeError:
+                break  # the build's own reason stays the line's error
+            actions += more
+            fields, mesh = _decode_once(sk2, params.alpha, config)
         if not _good(fields) and params.retry_default:
             fallback = params.decode_config(fast=False)
             if fallback != config:
                 why = fields["error"] or ("not edge-manifold" if not fields["edge_manifold"] else "shell not watertight")
                 fields, mesh = _decode_once(sk2, params.alpha, fallback)
                 fields["retried"] = f"fast settings: {why}"
+        fields.pop("rule", None)
         out.update(fields)
+    if params.repair:
+        out["repair"] = [a.to_dict() for a in actions]
+        out["repaired"] = bool(actions)
+        if out["sizes"] == "filled" and not any(a.action == "fill_sizes" for a in actions):
+            out["sizes"] = "predicted"  # some nodes had sizes and the rest were not needed
     out["seconds"] = round(time.perf_counter() - t, 3)
     return out, mesh
 
@@ -251,7 +294,7 @@ def _decode_once(sk: Skeleton, alpha: float, config) -> tuple[dict[str, Any], An
     try:
         res = decode(sk, alpha, config=config)
     except DecodeError as e:
-        return {"edge_manifold": False, "watertight": False, "error": " ".join(str(e).split())}, None
+        return {"edge_manifold": False, "watertight": False, "error": " ".join(str(e).split()), "rule": e.rule}, None
     except Exception as e:  # noqa: BLE001 - one skeleton's failure must never stop the row
         return {"edge_manifold": False, "watertight": False,
                 "error": f"decoder failed ({type(e).__name__}): {' '.join(str(e).split())}"[:500]}, None
@@ -280,6 +323,11 @@ def summarise(results: Mapping[str, Mapping[str, Any]], counts: Mapping[str, int
     out: dict[str, Any] = {**rates(counts), "parsed": int(sum(counts.values())), "distinct": int(distinct),
                            "attempted": len(results), "decoded": sum(1 for r in results.values() if r["error"] is None),
                            "predictions": int(predictions), "rated": int(parsed)}
+    if any("repaired" in r for r in results.values()):
+        # parsed predictions whose skeleton the decoder refused and the repair changed
+        repaired = sum(counts[h] for h, r in results.items() if r.get("repaired"))
+        out["repaired"] = int(repaired)
+        out["repaired_share"] = repaired / parsed if parsed else 0.0
     if per_set:
         out["test_sets"] = {s: {**rates(c), "parsed": int(sum(c.values()))} for s, c in per_set.items()}
     return out

@@ -3,7 +3,7 @@
 The predictions are written by hand in the contract's format (docs/evaluation-contract.md): a
 square ring (genus 1, closed), the same ring with its nodes in another order (a duplicate), a
 tube (genus 0, two open ends), a cross of two pipes cutting through each other (the decoder
-refuses it) and a parse failure, over two test sets of a tiny dataset folder with real PNGs, and
+refuses it, the stage's repair separates the pipes) and a parse failure, over two test sets of a tiny dataset folder with real PNGs, and
 a real MLflow run in a temporary SQLite store.
 """
 
@@ -129,7 +129,11 @@ def test_surfaces_match_the_decoders_checks(decoded):
     assert (ring["genus"], ring["boundary_loops"]) == (1, 0)
     assert tube["error"] is None and tube["edge_manifold"] and tube["watertight"]
     assert (tube["genus"], tube["boundary_loops"]) == (0, 2)
-    assert cross["error"] and not cross["edge_manifold"] and not cross["watertight"]
+    # the cross is refused as predicted; repaired (its pipes moved apart) it decodes
+    assert cross["error"] is None and cross["edge_manifold"] and cross["watertight"]
+    assert cross["repaired"] and {a["action"] for a in cross["repair"]} == {"separate_pipes"}
+    assert cross["repair"][0]["nodes"] == [0, 1, 2, 3] and cross["repair"][0]["detail"]
+    assert ring["repaired"] is False and ring["repair"] == [] and tube["repair"] == []
     assert all(d["seconds"] >= 0 for d in lines.values())
     # The ring's surface kept for the sheet is the open surface the decoder checked.
     mesh = trimesh.load(decoded["out"] / "meshes" / f"{content_hash(RING)}.ply", process=False)
@@ -140,13 +144,15 @@ def test_surfaces_match_the_decoders_checks(decoded):
 def test_summary_rates_over_parsed_predictions(decoded):
     s = json.loads((decoded["out"] / "summary.json").read_text())
     assert s["manifold_rate"] == decoded["summary"]["manifold_rate"]  # the file is what the function returned
-    assert (s["predictions"], s["parsed"], s["distinct"], s["decoded"]) == (6, 5, 3, 2)
-    # ring x3 and tube decode; the cross fails: 4 of 5 parsed predictions.
-    assert s["manifold_rate"] == pytest.approx(4 / 5)
-    assert s["watertight_rate"] == pytest.approx(4 / 5)
-    assert s["decode_failure_rate"] == pytest.approx(1 / 5)
+    assert (s["predictions"], s["parsed"], s["distinct"], s["decoded"]) == (6, 5, 3, 3)
+    # ring x3 and tube decode as predicted, the cross once repaired: 5 of 5 parsed predictions.
+    assert s["manifold_rate"] == pytest.approx(1.0)
+    assert s["watertight_rate"] == pytest.approx(1.0)
+    assert s["decode_failure_rate"] == 0.0
+    assert (s["repaired"], s["repaired_share"]) == (1, pytest.approx(1 / 5))
+    assert s["settings"]["repair"] is True
     assert s["test_sets"]["line"]["parsed"] == 2 and s["test_sets"]["line"]["manifold_rate"] == 1.0
-    assert s["test_sets"]["sketch"]["decode_failure_rate"] == pytest.approx(1 / 3)
+    assert s["test_sets"]["sketch"]["decode_failure_rate"] == 0.0
     assert s["settings"]["decoder"]["max_iterations"] == 15  # the fast settings are recorded
 
 
@@ -161,8 +167,8 @@ def test_sheet_is_an_image_and_logged_to_the_run(decoded):
         pixels = np.asarray(im.convert("L"))
     assert pixels.std() > 10  # something was drawn
     run = decoded["client"].get_run(decoded["run_id"])
-    assert run.data.metrics["manifold_rate"] == pytest.approx(0.8)
-    assert run.data.metrics["decode_failure_rate"] == pytest.approx(0.2)
+    assert run.data.metrics["manifold_rate"] == pytest.approx(1.0)
+    assert run.data.metrics["decode_failure_rate"] == pytest.approx(0.0)
     assert "watertight_rate" in run.data.metrics
     arts = [a.path for a in decoded["client"].list_artifacts(decoded["run_id"], "sheets")]
     assert arts == ["sheets/sheet.png"]
@@ -203,6 +209,20 @@ def test_predictions_without_sizes_are_filled_or_fail(tmp_path):
     assert filled["sizes"] == "filled" and filled["error"] is None and filled["genus"] == 1
     refused, mesh = decode_skeleton(bare, DecodePredictionsParams(missing_size=None))
     assert mesh is None and refused["error"] and "size" in refused["error"]
+
+
+def test_repair_off_refuses_as_predicted_and_scores_stay_unrepaired(decoded, tmp_path):
+    from sketch2minsurf.evaluation.surfaces import DecodePredictionsParams, decode_skeleton
+
+    refused, mesh = decode_skeleton(CROSS, DecodePredictionsParams(repair=False))
+    assert mesh is None and "cut through each other" in refused["error"] and "repair" not in refused
+    fixed, mesh = decode_skeleton(CROSS, DecodePredictionsParams())
+    assert mesh is not None and fixed["repaired"] and fixed["error"] is None
+    # The stage never rescores: the row's predictions (their skeletons and scores) are untouched
+    # and the sheet's score is the one the evaluation computed on the unrepaired prediction.
+    lines = [json.loads(t) for t in (decoded["root"] / "eval" / "r1" / "predictions.jsonl").read_text().splitlines()]
+    cross_line = next(d for d in lines if d["skeleton"] and content_hash(Skeleton.from_dict(d["skeleton"])) == content_hash(CROSS))
+    assert Skeleton.from_dict(cross_line["skeleton"]) == CROSS and cross_line["metrics"]["score"] == 0.7
 
 
 def test_cli_decodes_a_row_and_refuses_another_rows_eval(tmp_path, capsys):

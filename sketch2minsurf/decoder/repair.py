@@ -14,8 +14,9 @@ again. The fixes, in the decoder's order of rules:
 ``merge_nodes`` / ``spread_nodes``
     Two coincident nodes joined by an edge are one node written twice: they merge, the
     zero-length edge goes and duplicate edges left by the merge go too. Other coincident nodes
-    move apart on a small circle in the image plane; a skeleton whose nodes all sit at one point
-    is laid out afresh from its graph (classical scaling of the graph distances, per component).
+    move apart on a small circle in the image plane. A skeleton whose nodes all sit at one point,
+    or within ``collapse`` sizes of each other, has lost its shape: it is laid out afresh from its
+    graph (classical scaling of the graph distances, per component, in the image plane).
 ``shrink_sizes``
     Sizes that do not fit their edges (pipes cutting through each other, an open end too close
     to a junction or to another pipe, neighbours overlapping beyond their shared node) shrink
@@ -81,6 +82,12 @@ class RepairConfig:
     min_cells: float = field(
         default=1.6,
         metadata={"help": "sizes never shrink below this many grid cells of the decoder's finest default grid"},
+    )
+    collapse: float = field(
+        default=2.0,
+        # under one tube's diameter the positions say nothing of the shape; above it, sizes
+        # shrink to fit and the shape the model drew is kept
+        metadata={"help": "a skeleton whose extent is under this many median sizes has lost its shape: laid out afresh"},
     )
     max_rounds: int = field(default=40, metadata={"help": "most check-and-fix rounds before giving up"})
     max_decodes: int = field(default=3, metadata={"help": "decode_repaired: most decodes before giving up"})
@@ -232,6 +239,24 @@ def _layout(n: int, edges: np.ndarray) -> np.ndarray:
     return out
 
 
+def _collapsed(w: _Work, s: RepairConfig) -> bool:
+    """Whether every node lies within ``collapse`` median sizes of the others (no shape survives)."""
+    return len(w.pos) > 2 and float(np.ptp(w.pos, axis=0).max()) < s.collapse * float(np.median(w.sz))
+
+
+def _relayout(w: _Work, s: RepairConfig, why: str) -> list[RepairAction]:
+    """Nothing of the geometry survives: lay the graph out afresh, about the old centre, at the
+    edge length the sizes imply (the median size is ``size_factor`` of an edge)."""
+    n = len(w.pos)
+    L = float(np.median(w.sz)) / (s.size_factor or DEFAULT_REPAIR.size_factor)
+    xy = _layout(n, w.edges) * L
+    c = w.pos.mean(axis=0)
+    xy -= xy.mean(axis=0)
+    w.pos = np.column_stack([c[0] + xy[:, 0], c[1] + xy[:, 1], np.full(n, c[2])])
+    return [RepairAction("spread_nodes", w.nodes_of(range(n)),
+                         detail=f"{why}: laid out from the graph, edges about {L:.3g} long")]
+
+
 def _separate_coincident(w: _Work, s: RepairConfig) -> list[RepairAction]:
     pairs = coincident_pairs(w.skeleton())
     if not len(pairs):
@@ -240,15 +265,7 @@ def _separate_coincident(w: _Work, s: RepairConfig) -> list[RepairAction]:
     groups = _clusters(n, pairs)
     acts: list[RepairAction] = []
     if len(groups) == 1 and len(groups[0]) == n:
-        # Every node at one point: nothing of the geometry survives, so lay the graph out
-        # afresh at the length the sizes imply (the median size is size_factor of an edge).
-        L = float(np.median(w.sz)) / (s.size_factor or DEFAULT_REPAIR.size_factor)
-        xy = _layout(n, w.edges) * L
-        c = w.pos.mean(axis=0)
-        xy -= xy.mean(axis=0)
-        w.pos = np.column_stack([c[0] + xy[:, 0], c[1] + xy[:, 1], np.full(n, c[2])])
-        return [RepairAction("spread_nodes", w.nodes_of(range(n)),
-                             detail=f"all {n} nodes at one point: laid out from the graph, edges about {L:.3g} long")]
+        return _relayout(w, s, f"all {n} nodes at one point")
     adj = {(int(min(a, b)), int(max(a, b))) for a, b in w.edges.tolist()}
     merges: list[tuple[int, int]] = []
     for g in groups:
@@ -434,6 +451,9 @@ _FIXES = {
     "open_end": _fix_open_ends,
 }
 
+#: The rules about where nodes are (a collapsed skeleton is laid out afresh before any of them).
+_GEOMETRIC = frozenset({"coincide", "junction", "clearance", "overlap", "open_end"})
+
 
 def clean_edges(obj: Any) -> tuple[Any, list[RepairAction]]:
     """A skeleton JSON object without the edges a skeleton may not have: self-loops and second
@@ -483,7 +503,10 @@ def repair(skeleton: Skeleton | Mapping[str, Any], config: DecodeConfig = DEFAUL
         except DecodeError as e:
             err = e
         fix = _FIXES.get(err.rule)
-        done = fix(w, config, settings) if fix is not None else []
+        if err.rule in _GEOMETRIC and _collapsed(w, settings):
+            done = _relayout(w, settings, f"all {len(w.pos)} nodes within {settings.collapse:g} sizes of each other")
+        else:
+            done = fix(w, config, settings) if fix is not None else []
         if not done:
             raise RepairError(f"cannot repair the skeleton: {err}", err.rule)
         actions += done

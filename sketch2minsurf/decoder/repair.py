@@ -90,9 +90,9 @@ class RepairConfig:
         metadata={"help": "a skeleton whose extent is under this many median sizes has lost its shape: laid out afresh"},
     )
     max_rounds: int = field(default=40, metadata={"help": "most check-and-fix rounds before giving up"})
-    max_decodes: int = field(default=3, metadata={"help": "decode_repaired: most decodes before giving up"})
+    max_decodes: int = field(default=4, metadata={"help": "decode_repaired: most decodes before giving up"})
     topology_shrink: float = field(
-        default=0.75, metadata={"help": "decode_repaired: size factor after a build with the wrong topology"}
+        default=0.6, metadata={"help": "decode_repaired: size factor after a build with the wrong topology"}
     )
 
     def __post_init__(self) -> None:
@@ -521,13 +521,18 @@ def repair(skeleton: Skeleton | Mapping[str, Any], config: DecodeConfig = DEFAUL
 
 def repair_topology(skeleton: Skeleton, config: DecodeConfig = DEFAULT_CONFIG,
                     settings: RepairConfig = DEFAULT_REPAIR) -> tuple[Skeleton, list[RepairAction]]:
-    """After a build with the wrong topology: sizes below the grid's floor grow to it, or else
-    every size shrinks by ``settings.topology_shrink`` (the pipes then stand further apart);
-    then :func:`repair` again."""
+    """After a build with the wrong topology: a collapsed skeleton is laid out afresh, sizes
+    below the grid's floor grow to it, or else every size shrinks by ``settings.topology_shrink``
+    (the pipes then stand further apart and small loops keep their holes); then :func:`repair`
+    again."""
     w = _Work(skeleton)
     floor = w.floor(config, settings.min_cells)
     low = np.flatnonzero(w.sz < floor)
-    if low.size:
+    if _collapsed(w, settings):
+        # a loop of pipes this small closes its own hole, which no input rule catches
+        act = _relayout(w, settings, f"built surface had the wrong topology and all {len(w.pos)} nodes lie within "
+                        f"{settings.collapse:g} sizes of each other")[0]
+    elif low.size:
         w.sz[low] = floor
         act = RepairAction("grow_sizes", w.nodes_of(low),
                            detail=f"built surface had the wrong topology: sizes below the grid's {floor:.3g} raised to it")

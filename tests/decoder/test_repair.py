@@ -188,7 +188,19 @@ def test_wrong_topology_grows_tiny_sizes_or_shrinks_all():
     sk, acts = repair_topology(thin)
     assert _actions(acts)[0] == "grow_sizes" and (sk.sizes > 0.002).all()
     sk, acts = repair_topology(RING)
-    assert _actions(acts)[0] == "shrink_sizes" and sk.sizes == pytest.approx(RING.sizes * 0.75)
+    assert _actions(acts)[0] == "shrink_sizes" and sk.sizes == pytest.approx(RING.sizes * 0.6)
+
+
+def test_a_loop_too_small_for_its_sizes_is_laid_out_when_the_build_closes_its_hole():
+    # the decoder's input rules accept this triangle, but its fat pipes fill the hole
+    tri = _sk([(0.0, 0.0, 0.0), (0.02, 0.01, 0.0), (0.01, 0.03, 0.0)], 0.19, [(0, 1), (1, 2), (2, 0)])
+    check_skeleton(tri)
+    with pytest.raises(DecodeError, match="genus 0 \\(expected 1\\)") as e:
+        decode(tri)
+    assert e.value.rule == "topology"
+    res, acts = decode_repaired(tri)
+    assert _actions(acts) == ["spread_nodes"]
+    assert res.report["genus"] == 1 and res.report["edge_manifold"] and res.report["solid"]["watertight"]
 
 
 def test_gives_up_loudly_within_its_round_budget():

@@ -68,3 +68,17 @@ def test_a_parsed_prediction_is_written_and_decoded(tmp_path):
     assert report["solid"]["watertight"] and (tmp_path / "surface.ply").is_file()
     with pytest.raises(ValueError, match="relative frame"):
         write_prediction(describe(truth, "v1"), "v1", tmp_path / "v1", decode=True)
+
+
+def test_a_refused_prediction_is_repaired_for_its_surface_and_kept_as_predicted(tmp_path):
+    # two pipes crossing at the origin: the decoder refuses them as predicted
+    cross = Skeleton([(-0.6, 0, 0), (0.6, 0, 0), (0, -0.6, 0), (0, 0.6, 0)], [0.1] * 4, [(0, 1), (2, 3)],
+                     ["solid", "solid"])
+    text = describe(cross, "v4")
+    with pytest.raises(ValueError, match="did not decode: pipes of edge 0"):
+        write_prediction(text, "v4", tmp_path / "off", decode=True, repair=False)
+    res = write_prediction(text, "v4", tmp_path / "on", decode=True)
+    report = json.loads((tmp_path / "on" / "report.json").read_text())
+    assert [a["action"] for a in report["repair"]] == ["separate_pipes"] and res["repair"] == report["repair"]
+    assert report["edge_manifold"] and report["solid"]["watertight"]
+    assert Skeleton.load(tmp_path / "on" / "skeleton.json") == cross  # the model's skeleton, unrepaired

@@ -241,3 +241,14 @@ def test_cli_decodes_a_row_and_refuses_another_rows_eval(tmp_path, capsys):
     capsys.readouterr()
     assert main(args + ["--row", "r2"]) == 2
     assert "evaluation of row 'r1', not 'r2'" in capsys.readouterr().err
+
+
+def test_sheet_titles_mark_repaired_surfaces():
+    from sketch2minsurf.evaluation.sheets import _OK, _REPAIRED, _surface_title
+
+    res = {"edge_manifold": True, "watertight": True, "genus": 0, "boundary_loops": 4, "error": None,
+           "repaired": True, "repair": [{"action": "separate_pipes", "nodes": [0, 1, 2, 3], "detail": "moved"}]}
+    text, color = _surface_title(res, "ok")
+    assert "REPAIRED (1 changes: separate_pipes)" in text and color == _REPAIRED
+    text, color = _surface_title({**res, "repaired": False, "repair": []}, "ok")
+    assert "REPAIRED" not in text and color == _OK

@@ -9,8 +9,8 @@ again. The fixes, in the decoder's order of rules:
 
 ``fill_sizes``
     Nodes without a size (or with size 0) get the median of the given sizes; where no node has
-    one, ``size_factor`` times the median edge length (then the median nearest-node distance,
-    then ``fallback_edge`` for a skeleton with no length at all).
+    one, ``size_factor`` times the median edge length (the skeleton's extent where it has no
+    edge of any length, ``fallback_edge`` where its nodes all sit at one point).
 ``merge_nodes`` / ``spread_nodes``
     Two coincident nodes joined by an edge are one node written twice: they merge, the
     zero-length edge goes and duplicate edges left by the merge go too. Other coincident nodes

@@ -256,21 +256,27 @@ def decode_skeleton(sk: Skeleton, params: DecodePredictionsParams, config=None) 
     except Exception as e:  # noqa: BLE001 - one skeleton's failure must never stop the row
         out["error"] = f"decoder failed ({type(e).__name__}): {' '.join(str(e).split())}"[:500]
     else:
-        fields, mesh = _decode_once(sk2, params.alpha, config)
-        for _ in range(settings.max_decodes - 1 if params.repair else 0):
-            if fields.get("rule") != "topology":
-                break
-            try:
-                sk2, more = repair_topology(sk2, config, settings)
-            except DecodeError:
-                break  # the build's own reason stays the line's error
-            actions += more
-            fields, mesh = _decode_once(sk2, params.alpha, config)
+        def attempt(sk_in: Skeleton, cfg):
+            # one decode; with repair on, a build of the wrong topology is repaired and decoded again
+            nonlocal actions
+            fields, mesh = _decode_once(sk_in, params.alpha, cfg)
+            for _ in range(settings.max_decodes - 1 if params.repair else 0):
+                if fields.get("rule") != "topology":
+                    break
+                try:
+                    sk_in, more = repair_topology(sk_in, cfg, settings)
+                except DecodeError:
+                    break  # the build's own reason stays the line's error
+                actions = actions + more
+                fields, mesh = _decode_once(sk_in, params.alpha, cfg)
+            return sk_in, fields, mesh
+
+        sk2, fields, mesh = attempt(sk2, config)
         if not _good(fields) and params.retry_default:
             fallback = params.decode_config(fast=False)
             if fallback != config:
                 why = fields["error"] or ("not edge-manifold" if not fields["edge_manifold"] else "shell not watertight")
-                fields, mesh = _decode_once(sk2, params.alpha, fallback)
+                sk2, fields, mesh = attempt(sk2, fallback)
                 fields["retried"] = f"fast settings: {why}"
         fields.pop("rule", None)
         out.update(fields)

@@ -27,7 +27,8 @@ With ``--predictions`` the parsed skeletons of a row's ``predictions.jsonl`` (li
 Every case is decoded by the stage's own function
 (:func:`sketch2minsurf.evaluation.surfaces.decode_skeleton`, fast settings and the retry at the
 decoder's defaults) twice: with ``repair: false`` (the stage before the repair: missing sizes
-filled, everything else refused) and with ``repair: true``. A case counts as decoded when it
+filled, everything else refused) and with ``repair: true``; the decoder alone (no size filling
+either) is the first of these with every skeleton without sizes counted as refused. A case counts as decoded when it
 gives an edge-manifold surface and a watertight shell. The script prints, per case, the shares
 decoded without and with repair, the share repaired, and the median seconds of the repair itself
 (:func:`sketch2minsurf.decoder.repair.repair`, timed alone) and of the whole repaired decode.
@@ -155,7 +156,8 @@ def measure(sk, params_off, params_on) -> dict:
     t_repair = time.perf_counter() - t
     t = time.perf_counter()
     on, _ = decode_skeleton(sk, params_on)
-    return {"off": _good(off), "on": _good(on), "repaired": bool(on.get("repaired")), "t_repair": t_repair,
+    # the decoder alone, without the stage's size filling: a skeleton without sizes is refused
+    return {"plain": _good(off) and sk.has_sizes, "off": _good(off), "on": _good(on), "repaired": bool(on.get("repaired")), "t_repair": t_repair,
             "t_decode": time.perf_counter() - t, "error_on": on.get("error"), "error_off": off.get("error"),
             "actions": sorted({a["action"] for a in on.get("repair") or []})}
 
@@ -198,15 +200,16 @@ def main(argv=None) -> int:
     print(f"{len(todo)} skeletons ({a.subjects} subjects x {len(cases)} cases"
           f"{', plus ' + str(len(rows.get('file', []))) + ' from ' + str(a.predictions) if a.predictions else ''}), "
           f"{time.perf_counter() - t0:.0f} s; cpu count {os.cpu_count()}")
-    print(f"| case | n | decoded without repair | decoded with repair | repaired | median repair s | median decode s (repaired) |")
-    print("|---|---|---|---|---|---|---|")
+    print("| case | n | decoder alone | stage without repair (sizes filled) | with repair | repaired | "
+          "median repair s | median decode s (repaired) |")
+    print("|---|---|---|---|---|---|---|---|")
     allm = [m for ms in rows.values() for m in ms]
     for case, ms in list(rows.items()) + [("all", allm)]:
         n = len(ms)
         rep = [m["t_repair"] for m in ms if m["repaired"]]
         dec = [m["t_decode"] for m in ms if m["repaired"]]
         med = lambda v: f"{statistics.median(v):.3f}" if v else "-"  # noqa: E731
-        print(f"| {case} | {n} | {sum(m['off'] for m in ms) / n:.0%} | {sum(m['on'] for m in ms) / n:.0%} | "
+        print(f"| {case} | {n} | {sum(m['plain'] for m in ms) / n:.0%} | {sum(m['off'] for m in ms) / n:.0%} | {sum(m['on'] for m in ms) / n:.0%} | "
               f"{sum(m['repaired'] for m in ms) / n:.0%} | {med(rep)} | {med(dec)} |")
     if a.json is not None:
         a.json.write_text(json.dumps(allm, indent=1) + "\n")

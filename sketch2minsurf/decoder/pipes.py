@@ -11,7 +11,10 @@ meets a clean circle. A node without edges is a ball.
 Before anything is built, :func:`check_skeleton` rejects input the build cannot turn into a
 surface of the right topology: missing or zero sizes, coincident nodes, pipes that would cut
 through each other, open ends too close to a junction. Each :class:`DecodeError` names the nodes
-or edges and the fix, because the usual cause is a model prediction a person has to edit.
+or edges and the fix, because the usual cause is a model prediction a person has to edit, and
+its ``rule``. The finders behind the checks (:func:`coincident_pairs`, :func:`junction_violations`,
+:func:`clearance_violations`, :func:`open_end_violations`) list every violation, not only the
+first, so the skeleton repair (:mod:`.repair`) fixes exactly what the checks refuse.
 """
 
 from __future__ import annotations

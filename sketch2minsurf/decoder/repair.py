@@ -233,6 +233,13 @@ def _layout(n: int, edges: np.ndarray) -> np.ndarray:
             xy *= np.where(xy[np.argmax(np.abs(xy), axis=0), [0, 1]] < 0, -1.0, 1.0)  # a fixed sign
             if m == 2 or np.ptp(xy[:, 1]) < 1e-9:
                 xy[:, 1] = 0.0
+        # Nodes the graph cannot tell apart (two leaves of one node) land on one point: put
+        # them on a small circle, a quarter edge out, so the layout never merges them.
+        from scipy.spatial import cKDTree
+
+        for g in _clusters(m, cKDTree(xy).query_pairs(1e-6, output_type="ndarray")):
+            ang = 2 * math.pi * np.arange(len(g)) / len(g)
+            xy[g] += 0.25 * np.column_stack([np.cos(ang), np.sin(ang)])
         xy[:, 0] += x0 - xy[:, 0].min()
         out[idx] = xy
         x0 = float(xy[:, 0].max()) + 1.5

@@ -527,49 +527,63 @@ def repair(skeleton: Skeleton | Mapping[str, Any], config: DecodeConfig = DEFAUL
 
 
 def repair_topology(skeleton: Skeleton, config: DecodeConfig = DEFAULT_CONFIG,
-                    settings: RepairConfig = DEFAULT_REPAIR) -> tuple[Skeleton, list[RepairAction]]:
-    """After a build with the wrong topology: a collapsed skeleton is laid out afresh, sizes
-    below the grid's floor grow to it, or else every size shrinks by ``settings.topology_shrink``
-    (the pipes then stand further apart and small loops keep their holes); then :func:`repair`
-    again."""
+                    settings: RepairConfig = DEFAULT_REPAIR,
+                    reason: str = "built surface had the wrong topology") -> tuple[Skeleton, list[RepairAction]]:
+    """After a decode the skeleton rules could not foresee failing (a build of the wrong
+    topology, or a surface without an edge-manifold, watertight result: ``reason``): a collapsed
+    skeleton is laid out afresh, sizes below the grid's floor grow to it, or else every size
+    shrinks by ``settings.topology_shrink`` (the pipes then stand further apart, small loops keep
+    their holes and the shell's sheets their room); then :func:`repair` again."""
     w = _Work(skeleton)
     floor = w.floor(config, settings.min_cells)
     low = np.flatnonzero(w.sz < floor)
     if _collapsed(w, settings):
         # a loop of pipes this small closes its own hole, which no input rule catches
-        act = _relayout(w, settings, f"built surface had the wrong topology and all {len(w.pos)} nodes lie within "
+        act = _relayout(w, settings, f"{reason} and all {len(w.pos)} nodes lie within "
                         f"{settings.collapse:g} sizes of each other")[0]
     elif low.size:
         w.sz[low] = floor
-        act = RepairAction("grow_sizes", w.nodes_of(low),
-                           detail=f"built surface had the wrong topology: sizes below the grid's {floor:.3g} raised to it")
+        act = RepairAction("grow_sizes", w.nodes_of(low), detail=f"{reason}: sizes below the grid's {floor:.3g} raised to it")
     else:
         w.sz *= settings.topology_shrink
         act = RepairAction("shrink_sizes", w.nodes_of(range(len(w.sz))),
-                           detail=f"built surface had the wrong topology: every size x{settings.topology_shrink:g}")
+                           detail=f"{reason}: every size x{settings.topology_shrink:g}")
     sk, more = repair(w.skeleton(), config, settings)
     return sk, [act] + more
+
+
+def _good(report: Mapping[str, Any]) -> bool:
+    return bool(report["edge_manifold"]) and bool(report["solid"]["watertight"])
 
 
 def decode_repaired(skeleton: Skeleton | Mapping[str, Any], alpha: float = 0.6, thickness: float | None = None, *,
                     resolution: int | None = None, config: DecodeConfig = DEFAULT_CONFIG,
                     settings: RepairConfig = DEFAULT_REPAIR, progress: bool = False):
-    """:func:`repair`, then :func:`~.api.decode`; a build with the wrong topology is repaired by
+    """:func:`repair`, then :func:`~.api.decode`; a build with the wrong topology, or a decode
+    whose surface is not edge-manifold or whose shell is not watertight, is repaired by
     :func:`repair_topology` and decoded again, at most ``settings.max_decodes`` decodes in all.
 
     Returns ``(DecodeResult, actions)``; the result's report gets ``"repair"``, the actions as
-    dicts. Raises :class:`RepairError` when no decode succeeds.
+    dicts (the last decode's result where none was edge-manifold and watertight: the decoder
+    accepted it, its report says what is wrong). Raises :class:`RepairError` when no decode
+    succeeds.
     """
     from .api import decode
 
     sk, actions = repair(skeleton, config, settings)
     for k in range(settings.max_decodes):
+        last = k + 1 == settings.max_decodes
         try:
             res = decode(sk, alpha, thickness, resolution=resolution, config=config, progress=progress)
         except DecodeError as e:
-            if e.rule != "topology" or k + 1 == settings.max_decodes:
+            if e.rule != "topology" or last:
                 raise RepairError(f"repaired skeleton still refused after {k + 1} decode(s): {e}", e.rule) from e
             sk, more = repair_topology(sk, config, settings)
+            actions += more
+            continue
+        if not _good(res.report) and not last:
+            why = "surface not edge-manifold" if not res.report["edge_manifold"] else "shell not watertight"
+            sk, more = repair_topology(sk, config, settings, reason=why)
             actions += more
             continue
         res.report["repair"] = [a.to_dict() for a in actions]

@@ -256,28 +256,35 @@ def decode_skeleton(sk: Skeleton, params: DecodePredictionsParams, config=None) 
     except Exception as e:  # noqa: BLE001 - one skeleton's failure must never stop the row
         out["error"] = f"decoder failed ({type(e).__name__}): {' '.join(str(e).split())}"[:500]
     else:
-        def attempt(sk_in: Skeleton, cfg):
-            # one decode; with repair on, a build of the wrong topology is repaired and decoded again
+        def attempt(sk_in: Skeleton, cfg, last: bool):
+            # One decode. With repair on, a build of the wrong topology is repaired and decoded
+            # again, and so, on the last settings tried, is a surface that is not edge-manifold
+            # with a watertight shell (earlier, the retry at the defaults comes first: it
+            # changes no skeleton).
             nonlocal actions
             fields, mesh = _decode_once(sk_in, params.alpha, cfg)
             for _ in range(settings.max_decodes - 1 if params.repair else 0):
-                if fields.get("rule") != "topology":
+                if fields.get("rule") == "topology":
+                    why = "built surface had the wrong topology"
+                elif last and fields["error"] is None and not _good(fields):
+                    why = "surface not edge-manifold" if not fields["edge_manifold"] else "shell not watertight"
+                else:
                     break
                 try:
-                    sk_in, more = repair_topology(sk_in, cfg, settings)
+                    sk_in, more = repair_topology(sk_in, cfg, settings, reason=why)
                 except DecodeError:
-                    break  # the build's own reason stays the line's error
+                    break  # the decode's own reason stays the line's error
                 actions = actions + more
                 fields, mesh = _decode_once(sk_in, params.alpha, cfg)
             return sk_in, fields, mesh
 
-        sk2, fields, mesh = attempt(sk2, config)
-        if not _good(fields) and params.retry_default:
-            fallback = params.decode_config(fast=False)
-            if fallback != config:
-                why = fields["error"] or ("not edge-manifold" if not fields["edge_manifold"] else "shell not watertight")
-                sk2, fields, mesh = attempt(sk2, fallback)
-                fields["retried"] = f"fast settings: {why}"
+        fallback = params.decode_config(fast=False)
+        retry = params.retry_default and fallback != config
+        sk2, fields, mesh = attempt(sk2, config, not retry)
+        if not _good(fields) and retry:
+            why = fields["error"] or ("not edge-manifold" if not fields["edge_manifold"] else "shell not watertight")
+            sk2, fields, mesh = attempt(sk2, fallback, True)
+            fields["retried"] = f"fast settings: {why}"
         fields.pop("rule", None)
         out.update(fields)
     if params.repair:

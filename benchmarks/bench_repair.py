@@ -189,6 +189,11 @@ def main(argv=None) -> int:
             todo.append((case, corrupt(sk, case, np.random.default_rng(np.random.SeedSequence([a.seed, k, c_i])))))
     if a.predictions is not None:
         todo += [("file", sk) for sk in file_skeletons(a.predictions)]
+    # one untimed repair of a collapsed skeleton first, so no timing pays for first imports
+    from sketch2minsurf.decoder.repair import repair
+    from sketch2minsurf.skeleton import Skeleton
+
+    repair(Skeleton(np.zeros((3, 3)), None, [(0, 1), (1, 2)], [1, 1]))
     rows: dict[str, list[dict]] = {}
     t0 = time.perf_counter()
     for case, sk in todo:

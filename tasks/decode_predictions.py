@@ -6,7 +6,9 @@ section of the params mapping ``data`` and runs
 ``eval_dir/predictions.jsonl`` decoded once, ``surfaces.jsonl``, ``summary.json`` (DVC metrics:
 manifold, watertight and decode-failure rates over the parsed predictions), ``meshes/`` and the
 comparison sheet ``sheet.png`` in ``out_dir``; the rates and the sheet are added to the row's
-MLflow evaluation run (the id ``eval_dir/run.json`` records).
+MLflow evaluation run (the id ``eval_dir/run.json`` records). Skeletons the decoder refuses are
+repaired first unless ``decode_predictions.repair`` is false; ``surfaces.jsonl`` lists each
+skeleton's changes and ``summary.json`` the repaired count and share.
 
 Run by ``dvc.yaml``::
 
@@ -59,7 +61,8 @@ def main(argv: list[str] | None = None) -> int:
 
         data = read_params(a.params, "decode_predictions")
         summary = decode_predictions(data, a.row, a.eval, a.dataset, a.out, log_mlflow=not a.no_mlflow)
-        keys = ("manifold_rate", "watertight_rate", "decode_failure_rate", "parsed", "distinct", "decoded", "seconds")
+        keys = ("manifold_rate", "watertight_rate", "decode_failure_rate", "parsed", "distinct", "decoded", "repaired",
+                "seconds")
         print(json.dumps({k: summary.get(k) for k in keys}), file=sys.stderr)
 
     return run_stage(body)

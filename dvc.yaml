@@ -228,6 +228,7 @@ stages:
         - sketch2minsurf/decoder/pipes.py
         - sketch2minsurf/decoder/preview.py
         - sketch2minsurf/decoder/relax.py
+        - sketch2minsurf/decoder/repair.py
         - sketch2minsurf/decoder/shell.py
         - sketch2minsurf/description.py
         - sketch2minsurf/evaluation/__init__.py
@@ -297,6 +298,7 @@ stages:
         - sketch2minsurf/decoder/pipes.py
         - sketch2minsurf/decoder/preview.py
         - sketch2minsurf/decoder/relax.py
+        - sketch2minsurf/decoder/repair.py
         - sketch2minsurf/decoder/shell.py
         - sketch2minsurf/description.py
         - sketch2minsurf/evaluation/__init__.py

@@ -556,13 +556,14 @@ def _good(report: Mapping[str, Any]) -> bool:
     return bool(report["edge_manifold"]) and bool(report["solid"]["watertight"])
 
 
-def decode_repaired(skeleton: Skeleton | Mapping[str, Any], alpha: float = 0.6, thickness: float | None = None, *,
+def decode_repaired(skeleton: Skeleton | Mapping[str, Any], alpha: float | None = None, thickness: float | None = None, *,
                     resolution: int | None = None, config: DecodeConfig = DEFAULT_CONFIG,
                     settings: RepairConfig = DEFAULT_REPAIR, progress: bool = False):
     """:func:`repair`, then :func:`~.api.decode`; a build with the wrong topology, or a decode
     whose surface is not edge-manifold or whose shell is not watertight, is repaired by
     :func:`repair_topology` and decoded again, at most ``settings.max_decodes`` decodes in all.
 
+    ``alpha`` None is ``config.alpha``, as for :func:`~.api.decode`.
     Returns ``(DecodeResult, actions)``; the result's report gets ``"repair"``, the actions as
     dicts (the last decode's result where none was edge-manifold and watertight: the decoder
     accepted it, its report says what is wrong). Raises :class:`RepairError` when no decode

@@ -166,6 +166,8 @@ def learning_check_command(
     limit: Optional[int] = typer.Option(None, help="first N test records only"),
     max_new_tokens: int = typer.Option(1024, help="generation budget per sample"),
     out: Optional[Path] = typer.Option(None, help="also write the report here (JSON)"),
+    constrained: bool = typer.Option(False, "--constrained/--free",
+                                     help="generate under the description grammar (free by default: the parse rate then says what the model learnt)"),
 ) -> None:
     """Parse rate, score against the best blind answer, and true- vs shuffled-image loss."""
     from sketch2minsurf.io import atomic_write_text
@@ -174,7 +176,7 @@ def learning_check_command(
 
     try:
         report = learning_check(base_model, dataset, renders, adapter=adapter, version=version, test_file=test_file,
-                                limit=limit, max_new_tokens=max_new_tokens)
+                                limit=limit, max_new_tokens=max_new_tokens, constrained=constrained)
     except ValueError as e:
         _fail(str(e))
     text = json.dumps(report, indent=2)

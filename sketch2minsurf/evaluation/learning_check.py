@@ -52,8 +52,9 @@ def teacher_forced_loss(model, proc, records, image_override=None, batch_size: i
 
 def generate_descriptions(model, proc, records, max_new_tokens: int = 1024, sample: bool = False,
                           temperature: float = 1.0, top_p: float = 0.95, progress: bool = True,
-                          batch_size: int = 16) -> list[str]:
-    """One generated description per record, in left-padded batches (greedy unless ``sample``).
+                          batch_size: int = 16, grammar=None) -> list[str]:
+    """One generated description per record, in left-padded batches (greedy unless ``sample``;
+    under the description ``grammar`` when one is given).
 
     The evaluation stage's generator (:func:`sketch2minsurf.evaluation.generate.generate_texts`);
     greedy batched output equals one-at-a-time output (tested there).
@@ -61,7 +62,8 @@ def generate_descriptions(model, proc, records, max_new_tokens: int = 1024, samp
     from .generate import generate_texts
 
     texts = generate_texts(model, proc, records, batch_size=batch_size, max_new_tokens=max_new_tokens,
-                           temperature=temperature if sample else 0.0, top_p=top_p, seed=None, progress=progress)
+                           temperature=temperature if sample else 0.0, top_p=top_p, seed=None, progress=progress,
+                           grammar=grammar)
     return [t[0] for t in texts]
 
 
@@ -113,8 +115,12 @@ def judge(texts, test, train, version: str, *, loss_true: float, loss_shuffled: 
 def learning_check(base_model: str | Path, dataset_dir: str | Path, renders_dir: str | Path, *, adapter: str | Path | None = None,
                    version: str = "v4", test_file: str = "test_overlay.jsonl", limit: int | None = None,
                    max_new_tokens: int = 1024, seed: int = 0, num_threads: int = 2, progress: bool = True,
-                   score_margin: float = 0.02, loss_margin: float = 0.02) -> dict[str, Any]:
-    """The three measurements of the module docstring, as a dict (also what the CLI prints)."""
+                   score_margin: float = 0.02, loss_margin: float = 0.02, constrained: bool = False) -> dict[str, Any]:
+    """The three measurements of the module docstring, as a dict (also what the CLI prints).
+
+    ``constrained`` generates under the description grammar; off by default, since the parse
+    rate is then 1 by construction and no longer says whether the model learnt the format.
+    """
     import torch
 
     from sketch2minsurf.models.load import load_model
@@ -134,12 +140,16 @@ def learning_check(base_model: str | Path, dataset_dir: str | Path, renders_dir:
     loss_shuf = teacher_forced_loss(model, proc, test, image_override=shuffled)
 
     # 1. Parse rate and 2. score of generated descriptions, against the best blind answer.
-    texts = generate_descriptions(model, proc, test, max_new_tokens=max_new_tokens, progress=progress)
+    from .generate import token_grammar
+
+    grammar = token_grammar(proc, version) if constrained else None
+    texts = generate_descriptions(model, proc, test, max_new_tokens=max_new_tokens, progress=progress, grammar=grammar)
     verdict = judge(texts, test, train, version, loss_true=loss_true, loss_shuffled=loss_shuf, seed=seed,
                     score_margin=score_margin, loss_margin=loss_margin)
     scores = verdict.pop("scores")
     return {
         "version": version, "test_file": test_file, "n_test": len(test), "adapter": str(adapter or ""),
+        "constrained": constrained,
         **verdict, "seconds": time.time() - t0,
         "examples": [{"id": r.id, "text": t[:300], "score": s} for r, t, s in list(zip(test, texts, scores))[:3]],
     }

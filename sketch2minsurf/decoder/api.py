@@ -35,7 +35,7 @@ from .pipes import DecodeError, open_ends
 from .relax import mean_curvature, relax
 from .shell import thicken
 
-__all__ = ["DecodeResult", "decode", "write_outputs", "as_skeleton", "parse_formats"]
+__all__ = ["DecodeResult", "decode", "write_outputs", "as_skeleton", "parse_formats", "is_output_file"]
 
 
 @dataclass
@@ -218,6 +218,18 @@ def parse_formats(formats: Iterable[str]) -> list[str]:
     return out
 
 
+#: The files ``write_outputs`` owns in its folder (every format, written or not): a new result
+#: replaces all of them, so files of an earlier ``--format`` never stand beside a new result.
+OUTPUT_STEMS = ("surface", "solid")
+OUTPUT_SUFFIXES = (".ply", ".obj", ".glb", ".stl", ".3dm")
+
+
+def is_output_file(name: str) -> bool:
+    """Whether ``name`` is one of the files a decode writes (see :data:`OUTPUT_STEMS`)."""
+    stem, dot, ext = name.rpartition(".")
+    return name == "report.json" or (stem in OUTPUT_STEMS and f"{dot}{ext}" in OUTPUT_SUFFIXES)
+
+
 def write_outputs(
     result: DecodeResult,
     out_dir: str | os.PathLike[str],
@@ -227,31 +239,59 @@ def write_outputs(
     """Write ``surface.ply``, ``solid.ply``, ``report.json`` and the requested extra formats.
 
     ``formats`` takes any of ``obj``, ``glb``, ``stl`` (surface and solid each) and ``3dm``
-    (one ``surface.3dm`` with both meshes and the skeleton); ``preview`` is a PNG path. Every
-    file is written through a temporary file and a rename; the report is written last, so its
-    presence means the meshes beside it are complete.
+    (one ``surface.3dm`` with both meshes and the skeleton); ``preview`` is a PNG path.
+
+    The set is written into a temporary folder beside ``out_dir`` and swapped in whole
+    (:func:`sketch2minsurf.io.atomic_dir`): at every moment, a kill included, the folder holds
+    the previous result or the new one, never a mix; an error on any file (a full disk, a bad
+    preview path) leaves the previous result as it was. The decoder's files of the previous
+    result (:func:`is_output_file`) are dropped, any other file of the folder is kept. A preview
+    inside the folder is part of the set; one elsewhere is written beside its target before the
+    swap and renamed into place right after it.
     """
+    from ..io import atomic_dir, fsync_dir
+
     fmts = parse_formats(formats)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    written: list[Path] = []
-    for name, mesh in (("surface", result.surface), ("solid", result.solid)):
-        for ext in ["ply"] + [f for f in fmts if f in ("obj", "glb", "stl")]:
-            p = out / f"{name}.{ext}"
-            write_mesh(mesh, p)
-            written.append(p)
-    if "3dm" in fmts:
-        p = out / "surface.3dm"
-        write_3dm(p, result.skeleton, result.surface, result.solid)
-        written.append(p)
-    if preview is not None:
-        from .preview import write_preview
+    final = Path(os.path.realpath(out))
+    pv = Path(os.path.realpath(preview)) if preview is not None else None
+    pv_rel = pv.relative_to(final) if pv is not None and final in pv.parents else None
+    names: list[str] = []
+    pv_tmp: Path | None = None
+    try:
+        with atomic_dir(out, carry=lambda f: not is_output_file(f.name)) as tmp:
+            for name, mesh in (("surface", result.surface), ("solid", result.solid)):
+                for ext in ["ply"] + [f for f in fmts if f in ("obj", "glb", "stl")]:
+                    write_mesh(mesh, tmp / f"{name}.{ext}")
+                    names.append(f"{name}.{ext}")
+            if "3dm" in fmts:
+                write_3dm(tmp / "surface.3dm", result.skeleton, result.surface, result.solid)
+                names.append("surface.3dm")
+            if pv is not None:
+                from .preview import write_preview
 
-        write_preview(result.surface, preview)
-        written.append(Path(preview))
-    p = out / "report.json"
-    atomic_write_bytes(p, (json.dumps(_jsonable(result.report), indent=2) + "\n").encode("utf-8"))
-    written.append(p)
+                if pv_rel is not None:
+                    write_preview(result.surface, tmp / pv_rel)
+                else:
+                    import tempfile
+
+                    pv.parent.mkdir(parents=True, exist_ok=True)
+                    fd, name = tempfile.mkstemp(prefix=f".{pv.name}.", suffix=".tmp", dir=pv.parent)
+                    os.close(fd)
+                    pv_tmp = Path(name)
+                    write_preview(result.surface, pv_tmp)
+            atomic_write_bytes(tmp / "report.json", (json.dumps(_jsonable(result.report), indent=2) + "\n").encode("utf-8"))
+            names.append("report.json")
+        if pv_tmp is not None:
+            os.replace(pv_tmp, pv)
+            pv_tmp = None
+            fsync_dir(pv.parent)
+    finally:
+        if pv_tmp is not None:
+            pv_tmp.unlink(missing_ok=True)
+    written = [out / n for n in names]
+    if preview is not None:
+        written.insert(len(written) - 1, Path(preview))
     return written
 
 

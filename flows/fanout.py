@@ -75,20 +75,24 @@ def render_fanout(subjects: str, out: str, params_file: str = "params.yaml", lim
     import time
 
     from tasks._cli import load_section
-    from tasks.renders import RendersParams, finish_renders, render_jobs
+    from sketch2minsurf.io import atomic_dir
+    from tasks.renders import RendersParams, check_failures, render_jobs, write_renders
 
     log = get_run_logger()
     if chunk < 1:
         raise ValueError(f"chunk = {chunk}: give at least 1 subject per task")
     out_dir = Path(out)
-    out_dir.mkdir(parents=True, exist_ok=True)
     params = RendersParams.from_dict(load_section(str(params_file), "renders"))
-    jobs = render_jobs(params, Path(subjects), out_dir, limit)
-    chunks = [jobs[i:i + chunk] for i in range(0, len(jobs), chunk)]
-    log.info("rendering %d subjects on Dask in %d tasks", len(jobs), len(chunks))
-    t0 = time.perf_counter()
-    results = [r for part in render_many.map(chunks).result() for r in part]
-    summary = finish_renders(params, jobs, results, out_dir, time.perf_counter() - t0, workers)
+    # As in the stage: the set is written into a temporary folder beside `out` and swapped in
+    # whole, so a killed flow never leaves a half index (the workers must reach that folder too).
+    with atomic_dir(out_dir) as stage:
+        jobs = render_jobs(params, Path(subjects), stage, limit)
+        chunks = [jobs[i:i + chunk] for i in range(0, len(jobs), chunk)]
+        log.info("rendering %d subjects on Dask in %d tasks", len(jobs), len(chunks))
+        t0 = time.perf_counter()
+        results = [r for part in render_many.map(chunks).result() for r in part]
+        summary = write_renders(params, jobs, results, stage, time.perf_counter() - t0, workers)
+    check_failures(params, summary, out_dir)
     failed = sum(s["failed"] for s in summary["splits"].values())
     return {"rendered": len(jobs) - failed, "failed": failed}
 

@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
               f"parse failures {o['parse_failure_rate']:.1%}, manifold {s['manifold_rate']:.1%}, "
               f"watertight {s['watertight_rate']:.1%}, run {res['run']['mlflow_run_id']}")
 
-    return run_stage(body)
+    return run_stage(body, out=a.out)
 
 
 if __name__ == "__main__":

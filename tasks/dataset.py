@@ -254,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
         sheet = SheetParams.from_dict(section.get("common") or {})
         make_dataset(a.version, vp, sheet, a.renders, a.out)
 
-    return run_stage(body)
+    return run_stage(body, out=a.out, clean_stale=True)
 
 
 if __name__ == "__main__":

@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         keys = ("manifold_rate", "watertight_rate", "decode_failure_rate", "parsed", "distinct", "decoded", "seconds")
         print(json.dumps({k: summary.get(k) for k in keys}), file=sys.stderr)
 
-    return run_stage(body)
+    return run_stage(body, out=a.out, clean_stale=True)
 
 
 if __name__ == "__main__":

@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{a.out}: score {o['score']:.4f} +- {o['score_std']:.4f} over test sets, "
               f"parse failures {o['parse_failure_rate']:.1%}, run {res['run']['mlflow_run_id']}")
 
-    return run_stage(body)
+    return run_stage(body, out=a.out)
 
 
 if __name__ == "__main__":

@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         make_base_model(BaseModelParams.from_dict(section), a.datasets, a.renders, a.out)
 
     # A safety cap that fires fails the stage in one line, like bad input (no model is written).
-    return run_stage(body, errors=(ValueError, PretrainCapError))
+    return run_stage(body, errors=(ValueError, PretrainCapError), out=a.out)
 
 
 if __name__ == "__main__":

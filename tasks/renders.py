@@ -14,9 +14,17 @@ It writes ``index.jsonl`` (one line per rendered subject: id, split, family, has
 camera-frame skeleton, image paths relative to ``out_dir`` and the SHA-256 of each PNG, so that
 the index is a manifest of every image: the stages that read images depend on it, not on the
 ~20,000 files), ``failures.jsonl`` (seed, index
-and reason of each subject that did not decode or render) and ``summary.json``. More failures
+and reason of each subject that did not decode or render), ``timings.jsonl`` (the seconds each
+subject took) and ``summary.json``. The index and the failures hold content only: a rerun with
+the same params writes them byte for byte, so the stages below stay up to date; what a run
+measures (timings, the summary's wall time) lives in files nothing depends on. More failures
 than ``max_failed_fraction`` of a split fails the stage, so a broken decoder cannot silently
 shrink the datasets.
+
+The stage writes into a temporary folder beside ``out_dir`` and swaps it in whole at the end
+(:func:`sketch2minsurf.io.atomic_dir`), so a killed run never leaves a half index; a lock beside
+the folder (:func:`tasks._cli.run_stage`) refuses a second run while the first still works.
+Subject ids and splits become file names, so they must be plain names (:data:`SAFE_NAME`).
 
 The stage is three steps that any runner can share: :func:`render_jobs` (one job per subject),
 :func:`render_subject` (one job; :func:`render_chunk` for a list of them) and
@@ -34,6 +42,7 @@ import argparse
 import hashlib
 import json
 import math
+import re
 import sys
 import time
 from collections import Counter
@@ -228,7 +237,8 @@ def render_jobs(params: RendersParams, subjects_dir: str | Path, out_dir: str | 
     jobs = []
     for split in SPLITS:
         modes = params.modes.get(split, ())
-        for subj in _read_split(subjects_dir, split):
+        for k, subj in enumerate(_read_split(subjects_dir, split)):
+            check_subject_names(subj, f"{subjects_dir / f'{split}.jsonl'}:{k + 1}")
             jobs.append({"subject": subj, "params": pdict, "modes": list(modes), "out": str(out_dir)})
     return jobs[:limit] if limit is not None else jobs
 
@@ -238,15 +248,34 @@ def render_chunk(jobs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [render_subject(job) for job in jobs]
 
 
-def finish_renders(params: RendersParams, jobs: list[dict[str, Any]], results: list[dict[str, Any]],
-                   out_dir: str | Path, wall: float, workers: int | None) -> dict[str, Any]:
-    """The stage's end, however the jobs ran: ``index.jsonl``, ``failures.jsonl`` and
-    ``summary.json`` from the results (in job order), then the failure threshold.
+#: Per-run measurements: kept out of index.jsonl and failures.jsonl (timings.jsonl holds them).
+TIMING_KEYS = ("seconds", "cpu_seconds", "wait_seconds")
 
-    ``workers`` is how many processes shared the work (None when unknown: the summary then
-    leaves out how they spent their time). Raises RuntimeError, after writing the files, when
-    more of a split failed than ``max_failed_fraction``.
-    """
+#: What a subject id may be: it becomes a file name under images/<split>/.
+SAFE_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+
+
+def _content(r: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in r.items() if k not in TIMING_KEYS}
+
+
+def check_subject_names(subj: Any, where: str) -> None:
+    """Refuse a subject whose ``split`` or ``id`` would write outside ``images/<split>/``."""
+    if not isinstance(subj, Mapping):
+        raise ValueError(f"{where}: a subject line must be a JSON object; rebuild the subjects (dvc repro subjects)")
+    split, sid = subj.get("split"), subj.get("id")
+    if split not in SPLITS:
+        raise ValueError(f"{where}: split {str(split)[:80]!r} is not one of {', '.join(SPLITS)}; "
+                         "rebuild the subjects (dvc repro subjects)")
+    if not isinstance(sid, str) or not SAFE_NAME.match(sid) or ".." in sid:
+        raise ValueError(f"{where}: subject id {str(sid)[:80]!r} is not a plain file name (letters, digits, _ . -, "
+                         "no '..'); rebuild the subjects (dvc repro subjects)")
+
+
+def write_renders(params: RendersParams, jobs: list[dict[str, Any]], results: list[dict[str, Any]],
+                  out_dir: str | Path, wall: float, workers: int | None) -> dict[str, Any]:
+    """``index.jsonl``, ``failures.jsonl``, ``timings.jsonl`` and ``summary.json`` from the
+    results (in job order); returns the summary. :func:`check_failures` applies the threshold."""
     out = Path(out_dir)
     if len(results) != len(jobs):
         raise RuntimeError(f"{len(results)} render results for {len(jobs)} subjects; every job must return one record")
@@ -254,8 +283,11 @@ def finish_renders(params: RendersParams, jobs: list[dict[str, Any]], results: l
     failed = [r for r in results if "error" in r]
     for r in failed:
         print(f"render failed: {r['id']} (seed {r['seed']}, index {r['index']}): {r['error']}", file=sys.stderr)
-    atomic_write_text(out / "index.jsonl", "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in ok))
-    atomic_write_text(out / "failures.jsonl", "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in failed))
+    atomic_write_text(out / "index.jsonl", "".join(json.dumps(_content(r), separators=(",", ":")) + "\n" for r in ok))
+    atomic_write_text(out / "failures.jsonl", "".join(json.dumps(_content(r), separators=(",", ":")) + "\n" for r in failed))
+    atomic_write_text(out / "timings.jsonl", "".join(
+        json.dumps({"id": r["id"], "split": r["split"], **{k: r.get(k) for k in TIMING_KEYS}}, separators=(",", ":")) + "\n"
+        for r in results))
     per_split = {}
     for split in SPLITS:
         n = sum(1 for j in jobs if j["subject"]["split"] == split)
@@ -272,13 +304,31 @@ def finish_renders(params: RendersParams, jobs: list[dict[str, Any]], results: l
         "params": params.to_dict(),
     }
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
-    for split, c in per_split.items():
+    return summary
+
+
+def check_failures(params: RendersParams, summary: Mapping[str, Any], out_dir: str | Path) -> None:
+    """RuntimeError when more of a split failed than ``max_failed_fraction``."""
+    out = Path(out_dir)
+    for split, c in summary["splits"].items():
         if c["failed"] > math.floor(params.max_failed_fraction * c["subjects"]):
             raise RuntimeError(
                 f"{c['failed']} of {c['subjects']} {split} subjects failed to decode or render "
                 f"(more than max_failed_fraction = {params.max_failed_fraction}); see {out / 'failures.jsonl'} "
                 "for seeds and reasons, fix the cause or raise the threshold"
             )
+
+
+def finish_renders(params: RendersParams, jobs: list[dict[str, Any]], results: list[dict[str, Any]],
+                   out_dir: str | Path, wall: float, workers: int | None) -> dict[str, Any]:
+    """The stage's end, however the jobs ran: :func:`write_renders`, then :func:`check_failures`.
+
+    ``workers`` is how many processes shared the work (None when unknown: the summary then
+    leaves out how they spent their time). Raises RuntimeError, after writing the files, when
+    more of a split failed than ``max_failed_fraction``.
+    """
+    summary = write_renders(params, jobs, results, out_dir, wall, workers)
+    check_failures(params, summary, out_dir)
     return summary
 
 
@@ -286,11 +336,21 @@ def make_renders(
     params: RendersParams, subjects_dir: str | Path, out_dir: str | Path, progress: bool = True
 ) -> dict[str, Any]:
     """Render every subject of every split into ``out_dir`` on ``params.workers`` processes;
-    returns the summary (:func:`finish_renders`)."""
-    from tqdm import tqdm
+    returns the summary (:func:`finish_renders`). The folder is replaced whole at the end, also
+    when the failure threshold then raises (the files say which subjects failed)."""
+
+    from sketch2minsurf.io import atomic_dir
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    with atomic_dir(out) as stage:
+        summary = _render_into(params, subjects_dir, stage, progress)
+    check_failures(params, summary, out)
+    return summary
+
+
+def _render_into(params: RendersParams, subjects_dir: str | Path, out: Path, progress: bool) -> dict[str, Any]:
+    from tqdm import tqdm
+
     jobs = render_jobs(params, subjects_dir, out)
     t0 = time.perf_counter()
     results: list[dict[str, Any]] = []
@@ -308,7 +368,7 @@ def make_renders(
                 results.append(r)
                 bar.update()
     bar.close()
-    return finish_renders(params, jobs, results, out, time.perf_counter() - t0, params.workers)
+    return write_renders(params, jobs, results, out, time.perf_counter() - t0, params.workers)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -326,7 +386,7 @@ def main(argv: list[str] | None = None) -> int:
         make_renders(params, a.subjects, a.out, progress=not a.no_progress)
 
     # RuntimeError: too many subjects failed to render (the stage lists them)
-    return run_stage(body, errors=(ValueError, RuntimeError))
+    return run_stage(body, errors=(ValueError, RuntimeError), out=a.out)
 
 
 if __name__ == "__main__":

@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"report: {len(store.rows)} rows from {store.experiment}, {len(result['files'])} files in {a.out}",
               file=sys.stderr)
 
-    return run_stage(body, (ValueError, OSError))
+    return run_stage(body, (ValueError, OSError), out=a.out)
 
 
 if __name__ == "__main__":

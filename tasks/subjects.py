@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         params = SubjectsParams.from_dict(load_section(a.params, "subjects"))
         make_subjects(params, a.out, progress=not a.no_progress)
 
-    return run_stage(body)
+    return run_stage(body, out=a.out, clean_stale=True)
 
 
 if __name__ == "__main__":

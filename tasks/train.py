@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         params = row_params(data["train"], data.get("train_rows"), a.row)
         train_row(params, a.base_model, a.dataset, a.renders, a.out, a.lock, a.row)
 
-    return run_stage(body)
+    return run_stage(body, out=a.out)
 
 
 if __name__ == "__main__":

@@ -5,7 +5,11 @@ Idefics3 and the other image-text-to-text families), weights from safetensors on
 with only pickled ``.bin`` weights is refused: unpickling runs code), nothing fetched from a hub
 (``local_files_only``), and ``trust_remote_code`` off unless the caller turns it on. The
 processor is ``AutoProcessor``, except for folders written by :func:`~.tiny.save_tiny`, whose
-``s2ms_model.json`` names the video-less processor class to use.
+``s2ms_model.json`` names the processor class to use: only a processor class of this package or
+one that ``transformers`` exports by that name is taken (:func:`processor_class`), so a model
+folder cannot make the loader import code of its choosing, whatever ``trust_remote_code`` says.
+A LoRA adapter must hold ``adapter_model.safetensors`` (:func:`check_adapter`): peft would
+otherwise fall back to a pickled ``adapter_model.bin``.
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ import importlib
 import json
 from pathlib import Path
 
-__all__ = ["load_vlm", "load_model", "resolve_dtype"]
+__all__ = ["load_vlm", "load_model", "resolve_dtype", "processor_class", "check_adapter"]
 
 
 def resolve_dtype(name: str):
@@ -26,6 +30,40 @@ def resolve_dtype(name: str):
     if name not in table:
         raise ValueError(f"dtype {name!r}: allowed are auto, {', '.join(table)}")
     return table[name]
+
+
+def processor_class(name: object, where: str | Path = "s2ms_model.json"):
+    """The class ``processor_class`` names: a processor of ``sketch2minsurf``, or one of the
+    classes ``transformers`` exports at its top level (looked up by name, never imported from
+    the module the file names). Anything else is refused with one line."""
+    from transformers import ProcessorMixin
+
+    mod, _, cls = str(name).rpartition(".")
+    obj = None
+    try:
+        if mod == "sketch2minsurf" or mod.startswith("sketch2minsurf."):
+            obj = getattr(importlib.import_module(mod), cls, None)
+        elif mod == "transformers" or mod.startswith("transformers."):
+            import transformers
+
+            obj = getattr(transformers, cls, None)
+    except (ImportError, ValueError):
+        obj = None
+    if not (isinstance(obj, type) and issubclass(obj, ProcessorMixin)):
+        raise ValueError(f"{where}: processor_class {str(name)[:120]!r} is not a processor class of sketch2minsurf "
+                         "or transformers; rebuild the model folder (dvc repro base_model) or remove the file")
+    return obj
+
+
+def check_adapter(path: str | Path) -> Path:
+    """``path`` if it is a LoRA adapter folder with safetensors weights; one-line ValueError otherwise."""
+    p = Path(path)
+    if not (p / "adapter_config.json").is_file():
+        raise ValueError(f"{p}: not a LoRA adapter folder (no adapter_config.json)")
+    if not (p / "adapter_model.safetensors").is_file():
+        raise ValueError(f"{p}: no adapter_model.safetensors; convert the adapter to safetensors "
+                         "(pickled adapter_model.bin weights are not loaded: unpickling runs code)")
+    return p
 
 
 def load_vlm(path: str | Path, *, dtype: str = "auto", device: str | None = None, trust_remote_code: bool = False,
@@ -50,8 +88,11 @@ def load_vlm(path: str | Path, *, dtype: str = "auto", device: str | None = None
     model = AutoModelForImageTextToText.from_pretrained(p, **kwargs)
     info = p / "s2ms_model.json"
     if info.is_file():
-        mod, _, cls = json.loads(info.read_text())["processor_class"].rpartition(".")
-        processor = getattr(importlib.import_module(mod), cls).from_pretrained(p, local_files_only=True)
+        try:
+            name = json.loads(info.read_text())["processor_class"]
+        except (json.JSONDecodeError, KeyError, TypeError) as e:
+            raise ValueError(f"{info}: no processor_class ({type(e).__name__}); rebuild the model folder") from e
+        processor = processor_class(name, info).from_pretrained(p, local_files_only=True)
     else:
         try:
             processor = AutoProcessor.from_pretrained(p, local_files_only=True, trust_remote_code=trust_remote_code)
@@ -81,8 +122,7 @@ def load_model(base_model: str | Path, adapter: str | Path | None = None, *, dty
         device = "cuda" if torch.cuda.is_available() else None
     model, proc = load_vlm(base_model, dtype=dtype, device=device, trust_remote_code=trust_remote_code)
     if adapter:
-        if not (Path(adapter) / "adapter_config.json").is_file():
-            raise ValueError(f"{adapter}: not a LoRA adapter folder (no adapter_config.json)")
+        check_adapter(adapter)
         from peft import PeftModel
 
         model = PeftModel.from_pretrained(model, str(adapter)).merge_and_unload()

@@ -49,7 +49,9 @@ def attach_lora(model, params: TrainParams, init_adapter: str | Path | None = No
     from peft import LoraConfig, PeftModel, get_peft_model
 
     if init_adapter is not None:
-        return PeftModel.from_pretrained(model, str(init_adapter), is_trainable=True)
+        from sketch2minsurf.models.load import check_adapter
+
+        return PeftModel.from_pretrained(model, str(check_adapter(init_adapter)), is_trainable=True)
     lp = params.lora
     cfg = LoraConfig(
         r=lp.rank, lora_alpha=lp.alpha, lora_dropout=lp.dropout,

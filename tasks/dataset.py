@@ -80,13 +80,23 @@ class SheetParams:
         return cls(**d)
 
 
+def _image(renders: Path, entry: dict[str, Any], mode: str) -> Path:
+    """The path of an index entry's image, which must lie inside the renders folder."""
+    rel = entry["images"][mode]
+    path = renders / rel
+    if not path.resolve().is_relative_to(renders.resolve()):
+        raise ValueError(f"{renders / 'index.jsonl'}: {entry.get('id')!r} image {str(rel)[:120]!r} is outside "
+                         f"{renders}; rebuild the renders (dvc repro renders)")
+    return path
+
+
 def _record(entry: dict[str, Any], version: str, prompt: str, modes: tuple[str, ...], renders: Path, out: Path) -> dict[str, Any]:
     missing = [m for m in modes if m not in entry["images"]]
     if missing:
         raise ValueError(
             f"{entry['id']}: no {', '.join(missing)} render; add the mode to renders.modes.{entry['split']}"
         )
-    images = [os.path.relpath(renders / entry["images"][m], out) for m in modes]
+    images = [os.path.relpath(_image(renders, entry, m), out) for m in modes]
     sk = Skeleton.from_dict(entry["skeleton"])
     return {
         "messages": [
@@ -130,7 +140,7 @@ def contact_sheet(entries: list[dict[str, Any]], mode: str, renders: Path, sheet
     t = sheet.sheet_thumb
     img = Image.new("RGB", (cols * t, rows * t), (255, 255, 255))
     for k, e in enumerate(entries[:n]):
-        im = Image.open(renders / e["images"][mode]).convert("RGB")
+        im = Image.open(_image(renders, e, mode)).convert("RGB")
         w = im.width
         draw = ImageDraw.Draw(im)
         sk = Skeleton.from_dict(e["skeleton"])

@@ -27,7 +27,7 @@ def make_base_model(params, dataset_dirs: Sequence[str | Path], renders_dir: str
     from sketch2minsurf.training.pretrain import pretrain_tiny
 
     gt = load_ground_truth(renders_dir)
-    records = [r for d in dataset_dirs for r in load_records(Path(d) / "train.jsonl", gt)]
+    records = [r for d in dataset_dirs for r in load_records(Path(d) / "train.jsonl", gt, images_root=renders_dir)]
     return pretrain_tiny(params, records, out_dir, progress=progress)
 
 

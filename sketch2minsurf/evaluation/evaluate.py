@@ -43,8 +43,9 @@ PREDICTIONS, METRICS, RUN = "predictions.jsonl", "metrics.json", "run.json"
 
 # ------------------------------------------------------------------------------ inputs
 def test_records(dataset_dir: str | Path, gt: Mapping[str, Any], test_sets: Sequence[str],
-                 max_images: int | None) -> dict[str, list]:
-    """``{test set: records}``: the first ``max_images`` records of each ``test_<set>.jsonl``."""
+                 max_images: int | None, images_root: str | Path | None = None) -> dict[str, list]:
+    """``{test set: records}``: the first ``max_images`` records of each ``test_<set>.jsonl``
+    (images inside ``images_root``, the renders folder, when given)."""
     from sketch2minsurf.training.data import load_records
 
     ds = Path(dataset_dir)
@@ -55,7 +56,7 @@ def test_records(dataset_dir: str | Path, gt: Mapping[str, Any], test_sets: Sequ
             have = sorted(p.stem[5:] for p in ds.glob("test_*.jsonl"))
             raise ValueError(f"{path}: missing; evaluate.test_sets names {name!r} but {ds} has test sets "
                              f"{', '.join(have) or '(none)'} (build it with dvc repro dataset@vN)")
-        out[name] = load_records(path, dict(gt), limit=max_images)
+        out[name] = load_records(path, dict(gt), limit=max_images, images_root=images_root)
         if not out[name]:
             raise ValueError(f"{path}: no records; rebuild the dataset")
     return out
@@ -179,7 +180,7 @@ def evaluate_row(key: str, row: RowParams, params: EvaluateParams, train_dir: st
                          f"set rows.{key}.version to {info.version} or point training at a {row.version} training")
     card = _check_dataset(dataset_dir, row.version)
     spec = get_version(row.version)
-    sets = test_records(dataset_dir, load_ground_truth(renders_dir), params.test_sets, params.max_images)
+    sets = test_records(dataset_dir, load_ground_truth(renders_dir), params.test_sets, params.max_images, renders_dir)
     n = _images_per_set(sets)
     torch.set_num_threads(params.num_threads)
     model, proc = model if model is not None else load_model(info.base_model, info.adapter)
@@ -261,12 +262,12 @@ def evaluate_baseline(key: str, baseline: BaselineParams, params: EvaluateParams
     t0 = time.time()
     _check_dataset(dataset_dir, baseline.version)
     gt = load_ground_truth(renders_dir)
-    sets = test_records(dataset_dir, gt, params.test_sets, params.max_images)
+    sets = test_records(dataset_dir, gt, params.test_sets, params.max_images, renders_dir)
     n = _images_per_set(sets)
     if baseline.method == "classical":
         predict = classical_predictor(baseline.version)
     else:
-        train = load_records(Path(dataset_dir) / "train.jsonl", gt)
+        train = load_records(Path(dataset_dir) / "train.jsonl", gt, images_root=renders_dir)
         predict = prior_predictor(baseline.version, [r.gt for r in train])
     lines: list[dict[str, Any]] = []
     for name, recs in sets.items():

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import sys
 import time
 from collections import Counter
@@ -419,13 +420,19 @@ def _run_info(eval_dir: Path, row: str | None) -> dict[str, Any]:
     return info
 
 
+#: The names ``_write_meshes`` gives its files: a content hash (16 hex digits), or ``x`` and 15
+#: for a skeleton that did not load. Only such files are ever removed from the folder.
+MESH_NAME = re.compile(r"^(?:[0-9a-f]{16}|x[0-9a-f]{15})\.ply$")
+
+
 def _write_meshes(folder: Path, meshes: Mapping[str, Any]) -> None:
-    """``<hash>.ply`` of each sheet surface; older ``.ply`` files of the folder are removed."""
+    """``<hash>.ply`` of each sheet surface; this function's older files of the folder (named by
+    :data:`MESH_NAME`) are removed, any other file is left alone."""
     from ..io import atomic_write
 
     folder.mkdir(parents=True, exist_ok=True)
     for old in folder.glob("*.ply"):
-        if old.stem not in meshes:
+        if MESH_NAME.match(old.name) and old.stem not in meshes and old.is_file() and not old.is_symlink():
             old.unlink()
     for h, mesh in meshes.items():
         atomic_write(folder / f"{h}.ply", lambda p, m=mesh: m.export(p, file_type="ply"))

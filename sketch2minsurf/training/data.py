@@ -48,9 +48,15 @@ def load_ground_truth(renders_dir: str | Path) -> dict[str, Skeleton]:
     return out
 
 
-def load_records(jsonl: str | Path, gt: dict[str, Skeleton] | None = None, limit: int | None = None) -> list[Record]:
-    """Records of one dataset file; every record must have a ground truth when ``gt`` is given."""
+def load_records(jsonl: str | Path, gt: dict[str, Skeleton] | None = None, limit: int | None = None,
+                 images_root: str | Path | None = None) -> list[Record]:
+    """Records of one dataset file; every record must have a ground truth when ``gt`` is given.
+
+    With ``images_root`` (the renders folder) every image path must resolve inside it: a record
+    cannot make a stage read (and log, or train on) a file elsewhere on the machine.
+    """
     path = Path(jsonl)
+    root = Path(images_root).resolve() if images_root is not None else None
     if not path.is_file():
         raise ValueError(f"{path}: missing; build the dataset first (dvc repro dataset@vN)")
     base = path.parent
@@ -66,8 +72,13 @@ def load_records(jsonl: str | Path, gt: dict[str, Skeleton] | None = None, limit
         rid = r.get("id", str(k))
         if gt is not None and rid not in gt:
             raise ValueError(f"{path}:{k + 1}: no ground truth for id {rid!r} in the renders index; pass the matching renders folder")
-        out.append(Record(rid, user.replace("<image>", ""), assistant, tuple((base / p).resolve() for p in r["images"]),
-                          gt.get(rid) if gt is not None else None))
+        images = tuple((base / p).resolve() for p in r["images"])
+        if root is not None:
+            for p, im in zip(r["images"], images):
+                if not im.is_relative_to(root):
+                    raise ValueError(f"{path}:{k + 1}: image {str(p)[:120]!r} is outside the renders folder {root}; "
+                                     "rebuild the dataset from that renders folder")
+        out.append(Record(rid, user.replace("<image>", ""), assistant, images, gt.get(rid) if gt is not None else None))
         if limit is not None and len(out) >= limit:
             break
     return out

@@ -196,7 +196,7 @@ def run_training(params: TrainParams, *, base_model: str | Path, dataset_dir: st
 
     out = Path(out_dir)
     gt = load_ground_truth(renders_dir)
-    records = load_records(Path(dataset_dir) / "train.jsonl", gt)
+    records = load_records(Path(dataset_dir) / "train.jsonl", gt, images_root=renders_dir)
     records = select_records(records, prompt=params.prompt, fraction=params.data_fraction, seed=params.seed)
     log = {"dataset_version": params.version, "dataset_dir": str(dataset_dir),
            "dataset_dvc_md5": dataset_hash(dataset_dir, lock_path), "row": row or ""}

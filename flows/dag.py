@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import io
 import os
+import re
 import sys
 from copy import deepcopy
 from dataclasses import dataclass
@@ -234,7 +235,99 @@ def merge_params(base: Mapping[str, Any], overlay: Mapping[str, Any]) -> dict[st
     return deep_merge(base, overlay)
 
 
-def apply_params_overlay(root: str | os.PathLike[str], overlay: str | os.PathLike[str]) -> dict[str, Any]:
+#: What a value that an overlay puts into a stage command may be: a plain name (a row, a model,
+#: a version), so the command keeps its program, its flags and its paths under data/.
+PLAIN_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+_INTERPOLATION = re.compile(r"\$\{\s*([^}]*?)\s*\}")
+
+
+def _lookup(tree: Any, dotted: str) -> Any:
+    for part in dotted.split("."):
+        if not isinstance(tree, Mapping) or part not in tree:
+            return None
+        tree = tree[part]
+    return tree
+
+
+def _remote_code_paths(tree: Any, prefix: str = "") -> dict[str, Any]:
+    """``{dotted path: value}`` of every ``trust_remote_code`` key in ``tree``."""
+    found: dict[str, Any] = {}
+    if isinstance(tree, Mapping):
+        for k, v in tree.items():
+            path = f"{prefix}.{k}" if prefix else str(k)
+            if k == "trust_remote_code":
+                found[path] = v
+            found.update(_remote_code_paths(v, path))
+    elif isinstance(tree, list):
+        for i, v in enumerate(tree):
+            found.update(_remote_code_paths(v, f"{prefix}[{i}]"))
+    return found
+
+
+def _command_values(dvc: Mapping[str, Any], params: Mapping[str, Any]) -> list[tuple[str, Any]]:
+    """``(where, value)`` of everything ``params`` puts into the stage commands of ``dvc.yaml``:
+    the foreach keys and the ``${item.*}`` / ``${key}`` / ``${section.*}`` values."""
+    out: list[tuple[str, Any]] = []
+    for name, st in (dvc.get("stages") or {}).items():
+        if not isinstance(st, Mapping):
+            continue
+        body = st.get("do", st)
+        cmd = body.get("cmd") if isinstance(body, Mapping) else None
+        cmds = " ".join(cmd) if isinstance(cmd, list) else str(cmd or "")
+        refs = _INTERPOLATION.findall(cmds)
+        items: list[tuple[str, Any]] = [("", None)]
+        fe = st.get("foreach")
+        if isinstance(fe, str):
+            m = _INTERPOLATION.fullmatch(fe.strip())
+            seq = _lookup(params, m.group(1)) if m else None
+            if isinstance(seq, Mapping):
+                items = list(seq.items())
+            elif isinstance(seq, list):
+                items = [(str(i), v) for i, v in enumerate(seq)]
+            else:
+                items = []
+            for key, _ in items:
+                out.append((f"{name}: foreach key", key))
+        for key, item in items:
+            for ref in refs:
+                if ref == "key":
+                    continue  # checked above as a foreach key
+                if ref == "item":
+                    value = item
+                elif ref.startswith("item."):
+                    value = _lookup(item, ref[5:])
+                else:
+                    value = _lookup(params, ref)
+                if value is not None:
+                    out.append((f"{name}@{key}: ${{{ref}}}" if key else f"{name}: ${{{ref}}}", value))
+    return out
+
+
+def check_overlay(root: str | os.PathLike[str], base: Mapping[str, Any], merged: Mapping[str, Any], overlay: Path) -> None:
+    """Refuse an overlay that turns ``trust_remote_code`` on or puts anything but plain names
+    (:data:`PLAIN_NAME`) into a stage command; :func:`apply_params_overlay` skips this check
+    only when its caller passes ``allow_unsafe``."""
+    before = _remote_code_paths(base)
+    turned_on = [p for p, v in _remote_code_paths(merged).items() if v not in (False, None) and before.get(p) != v]
+    if turned_on:
+        raise DagError(f"{overlay}: sets {', '.join(turned_on)} (a model folder's own code would run); "
+                       "set it in params.yaml by hand, or pass allow_unsafe_overlay=true to the flow")
+    dvc_file = Path(root) / "dvc.yaml"
+    if not dvc_file.is_file():
+        return
+    try:
+        dvc = yaml.safe_load(dvc_file.read_text(encoding="utf-8")) or {}
+    except yaml.YAMLError as e:
+        raise DagError(f"{dvc_file}: not YAML ({' '.join(str(e).split())})") from e
+    for where, value in _command_values(dvc, merged):
+        text = str(value)
+        if isinstance(value, (Mapping, list)) or not PLAIN_NAME.match(text) or ".." in text:
+            raise DagError(f"{overlay}: would put {text[:80]!r} into a stage command ({where}); a value there must be "
+                           "a plain name (letters, digits, _ . -, no '..'), or pass allow_unsafe_overlay=true to the flow")
+
+
+def apply_params_overlay(root: str | os.PathLike[str], overlay: str | os.PathLike[str],
+                         allow_unsafe: bool = False) -> dict[str, Any]:
     """Merge the YAML file ``overlay`` into ``root/params.yaml`` (rewritten atomically); returns
     the merged params. The merged file is what DVC then tracks, so dvc.lock records the values
     a run really used. A relative ``overlay`` is taken from ``root``.
@@ -242,7 +335,11 @@ def apply_params_overlay(root: str | os.PathLike[str], overlay: str | os.PathLik
     The file is edited through a round-trip YAML parser: its comments, key order, flow styles
     and anchors stay, and only the values the overlay sets change. When the overlay changes the
     rows, the report stage's deps in ``root/dvc.yaml`` (every row's metrics files) are
-    regenerated with them (:mod:`tasks._deps`)."""
+    regenerated with them (:mod:`tasks._deps`).
+
+    An overlay comes from whoever starts the flow run, so it may not turn ``trust_remote_code``
+    on or put anything but plain names into a stage command (:func:`check_overlay`) unless
+    ``allow_unsafe`` says so; the refusal is a :class:`DagError` and leaves params.yaml as it was."""
     root = Path(root)
     ov = Path(overlay) if Path(overlay).is_absolute() else root / overlay
     target = root / "params.yaml"
@@ -266,6 +363,8 @@ def apply_params_overlay(root: str | os.PathLike[str], overlay: str | os.PathLik
     if not isinstance(replace, list) or any(k not in extra for k in replace):
         raise DagError(f"{ov}: replace_sections must list sections that the overlay itself gives")
     merged = {**merge_params(base, extra), **{k: extra[k] for k in replace}}
+    if not allow_unsafe:
+        check_overlay(root, base, merged, ov)
     if merged != base:
         if tree is None:
             tree = CommentedMap()

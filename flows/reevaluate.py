@@ -22,6 +22,7 @@ def reevaluate(
     repo: str = ".",
     pull: bool = False,
     push: bool = False,
+    allow_unsafe_overlay: bool = False,
 ) -> dict[str, str]:
     """Re-run evaluation (and decoding of predictions) for ``rows``, then the report.
 
@@ -32,6 +33,8 @@ def reevaluate(
     params_overlay : a YAML file merged into ``params.yaml`` first (the GPU profile).
     repo : the repository root the stages run in.
     pull, push : fetch cached outputs from / upload outputs to the configured DVC remote.
+    allow_unsafe_overlay : let the overlay turn ``trust_remote_code`` on or put more than plain
+        names into stage commands (refused otherwise: ``flows.dag.check_overlay``).
     """
     log = get_run_logger()
     # 1. Fail at once, before touching params.yaml, when there is nothing to re-evaluate; the
@@ -39,7 +42,7 @@ def reevaluate(
     stages = load_stages(repo)
     evaluation_stages(stages)
     if params_overlay:
-        overlay_params(repo, params_overlay)
+        overlay_params(repo, params_overlay, allow_unsafe_overlay)
         stages = load_stages(repo)
     # 2. The rows' evaluation stages and the report, forced; their upstream only if stale.
     rows = resolve_rows(repo, rows)

@@ -89,9 +89,10 @@ def load_stages(root: str) -> list[Stage]:
 
 
 @task(cache_policy=NO_CACHE)
-def overlay_params(root: str, overlay: str) -> None:
-    """Merge a params overlay (e.g. the GPU profile) into params.yaml."""
-    apply_params_overlay(root, overlay)
+def overlay_params(root: str, overlay: str, allow_unsafe: bool = False) -> None:
+    """Merge a params overlay (e.g. the GPU profile) into params.yaml (see ``apply_params_overlay``
+    for what ``allow_unsafe`` lets through)."""
+    apply_params_overlay(root, overlay, allow_unsafe=allow_unsafe)
     get_run_logger().info("merged %s into params.yaml", overlay)
 
 

@@ -26,6 +26,7 @@ def train_eval(
     repo: str = ".",
     pull: bool = False,
     push: bool = False,
+    allow_unsafe_overlay: bool = False,
 ) -> dict[str, str]:
     """Run the DVC pipeline (all of it, or ``targets`` and what they need) and publish a summary.
 
@@ -35,11 +36,13 @@ def train_eval(
     params_overlay : a YAML file merged into ``params.yaml`` first (a profile, e.g. the GPU one).
     repo : the repository root the stages run in (relative to the worker's working directory).
     pull, push : fetch cached outputs from / upload outputs to the configured DVC remote.
+    allow_unsafe_overlay : let the overlay turn ``trust_remote_code`` on or put more than plain
+        names into stage commands (refused otherwise: ``flows.dag.check_overlay``).
     """
     log = get_run_logger()
     # 1. Profile, then the DAG as DVC sees it (the overlay may change which stages are stale).
     if params_overlay:
-        overlay_params(repo, params_overlay)
+        overlay_params(repo, params_overlay, allow_unsafe_overlay)
     stages = load_stages(repo)
     plan = with_upstream(stages, targets) if targets else stages
     log.info("running %d of %d stages", len(plan), len(stages))

@@ -49,7 +49,9 @@ def attach_lora(model, params: TrainParams, init_adapter: str | Path | None = No
     from peft import LoraConfig, PeftModel, get_peft_model
 
     if init_adapter is not None:
-        return PeftModel.from_pretrained(model, str(init_adapter), is_trainable=True)
+        from sketch2minsurf.models.load import check_adapter
+
+        return PeftModel.from_pretrained(model, str(check_adapter(init_adapter)), is_trainable=True)
     lp = params.lora
     cfg = LoraConfig(
         r=lp.rank, lora_alpha=lp.alpha, lora_dropout=lp.dropout,
@@ -194,7 +196,7 @@ def run_training(params: TrainParams, *, base_model: str | Path, dataset_dir: st
 
     out = Path(out_dir)
     gt = load_ground_truth(renders_dir)
-    records = load_records(Path(dataset_dir) / "train.jsonl", gt)
+    records = load_records(Path(dataset_dir) / "train.jsonl", gt, images_root=renders_dir)
     records = select_records(records, prompt=params.prompt, fraction=params.data_fraction, seed=params.seed)
     log = {"dataset_version": params.version, "dataset_dir": str(dataset_dir),
            "dataset_dvc_md5": dataset_hash(dataset_dir, lock_path), "row": row or ""}

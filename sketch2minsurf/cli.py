@@ -17,7 +17,11 @@ import typer
 from .description import VERSIONS, describe, parse
 from .scoring import score_batch
 from .io import atomic_write_text
-from .skeleton import Skeleton, SkeletonError
+from .skeleton import MAX_FILE_BYTES, Skeleton, SkeletonError
+
+#: Largest .jsonl batch read by ``s2ms score`` (docs/cli.md); each line is a skeleton or a
+#: description, so each line is also held to the skeleton file limit.
+MAX_BATCH_BYTES = 256 * 1024 * 1024
 
 app = typer.Typer(
     name="s2ms",
@@ -36,10 +40,17 @@ def fail(message: str) -> NoReturn:
     raise typer.Exit(2)
 
 
-def _read_text(path: Path) -> str:
+def _read_text(path: Path, limit: int = MAX_FILE_BYTES) -> str:
+    """The file's text, refused before reading when it is over ``limit`` bytes."""
     if str(path) == "-":
-        return sys.stdin.read()
+        text = sys.stdin.read(limit + 1)
+        if len(text) > limit:
+            fail(f"stdin: more than {limit / 1e6:.1f} MB of input; give a smaller file")
+        return text
     try:
+        size = path.stat().st_size
+        if size > limit:
+            fail(f"{path}: file too large ({size / 1e6:.1f} MB; at most {limit / 1e6:.1f} MB)")
         return path.read_text(encoding="utf-8")
     except FileNotFoundError:
         fail(f"{path}: no such file")
@@ -47,6 +58,10 @@ def _read_text(path: Path) -> str:
         fail(f"{path}: is a directory, expected a file")
     except (OSError, UnicodeDecodeError) as e:
         fail(f"{path}: cannot read ({e})")
+
+
+def _limit(path: Path) -> int:
+    return MAX_BATCH_BYTES if path.suffix.lower() in _JSONL_SUFFIXES else MAX_FILE_BYTES
 
 
 def _lines(path: Path, text: str) -> list[str]:
@@ -61,12 +76,14 @@ def _lines(path: Path, text: str) -> list[str]:
 
 def _read_predictions(path: Path) -> list[Any]:
     """Prediction entries: JSON values, or raw model text where a line is not JSON."""
-    text = _read_text(path)
+    text = _read_text(path, _limit(path))
 
     def entry(s: str) -> Any:
+        if len(s) > MAX_FILE_BYTES:
+            return s  # the parser refuses it as too long, without building a huge object first
         try:
             return json.loads(s)
-        except ValueError:
+        except (ValueError, RecursionError):
             return s  # raw model output: the parser will say what is wrong with it
 
     if path.suffix.lower() in _JSONL_SUFFIXES:
@@ -75,7 +92,7 @@ def _read_predictions(path: Path) -> list[Any]:
 
 
 def _read_ground_truth(path: Path) -> list[Skeleton]:
-    text = _read_text(path)
+    text = _read_text(path, _limit(path))
     chunks = (
         [(f"{path}:{i}", line) for i, line in enumerate(_lines(path, text), 1)]
         if path.suffix.lower() in _JSONL_SUFFIXES
@@ -83,8 +100,12 @@ def _read_ground_truth(path: Path) -> list[Skeleton]:
     )
     out = []
     for where, chunk in chunks:
+        if len(chunk) > MAX_FILE_BYTES:
+            fail(f"{where}: ground truth line too large ({len(chunk) / 1e6:.1f} MB; at most {MAX_FILE_BYTES / 1e6:.1f} MB)")
         try:
             out.append(Skeleton.from_dict(json.loads(chunk)))
+        except RecursionError:
+            fail(f"{where}: ground truth JSON nested too deeply; a skeleton nests three levels")
         except ValueError as e:  # JSONDecodeError and SkeletonError are both ValueErrors
             kind = "ground truth is not valid JSON" if isinstance(e, json.JSONDecodeError) else "bad ground truth"
             fail(f"{where}: {kind}: {e}")
@@ -124,7 +145,10 @@ def parse_command(
     if out is None:
         typer.echo(result.skeleton.to_json())
     else:
-        result.skeleton.save(out)
+        try:
+            result.skeleton.save(out)
+        except OSError as e:
+            fail(f"{out}: cannot write the skeleton ({e.strerror or e}); give a writable file path")
 
 
 @app.command("describe")
@@ -143,7 +167,10 @@ def describe_command(
     if out is None:
         typer.echo(text)
     else:
-        atomic_write_text(out, text + "\n")
+        try:
+            atomic_write_text(out, text + "\n")
+        except OSError as e:
+            fail(f"{out}: cannot write the description ({e.strerror or e}); give a writable file path")
 
 
 def _register_heavy_commands() -> None:

@@ -15,7 +15,6 @@ one-line reason. It never raises.
 from __future__ import annotations
 
 import json
-import math
 from functools import lru_cache
 from itertools import chain
 from dataclasses import dataclass
@@ -29,7 +28,7 @@ except ImportError:  # pragma: no cover
     _orjson = None
 
 from .frames import to_frame
-from .skeleton import Skeleton, SkeletonError
+from .skeleton import MAX_COORD, MAX_NODES, Skeleton, SkeletonError, bound_error
 
 __all__ = [
     "VersionSpec",
@@ -64,15 +63,17 @@ VERSIONS: dict[str, VersionSpec] = {
     "v4": VersionSpec("v4", "TextDetailed", "camera", True, True),
 }
 
-#: Descriptions with more nodes than this are refused (the domain has 3 to 16).
-MAX_NODES = 256
+#: Descriptions with more nodes than :data:`MAX_NODES` are refused (the domain has 3 to 16).
 #: Texts longer than this (in characters) are refused before any JSON parsing.
 MAX_TEXT = 2_000_000
 # How many '{' positions parse() tries before giving up; bounds the work on adversarial text.
 _MAX_CANDIDATES = 32
 _chain = chain.from_iterable
 # ufunc reductions called directly (the ndarray methods wrap them in Python)
-_add = np.add.reduce
+#: Failure reasons are cut to this many characters (a key of a million characters is not echoed).
+MAX_REASON = 200
+_min = np.minimum.reduce
+_max = np.maximum.reduce
 _KEYS = ("node_count", "adjacency", "x", "y", "z", "size")
 _KEY_SET = frozenset(_KEYS)
 _XYZ = frozenset(("x", "y", "z"))
@@ -124,6 +125,10 @@ class ParseResult:
     reason: str | None = None
     frame: str = "camera"
 
+    def __post_init__(self) -> None:
+        if self.reason is not None and (len(self.reason) > MAX_REASON or "\n" in self.reason):
+            object.__setattr__(self, "reason", _bounded_reason(self.reason))
+
     @property
     def ok(self) -> bool:
         return self.status == "ok"
@@ -132,6 +137,12 @@ class ParseResult:
     def label(self) -> str:
         """``ok``, ``parse_failed: <reason>`` or ``invalid: <reason>``."""
         return self.status if self.ok else f"{self.status}: {self.reason}"
+
+
+def _bounded_reason(reason: str) -> str:
+    """One line of at most :data:`MAX_REASON` characters, an ellipsis marking a cut."""
+    one = " ".join(reason.split())
+    return one if len(one) <= MAX_REASON else one[: MAX_REASON - 1] + "\u2026"
 
 
 class _Reject(Exception):
@@ -300,16 +311,32 @@ def _compact_description(text: str) -> tuple[dict[str, Any], int, np.ndarray] | 
     return obj, n, np.frombuffer(b.translate(_AS_CODES), dtype=np.uint8).take(at)
 
 
+def _entries(v: list[Any], key: str, allow_null: bool) -> np.ndarray:
+    """Entry by entry, for a list numpy cannot convert whole: our own words for each problem.
+    An integer too large for a float is beyond :data:`MAX_COORD` (the skeleton is invalid)."""
+    out = np.empty(len(v))
+    for i, s in enumerate(v):
+        if s is None and allow_null:
+            out[i] = np.nan
+        elif isinstance(s, (int, float)) and not isinstance(s, bool):
+            try:
+                out[i] = s
+            except OverflowError:
+                raise bound_error(i, key, s) from None
+        else:
+            what = "a number or null" if allow_null else "a number"
+            got = "true/false" if isinstance(s, bool) else type(s).__name__
+            raise _Reject(f"{key}[{i}] must be {what} (got {got})")
+    return out
+
+
 def _vector(obj: dict[str, Any], key: str, n: int) -> np.ndarray:
     v = obj[key]
     if not isinstance(v, list):
         raise _Reject(f"{key} must be a list of {n} numbers")
     if len(v) != n:
         raise _Reject(f"{key} has {len(v)} entries for {n} nodes")
-    a = np.array(v)
-    if a.dtype.kind not in "if" or a.shape != (n,):
-        raise _Reject(f"{key} must be a list of {n} numbers")
-    return a.astype(np.float64)
+    return _entries(v, key, False)
 
 
 def _sizes(obj: dict[str, Any], n: int) -> np.ndarray | None:
@@ -320,33 +347,45 @@ def _sizes(obj: dict[str, Any], n: int) -> np.ndarray | None:
         raise _Reject(f"size must be a list of {n} numbers")
     if len(v) != n:
         raise _Reject(f"size has {len(v)} entries for {n} nodes")
-    a = np.array(v)
-    if a.dtype.kind in "if" and a.shape == (n,):
-        return a.astype(np.float64)
-    # nulls mixed in: a missing size is allowed in a prediction
-    out = np.empty(n)
-    for i, s in enumerate(v):
-        if s is None:
-            out[i] = np.nan
-        elif isinstance(s, (int, float)) and not isinstance(s, bool):
-            out[i] = s
-        else:
-            raise _Reject(f"size[{i}] must be a number or null (got {type(s).__name__})")
+    # nulls may be mixed in: a missing size is allowed in a prediction
+    out = _entries(v, "size", True)
     return None if np.isnan(out).all() else out
 
 
-def _from_object(obj: dict[str, Any], frame: str, orjson_read: bool = False,
+def _no_bools(obj: dict[str, Any]) -> None:
+    """JSON's true and false are not numbers here (Python would read them as 1 and 0)."""
+    for key in _KEYS:
+        v = obj.get(key)
+        if isinstance(v, bool):
+            raise _Reject(f"{key} must be {'an integer' if key == 'node_count' else 'a list'}, not true/false")
+        if isinstance(v, list):
+            rows = v if key == "adjacency" else (v,)
+            for row in rows:
+                if isinstance(row, list) and any(type(e) is bool for e in row):
+                    what = "0, 1 or 2" if key == "adjacency" else "numbers"
+                    raise _Reject(f"{key} entries must be {what}, not true/false")
+
+
+def _from_object(obj: dict[str, Any], frame: str, text: str,
                  compact: tuple[int, np.ndarray] | None = None) -> ParseResult:
-    """The skeleton of a parsed description. ``orjson_read``: orjson read the numbers (it
-    reads no number that is not finite). ``compact``: ``(n, upper)`` of a matrix that
-    :func:`_compact_description` read from the text (``obj["adjacency"]`` is then a stand-in)."""
+    """The skeleton of a parsed description read from ``text``. ``compact``: ``(n, upper)``
+    of a matrix that :func:`_compact_description` read from the text (``obj["adjacency"]``
+    is then a stand-in).
+
+    Every path (compact, orjson, exact) ends here, so they share one rule set: true/false
+    is no number, ``node_count`` is an integer, every number is read as a float and a
+    coordinate or size beyond :data:`MAX_COORD` (an integer too large for a float included)
+    makes the skeleton invalid."""
     keys = obj.keys()
     if not keys <= _KEY_SET:
         unknown = [k for k in obj if k not in _KEY_SET]
-        raise _Reject(f"unknown key {unknown[0]!r} (allowed: {', '.join(_KEYS)})")
+        key = unknown[0] if len(unknown[0]) <= 40 else unknown[0][:40] + "\u2026"
+        raise _Reject(f"unknown key {key!r} (allowed: {', '.join(_KEYS)})")
     if not _XYZ <= keys:
         missing = [k for k in ("x", "y", "z") if k not in obj]
         raise _Reject(f"missing key {missing[0]!r}")
+    if "true" in text or "false" in text:  # only then can a value be a bool: look closer
+        _no_bools(obj)
     if compact is not None:
         n, upper = compact
         iu, ju, pairs, flat_upper = _upper_indices(n)
@@ -387,7 +426,9 @@ def _from_object(obj: dict[str, Any], frame: str, orjson_read: bool = False,
             raise _Reject("adjacency entries must be 0, 1 or 2 (found another value off the diagonal)")
     if "node_count" in obj:
         nc = obj["node_count"]
-        if isinstance(nc, bool) or not isinstance(nc, (int, float)) or nc != n:
+        if type(nc) is not int:
+            raise _Reject(f"node_count must be an integer (got {nc!r})")
+        if nc != n:
             raise _Reject(f"node_count {nc!r} disagrees with the {n} x {n} adjacency matrix")
     # One conversion for all coordinates (and the sizes, when they are plain numbers): from
     # one flat list when every column is a list of n scalars (numpy finds the shape of a flat
@@ -418,11 +459,11 @@ def _from_object(obj: dict[str, Any], frame: str, orjson_read: bool = False,
     if table is not None:
         pos = table[:3].T.copy()  # (n, 3), C order
         sizes = table[3] if has_size else None
-        # The node rules in one go; a failure is worded by the skeleton's own checks. orjson
-        # reads no number that is not finite; otherwise a finite sum means finite entries (an
-        # overflowing sum only sends us the slow way). The sizes are plain numbers here.
-        checked = (orjson_read or math.isfinite(float(_add(table, axis=None)))) and (
-            sizes is None or min(cols[3]) >= 0)
+        # The node rules in one go; a failure is worded by the skeleton's own checks. Both
+        # extremes within the bound means finite and bounded entries (nan compares False).
+        # The sizes are plain numbers here.
+        checked = (-MAX_COORD <= float(_min(table, axis=None)) and float(_max(table, axis=None)) <= MAX_COORD
+                   and (sizes is None or min(cols[3]) >= 0))
     else:
         pos = np.stack([_vector(obj, "x", n), _vector(obj, "y", n), _vector(obj, "z", n)], axis=1)
         sizes = _sizes(obj, n) if has_size else None
@@ -459,13 +500,15 @@ def parse(text: Any, version: str | None = None) -> ParseResult:
             return ParseResult("parse_failed", None, f"text too long ({len(text)} characters; at most {MAX_TEXT})", frame)
         compact = _compact_description(text)
         if compact is not None:
-            return _from_object(compact[0], frame, True, compact[1:])
+            return _from_object(compact[0], frame, text, compact[1:])
         fast = _fast_object(text)
         if fast is not None:
-            return _from_object(fast, frame, True)
-        return _from_object(_scan_objects(text), frame)
+            return _from_object(fast, frame, text)
+        return _from_object(_scan_objects(text), frame, text)
     except _Reject as e:
         return ParseResult("parse_failed", None, str(e), frame)
+    except SkeletonError as e:  # a number too large for a float: beyond the bound
+        return ParseResult("invalid", None, str(e), frame)
     except Exception as e:  # the parser is total: anything unforeseen is a parse failure too
         return ParseResult("parse_failed", None, f"unexpected {type(e).__name__}: {e}", frame)
 

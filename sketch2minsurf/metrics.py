@@ -33,9 +33,9 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
-from .skeleton import SOLID, Skeleton, SkeletonError, laplacian_spectra
+from .skeleton import MAX_COORD, SOLID, Skeleton, SkeletonError, check_bounds, laplacian_spectra
 
-__all__ = ["METRIC_KEYS", "ZERO_METRICS", "structural_metrics", "score", "check_ground_truth"]
+__all__ = ["METRIC_KEYS", "ZERO_METRICS", "structural_metrics", "score", "check_ground_truth", "METRIC_BOUND"]
 
 METRIC_KEYS: tuple[str, ...] = (
     "node_num_acc",
@@ -50,6 +50,13 @@ METRIC_KEYS: tuple[str, ...] = (
 ZERO_METRICS: dict[str, float] = dict.fromkeys(METRIC_KEYS, 0.0)
 # Norms below this count as zero (spectra of edgeless graphs carry round-off only).
 _EPS = 1e-12
+#: Largest coordinate or size the metrics take: twice the input bound, because the relative
+#: frame of a bounded skeleton moves its coordinates by up to MAX_COORD.
+METRIC_BOUND = 2 * MAX_COORD
+# Smallest extent a distance is divided by: with coordinates within METRIC_BOUND, normalised
+# distances stay below about 1e97, so their squares and sums stay finite and the matching's
+# cost matrix stays feasible (position_acc is 0 long before).
+_MIN_EXTENT = 1e-90
 # ufunc reductions called directly: the ndarray methods add a Python wrapper per call, which
 # shows at the thousands of small arrays a second the metrics see.
 _add = np.add.reduce
@@ -57,10 +64,15 @@ _min = np.minimum.reduce
 
 
 def check_ground_truth(gt: Skeleton) -> None:
-    """Raise :class:`SkeletonError` unless ``gt`` can serve as ground truth (every size given)."""
+    """Raise :class:`SkeletonError` unless ``gt`` can serve as ground truth (every size given,
+    coordinates and sizes within :data:`METRIC_BOUND`)."""
+    if "_gt_checked" in gt.__dict__:  # skeletons are immutable: one check per ground truth
+        return
+    check_bounds(gt.positions, gt.sizes, METRIC_BOUND)
     if not gt.has_sizes:
         i = int(np.flatnonzero(np.isnan(gt.sizes))[0])
         raise SkeletonError(f"ground truth node {i} has no size; the ground truth needs every size")
+    gt.__dict__["_gt_checked"] = True
 
 
 def _f1(tp: int, n_pred: int, n_gt: int) -> float:
@@ -129,6 +141,8 @@ def structural_metrics(pred: Skeleton, gt: Skeleton) -> dict[str, float]:
     # 1. Normalising by G's box is a translation and a uniform scale, so distances between
     #    normalised points are plain distances divided by G's largest extent.
     extent = gt._extent or 1.0
+    if extent < _MIN_EXTENT:
+        extent = _MIN_EXTENT
     # 2. Hungarian matching on Euclidean distance
     dist = cdist(pred.positions, gt.positions)
     dist /= extent

@@ -23,8 +23,8 @@ from typing import Any, Iterable
 
 from .description import ParseResult, parse
 from .frames import to_frame
-from .metrics import METRIC_KEYS, ZERO_METRICS, check_ground_truth, structural_metrics
-from .skeleton import Skeleton, SkeletonError
+from .metrics import METRIC_BOUND, METRIC_KEYS, ZERO_METRICS, check_ground_truth, structural_metrics
+from .skeleton import Skeleton, SkeletonError, check_bounds
 
 __all__ = ["interpret_prediction", "score_sample", "score_batch", "summarise"]
 
@@ -61,10 +61,18 @@ class SampleScore:
 
 
 def score_sample(pred: ParseResult, gt: Skeleton) -> SampleScore:
-    """Score one interpreted prediction; failures score 0 on every metric."""
+    """Score one interpreted prediction; failures score 0 on every metric. Total for any
+    prediction: one beyond the coordinate bound (docs/skeleton.md) is scored as ``invalid``;
+    a ground truth that breaks a rule raises :class:`SkeletonError`."""
     check_ground_truth(gt)
     if not pred.ok or pred.skeleton is None:
         return SampleScore(pred.label, dict(ZERO_METRICS))
+    try:
+        # parse() and Skeleton.from_dict bound their skeletons already; one built in code may
+        # not be, and beyond the bound distances overflow
+        check_bounds(pred.skeleton.positions, pred.skeleton.sizes, METRIC_BOUND)
+    except SkeletonError as e:
+        return SampleScore(ParseResult("invalid", None, str(e)).label, dict(ZERO_METRICS))
     return SampleScore("ok", structural_metrics(pred.skeleton, to_frame(gt, pred.frame)))
 
 

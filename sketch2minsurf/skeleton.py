@@ -32,6 +32,10 @@ __all__ = [
     "OPERATORS",
     "SkeletonError",
     "Skeleton",
+    "MAX_COORD",
+    "MAX_NODES",
+    "MAX_FILE_BYTES",
+    "check_bounds",
     "laplacian_spectra",
     "atomic_write_text",
 ]
@@ -46,6 +50,16 @@ _EDGE_KEYS = frozenset({"source", "target", "type", "operator"})
 #: Operators of virtual edges; ``link`` is the default.
 _DEFAULT_OPERATOR: dict[int, str | None] = {1: None, 2: "link"}
 OPERATORS: tuple[str, ...] = ("link", "merge", "offlink")
+
+#: Largest magnitude of a coordinate or a size read from JSON or a description (docs/skeleton.md).
+#: The domain lies in [-1, 1]; the bound keeps every squared distance the metrics and the
+#: decoder form far from float overflow (which starts near 1.3e154).
+MAX_COORD = 1e6
+#: Most nodes a skeleton read from JSON or a description may have (the domain has 3 to 16).
+MAX_NODES = 256
+#: Largest skeleton JSON file read, checked before parsing (a 256-node skeleton with every
+#: possible edge is under 4 MB indented).
+MAX_FILE_BYTES = 8 * 1024 * 1024
 
 
 class _cached:
@@ -74,8 +88,35 @@ class SkeletonError(ValueError):
     """A skeleton breaks a rule of docs/skeleton.md; the message names the node or edge."""
 
 
-def _check_nodes(pos: np.ndarray, sz: np.ndarray) -> None:
-    """Finite positions; sizes finite and >= 0 where present (nan marks a missing size)."""
+def _short(v: Any) -> str:
+    """A number for a message: an integer with hundreds of digits is not echoed whole."""
+    r = repr(v)
+    return r if len(r) <= 24 else f"{r[:12]}...({len(r)} digits)"
+
+
+def bound_error(i: int, key: str, value: Any, limit: float = MAX_COORD) -> SkeletonError:
+    """The error for a coordinate or size beyond the bound (:data:`MAX_COORD`)."""
+    return SkeletonError(
+        f"node {i}: {key} = {_short(value)} is beyond the bound |{key}| <= {limit:g}; rescale the skeleton"
+    )
+
+
+def check_bounds(pos: np.ndarray, sz: np.ndarray, limit: float = MAX_COORD) -> None:
+    """Raise :class:`SkeletonError` unless every coordinate and given size is within ``limit``
+    (non-finite values are left to the finiteness checks)."""
+    if pos.size and not float(np.maximum.reduce(np.abs(pos), axis=None)) <= limit:
+        bad = np.abs(pos) > limit
+        if bad.any():
+            i, k = map(int, np.argwhere(bad)[0])
+            raise bound_error(i, "xyz"[k], float(pos[i, k]), limit)
+    if sz.size and (np.abs(sz) > limit).any():  # nan (no size) compares False
+        i = int(np.flatnonzero(np.abs(sz) > limit)[0])
+        raise bound_error(i, "size", float(sz[i]), limit)
+
+
+def _check_nodes(pos: np.ndarray, sz: np.ndarray, bounded: bool = False) -> None:
+    """Finite positions; sizes finite and >= 0 where present (nan marks a missing size);
+    with ``bounded``, also within :data:`MAX_COORD`."""
     n = pos.shape[0]
     if not np.isfinite(pos).all():
         i, k = map(int, np.argwhere(~np.isfinite(pos))[0])
@@ -87,6 +128,8 @@ def _check_nodes(pos: np.ndarray, sz: np.ndarray) -> None:
         if np.isinf(sz[i]):
             raise SkeletonError(f"node {i}: size is not a finite number (got {sz[i]})")
         raise SkeletonError(f"node {i}: size must be >= 0 (got {sz[i]})")
+    if bounded:
+        check_bounds(pos, sz)
 
 
 class Skeleton:
@@ -123,7 +166,7 @@ class Skeleton:
         # 1. Positions: (n, 3) finite floats, at least one node.
         try:
             pos = np.array(positions, dtype=np.float64)
-        except (TypeError, ValueError) as e:
+        except (TypeError, ValueError, OverflowError) as e:
             raise SkeletonError(f"positions must be an (n, 3) array of numbers: {e}") from e
         if pos.ndim != 2 or pos.shape[1] != 3:
             if pos.size == 0:
@@ -142,7 +185,7 @@ class Skeleton:
                     sz = np.array(sizes, dtype=np.float64)
                 else:
                     sz = np.array([np.nan if v is None else v for v in sizes], dtype=np.float64)
-            except (TypeError, ValueError) as e:
+            except (TypeError, ValueError, OverflowError) as e:
                 raise SkeletonError(f"sizes must be numbers or null: {e}") from e
         _check_nodes(pos, sz)
 
@@ -150,13 +193,16 @@ class Skeleton:
         m = len(edges)
         try:
             e = np.array(edges, dtype=np.int64).reshape(-1, 2) if m else np.zeros((0, 2), np.int64)
-        except (TypeError, ValueError) as err:
+        except (TypeError, ValueError, OverflowError) as err:
             raise SkeletonError(f"edges must be an (m, 2) array of node indices: {err}") from err
         m = e.shape[0]
         if isinstance(edge_types, np.ndarray) and edge_types.dtype.kind in "iu":
             types = edge_types.astype(np.int64)
         else:
-            types = np.array([EDGE_TYPES.get(t, -1) if isinstance(t, str) else t for t in edge_types], dtype=np.int64)
+            try:
+                types = np.array([EDGE_TYPES.get(t, -1) if isinstance(t, str) else t for t in edge_types], dtype=np.int64)
+            except (TypeError, ValueError, OverflowError) as err:
+                raise SkeletonError(f"edge_types must be solid/virtual or the codes 1/2: {err}") from err
         if types.shape != (m,):
             raise SkeletonError(f"edge_types has {types.size} entries for {m} edges")
         if m:
@@ -229,15 +275,15 @@ class Skeleton:
 
         The edges come from the strict upper triangle of a checked adjacency matrix, so they
         are in range, loop-free, unique and typed 1 or 2 by construction; the nodes are still
-        checked unless the caller has just checked them (``nodes_checked``). Virtual edges get
-        the default operator.
+        checked, bounds included, unless the caller has just checked them (``nodes_checked``).
+        Virtual edges get the default operator.
         """
         n = pos.shape[0]
         if n == 0:
             raise SkeletonError("skeleton has no nodes; give at least one node")
         sz = np.full(n, np.nan) if sz is None else sz
         if not nodes_checked:
-            _check_nodes(pos, sz)
+            _check_nodes(pos, sz, bounded=True)
         types8 = types.astype(np.int8, copy=False)
         self = object.__new__(cls)
         self._set(pos, sz, edges, types8, tuple(map(_DEFAULT_OPERATOR.__getitem__, types8.tolist())))
@@ -246,7 +292,10 @@ class Skeleton:
     # ----------------------------------------------------------------- construction / export
     @classmethod
     def from_dict(cls, obj: Any) -> "Skeleton":
-        """Build from the canonical JSON object ``{"nodes": [...], "edges": [...]}``."""
+        """Build from the canonical JSON object ``{"nodes": [...], "edges": [...]}``.
+
+        Bounded: at most :data:`MAX_NODES` nodes, coordinates and sizes within :data:`MAX_COORD`.
+        """
         if not isinstance(obj, dict):
             raise SkeletonError(f"a skeleton is a JSON object with 'nodes' and 'edges', got {type(obj).__name__}")
         unknown = set(obj) - {"nodes", "edges"}
@@ -258,6 +307,11 @@ class Skeleton:
         edges = obj.get("edges", [])
         if not isinstance(edges, list):
             raise SkeletonError("'edges' must be a list of {source, target, type} objects")
+        n = len(nodes)
+        if n > MAX_NODES:
+            raise SkeletonError(f"too many nodes ({n}; at most {MAX_NODES})")
+        if len(edges) > MAX_NODES * (MAX_NODES - 1) // 2:  # bounds the work; the loop words the rest
+            raise SkeletonError(f"too many edges ({len(edges)}; at most one per pair of {MAX_NODES} nodes)")
         pos: list[tuple[float, float, float]] = []
         sizes: list[float] = []
         for i, nd in enumerate(nodes):
@@ -273,11 +327,15 @@ class Skeleton:
             for k, v in (("x", x), ("y", y), ("z", z)):
                 if not isinstance(v, (int, float)) or isinstance(v, bool):
                     raise SkeletonError(f"node {i}: {k} must be a number (got {v!r})")
+                if abs(v) > MAX_COORD and (type(v) is int or math.isfinite(v)):
+                    raise bound_error(i, k, v)
             s = nd.get("size")
             if s is None:
                 s = math.nan
             elif not isinstance(s, (int, float)) or isinstance(s, bool):
                 raise SkeletonError(f"node {i}: size must be a number or null (got {s!r})")
+            elif abs(s) > MAX_COORD and (type(s) is int or math.isfinite(s)):
+                raise bound_error(i, "size", s)
             pos.append((x, y, z))
             sizes.append(s)
         pairs: list[tuple[int, int]] = []
@@ -295,6 +353,8 @@ class Skeleton:
             for k, v in (("source", a), ("target", b)):
                 if not isinstance(v, int) or isinstance(v, bool):
                     raise SkeletonError(f"edge {j}: {k} must be a node index (got {v!r})")
+                if not 0 <= v < n:
+                    raise SkeletonError(f"edge {j}: {k} {_short(v)} is out of range ({n} node{'s' if n != 1 else ''})")
             t = ed.get("type")
             code = EDGE_TYPES.get(t) if isinstance(t, str) else None
             if code is None:
@@ -325,12 +385,17 @@ class Skeleton:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> "Skeleton":
-        """Read and validate a skeleton JSON file; errors name the file."""
+        """Read and validate a skeleton JSON file; errors name the file. Files over
+        :data:`MAX_FILE_BYTES` are refused before they are read."""
         path = Path(path)
         try:
-            obj = json.loads(path.read_text(encoding="utf-8"))
+            obj = json.loads(read_bounded(path))
+        except RecursionError:
+            raise SkeletonError(f"{path}: JSON nested too deeply; a skeleton nests three levels") from None
         except FileNotFoundError as e:
             raise SkeletonError(f"{path}: no such file") from e
+        except IsADirectoryError as e:
+            raise SkeletonError(f"{path}: is a directory, expected a skeleton JSON file") from e
         except (OSError, UnicodeDecodeError) as e:
             raise SkeletonError(f"{path}: cannot read ({e})") from e
         except json.JSONDecodeError as e:
@@ -520,6 +585,17 @@ class Skeleton:
     def __repr__(self) -> str:
         ns = int(np.sum(self.edge_types == SOLID))
         return f"Skeleton({self.n_nodes} nodes, {ns} solid, {self.n_edges - ns} virtual edges)"
+
+
+def read_bounded(path: Path, limit: int = MAX_FILE_BYTES) -> str:
+    """The UTF-8 text of ``path``; :class:`SkeletonError` without reading it when it is larger
+    than ``limit`` bytes (a file of megabytes of JSON would take gigabytes to parse)."""
+    size = path.stat().st_size
+    if size > limit:
+        raise SkeletonError(
+            f"{path}: file too large ({size / 1e6:.1f} MB; at most {limit / 1e6:.1f} MB for a skeleton of at most {MAX_NODES} nodes)"
+        )
+    return path.read_text(encoding="utf-8")
 
 
 @lru_cache(maxsize=1024)

@@ -104,6 +104,12 @@ def decode(
         raise DecodeError(f"alpha must be in [0, 1), got {alpha}")
     if thickness is not None and not (math.isfinite(thickness) and thickness > 0):
         raise DecodeError(f"thickness must be a number > 0, got {thickness}")
+    if thickness is not None and sk.has_any_size and thickness > np.nanmin(sk.sizes) > 0:
+        # A shell thicker than the thinnest tube's radius would fill the tube and cut itself.
+        raise DecodeError(
+            f"thickness {thickness:g} exceeds the smallest node size {np.nanmin(sk.sizes):g}; "
+            "use a thickness in (0, smallest size]"
+        )
     bar = _progress(progress, 4)
     timings: dict[str, float] = {}
     repairs: list[dict[str, Any]] = []

@@ -75,9 +75,10 @@ def grid_for(tubes: Tubes, resolution: int | None, config: DecodeConfig) -> Grid
         resolution = min(max(resolution, config.min_resolution), config.max_resolution)
     if resolution < 8:
         raise DecodeError(f"resolution {resolution} is too coarse; use at least 8 cells")
-    if resolution > 512:
-        # (res + 5)^3 float64 samples: 512 cells is already about a gigabyte.
-        raise DecodeError(f"resolution {resolution} is too fine; use at most 512 cells")
+    if resolution > 256:
+        # (res + 5)^3 float64 samples, and relaxation on a mesh that grows with res^2: 512 cells
+        # took about a gigabyte and over six minutes, 256 is an eighth of the grid.
+        raise DecodeError(f"resolution {resolution} is too fine; use at most 256 cells")
     h = extent / resolution
     # Two empty cells on every side keep the level set closed inside the grid.
     origin = lo - 2 * h

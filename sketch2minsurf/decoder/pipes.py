@@ -20,10 +20,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..skeleton import SOLID, Skeleton
+from ..skeleton import MAX_NODES, SOLID, Skeleton, SkeletonError, check_bounds
 from .config import DEFAULT_CONFIG, DecodeConfig
 
-__all__ = ["DecodeError", "Tubes", "OpenEnd", "make_tubes", "check_skeleton", "open_ends", "EXTENSION"]
+__all__ = ["DecodeError", "Tubes", "OpenEnd", "make_tubes", "check_skeleton", "open_ends", "EXTENSION",
+           "MAX_DECODE_NODES", "MAX_DECODE_EDGES"]
+
+#: Most nodes a decoded skeleton may have (docs/decoder.md): the parser's limit. A 256-node
+#: tree decodes in about 8 s within 0.35 GB.
+MAX_DECODE_NODES = MAX_NODES
+#: Most edges a decoded skeleton may have. The pipe clearance check compares every pair of
+#: pipes, so its memory grows with the square of the edge count: 512 edges on 256 nodes peak
+#: near 0.2 GB, 2,048 near 1 GB. The domain has a few dozen at most.
+MAX_DECODE_EDGES = 512
 
 #: Length of an open end's prolongation past its node, in units of the node's size.
 EXTENSION = 1.5
@@ -195,12 +204,21 @@ def _segment_closest(p1, q1, p2, q2):
 def check_skeleton(skeleton: Skeleton, config: DecodeConfig = DEFAULT_CONFIG) -> None:
     """Raise :class:`DecodeError` unless the skeleton decodes to a surface of the right topology.
 
-    The rules, in order: every node has a size, every size is > 0, no two nodes coincide, an open
+    The rules, in order: at most :data:`MAX_DECODE_NODES` nodes and :data:`MAX_DECODE_EDGES`
+    edges, coordinates and sizes within the skeleton's bound, every node has a size, every size is > 0, no two nodes coincide, an open
     end is not closer to a junction than 1.5 sizes, no two tubes that share no node come closer
     than ``(1 + config.clearance)`` times the sum of their radii, a tube's far end does not enter
     a neighbouring tube beyond their shared node, and no other tube comes into the disc (1.6
     sizes) that the plane cut at an open end sweeps.
     """
+    if skeleton.n_nodes > MAX_DECODE_NODES:
+        raise DecodeError(f"too many nodes to decode ({skeleton.n_nodes}; at most {MAX_DECODE_NODES})")
+    if skeleton.n_edges > MAX_DECODE_EDGES:
+        raise DecodeError(f"too many edges to decode ({skeleton.n_edges}; at most {MAX_DECODE_EDGES})")
+    try:
+        check_bounds(skeleton.positions, skeleton.sizes)
+    except SkeletonError as e:
+        raise DecodeError(str(e)) from e
     sz = skeleton.sizes
     missing = np.flatnonzero(np.isnan(sz))
     if missing.size:

@@ -39,6 +39,21 @@ def _adapter(path: Optional[Path]) -> tuple[Optional[Path], Optional[str]]:
     return path, None
 
 
+def _check_out_dir(out: Path) -> None:
+    """``ValueError`` unless ``out`` is, or can become, a writable folder."""
+    import os
+
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: exists and is not a folder; -o takes an output folder")
+    parent = out
+    while not parent.exists():  # the nearest existing folder must let us create OUT in it
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f"{out}: {parent} is not a folder; -o takes an output folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"{out}: {parent} is not writable; give a writable output folder")
+
+
 def write_prediction(text: str, version: str, out: Optional[Path], decode: bool = False) -> dict:
     """Parse ``text`` (the model's output) in ``version``'s frame and write what the command writes.
 
@@ -94,6 +109,8 @@ def predict_command(
         spec = get_version(version)
         if decode and out is None:
             raise ValueError("--decode writes surface files: give an output folder with -o OUT_DIR")
+        if out is not None:
+            _check_out_dir(out)  # before the model loads and generates, which takes minutes
         for im in images:
             if not im.is_file():
                 raise ValueError(f"{im}: no such image file")
@@ -101,9 +118,13 @@ def predict_command(
 
         for im in images:
             try:
-                with Image.open(im) as f:
+                with Image.open(im) as f:  # refuses a decompression bomb from its header
                     f.verify()
-            except (UnidentifiedImageError, OSError) as e:
+                with Image.open(im) as f:  # verify() checks the chunks; load() decodes the pixels
+                    f.load()
+            except Image.DecompressionBombError as e:
+                raise ValueError(f"{im}: image too large ({e}); give a sketch of at most a few thousand pixels a side") from e
+            except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
                 raise ValueError(f"{im}: not a readable image ({e})") from e
         if temperature < 0 or not 0 < top_p <= 1 or max_new_tokens < 1:
             raise ValueError("--temperature >= 0, --top-p in (0, 1] and --max-new-tokens >= 1 needed")
@@ -124,7 +145,10 @@ def predict_command(
         rec = Record("predict", prompt_text, "", tuple(p.resolve() for p in images), None)
         text = generate_texts(net, proc, [rec], batch_size=1, max_new_tokens=max_new_tokens, temperature=temperature,
                               top_p=top_p, seed=seed, progress=False, grammar=grammar)[0][0]
-        res = write_prediction(text, version, out, decode)
+        try:
+            res = write_prediction(text, version, out, decode)
+        except OSError as e:
+            raise ValueError(f"{out}: cannot write the prediction ({e.strerror or e})") from e
     except ValueError as e:
         _fail(str(e))
     if out is None:

@@ -7,12 +7,18 @@ empty store is one ``error: ...`` line on stderr and exit status 2.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Optional
 
 import typer
 
 __all__ = ["table_command"]
+
+#: MLflow's HTTP client settings the command sets unless the environment already does: an
+#: unreachable tracking server is one error within seconds, not minutes of retries
+#: (MLflow's own defaults are 7 retries with backoff and a 120 s timeout per request).
+HTTP_DEFAULTS = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "0", "MLFLOW_HTTP_REQUEST_TIMEOUT": "5"}
 
 
 def table_command(
@@ -37,9 +43,24 @@ def table_command(
         fail(f"--format {fmt!r}: use md, tex, png or all")
     if fmt is not None and out is None:
         fail("--format chooses the files written with --out DIR; add --out")
+    for key, value in HTTP_DEFAULTS.items():
+        os.environ.setdefault(key, value)
     try:
         settings = report_settings(params, tracking_uri, experiment, None if table == "all" else [table])
-        result = build_report(settings, out, FORMATS if fmt in (None, "all") else [fmt])
+        uri = settings.tracking_uri
+        try:
+            result = build_report(settings, out, FORMATS if fmt in (None, "all") else [fmt])
+        except Exception as e:
+            from mlflow.exceptions import MlflowException
+            from requests.exceptions import RequestException
+
+            if not isinstance(e, (MlflowException, RequestException)):
+                raise
+            message = " ".join(str(getattr(e, "message", e)).split())
+            if len(message) > 300:
+                message = message[:299] + "\u2026"
+            fail(f"cannot read the MLflow store {uri!s}: {message}; check --tracking-uri "
+                 "(sqlite:///PATH, or the http(s):// address of a running tracking server)")
     except ValueError as e:
         fail(str(e))
     except OSError as e:

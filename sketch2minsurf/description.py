@@ -28,7 +28,7 @@ except ImportError:  # pragma: no cover
     _orjson = None
 
 from .frames import to_frame
-from .skeleton import MAX_COORD, MAX_NODES, Skeleton, SkeletonError, bound_error
+from .skeleton import MAX_COORD, MAX_NODES, Skeleton, SkeletonError, _short, bound_error
 
 __all__ = [
     "VersionSpec",
@@ -427,9 +427,9 @@ def _from_object(obj: dict[str, Any], frame: str, text: str,
     if "node_count" in obj:
         nc = obj["node_count"]
         if type(nc) is not int:
-            raise _Reject(f"node_count must be an integer (got {nc!r})")
+            raise _Reject(f"node_count must be an integer (got {_short(nc)})")
         if nc != n:
-            raise _Reject(f"node_count {nc!r} disagrees with the {n} x {n} adjacency matrix")
+            raise _Reject(f"node_count {_short(nc)} disagrees with the {n} x {n} adjacency matrix")
     # One conversion for all coordinates (and the sizes, when they are plain numbers): from
     # one flat list when every column is a list of n scalars (numpy finds the shape of a flat
     # list faster than of a nested one, and picks the same dtype), else from the nested lists.

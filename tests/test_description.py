@@ -244,3 +244,75 @@ def test_the_compact_matrix_reader_agrees_on_whole_texts(text):
     spaced = text.replace('"adjacency":[[', '"adjacency": [[')
     assert spaced != text
     assert _same_parse(parse(text), parse(spaced)), (parse(text), parse(spaced))
+
+
+# Values a model (or a fuzzer) may put where a number belongs; each path of the parser (the
+# compact reader, orjson, the exact stdlib decoder behind prose) must give them the same status.
+HOSTILE_VALUES = [True, False, None, 2.0, 1.0, 0.5, 3, -1, 2**63 + 1, 2**64 + 1, 10**30, -(10**30),
+                  10**400, 1e300, -1e7, 1e6, "a", [], [1], {}]
+
+
+@settings(max_examples=200)
+@given(s=skeletons(max_nodes=8), version=st.sampled_from(sorted(VERSIONS)), data=st.data())
+def test_every_parse_path_gives_a_hostile_value_the_same_status(s, version, data):
+    d = description_dict(s, version)
+    key = data.draw(st.sampled_from(list(d)))
+    value = data.draw(st.sampled_from(HOSTILE_VALUES))
+    if key == "node_count":
+        d[key] = value
+    elif key == "adjacency":
+        n = len(d[key])
+        i, j = data.draw(st.integers(0, n - 1)), data.draw(st.integers(0, n - 1))
+        d[key][i][j] = value
+    else:
+        d[key][data.draw(st.integers(0, len(d[key]) - 1))] = value
+    compact = json.dumps(d, separators=(",", ":"))
+    texts = [compact, json.dumps(d), json.dumps(d, indent=1), "Answer: " + compact + " (end)",
+             "true story: " + json.dumps(d) + "\nfalse alarm"]
+    results = [parse(t, version) for t in texts]
+    # The status agrees; a reason may quote the number as the path read it (orjson reads an
+    # integer beyond 64 bits as a float).
+    assert len({r.status for r in results}) == 1, [(t[:80], r.label) for t, r in zip(texts, results)]
+    for r in results:
+        assert r.reason is None or (len(r.reason) <= 200 and "\n" not in r.reason)
+
+
+@pytest.mark.parametrize(
+    "value, status, reason",
+    [
+        ("true", "parse_failed", "adjacency entries must be 0, 1 or 2, not true/false"),
+        (str(10**30), "parse_failed", "adjacency entries must be 0, 1 or 2"),
+        (str(2**63 + 1), "parse_failed", "adjacency entries must be 0, 1 or 2"),
+    ],
+)
+def test_adjacency_entry_rules_on_every_path(value, status, reason):
+    d = '{"node_count":2,"adjacency":[[0,%s],[1,0]],"x":[0,1],"y":[0,0],"z":[0,0]}' % value
+    for t in (d, d.replace(",", ", "), "Here: " + d + " done"):
+        r = parse(t)
+        assert (r.status, reason in r.reason) == (status, True), (t, r.label)
+
+
+@pytest.mark.parametrize("value", ["2.0", "2e0", "true", str(2**64 + 2), str(10**400)])
+def test_node_count_must_be_an_integer_on_every_path(value):
+    d = '{"node_count":%s,"adjacency":[[0,1],[1,0]],"x":[0,1],"y":[0,0],"z":[0,0]}' % value
+    results = [parse(t) for t in (d, d.replace(",", ", "), "Here: " + d + " done")]
+    assert {r.status for r in results} == {"parse_failed"}
+    assert all(r.reason.startswith("node_count") for r in results), [r.reason for r in results]
+
+
+@pytest.mark.parametrize("value", [str(2**63 + 5), str(2**64 + 5), str(10**30), "1" + "0" * 400, "1e300", "-2e6"])
+def test_numbers_beyond_the_bound_are_invalid_on_every_path(value):
+    d = '{"node_count":2,"adjacency":[[0,1],[1,0]],"x":[%s,0.5],"y":[0,0],"z":[0,0],"size":[0.1,0.1]}' % value
+    results = [parse(t) for t in (d, d.replace(",", ", "), "Here: " + d + " done")]
+    assert {r.status for r in results} == {"invalid"}
+    assert all("is beyond the bound |x| <= 1e+06" in r.reason for r in results)
+    assert parse(d.replace(value, "1e6", 1)).ok  # the bound itself is allowed
+
+
+def test_reasons_are_cut_to_one_bounded_line():
+    r = parse('{"adjacency":[[0]],"x":[0],"y":[0],"z":[0],"' + "k" * 1_000_000 + '":1}')
+    assert r.status == "parse_failed" and len(r.reason) <= 200
+    from sketch2minsurf.description import ParseResult
+
+    long = ParseResult("invalid", None, "a " * 500 + "\nb")
+    assert len(long.reason) == 200 and long.reason.endswith("\u2026") and "\n" not in long.reason

@@ -416,6 +416,13 @@ def _from_object(obj: dict[str, Any], frame: str, text: str,
             raise _Reject("adjacency rows have unequal lengths or are not lists of numbers") from None
         if adj.shape != (n, n):
             raise _Reject(f"adjacency must be {n} x {n}, got shape {adj.shape}")
+        if adj.dtype.kind == "O" and all(type(v) in (int, float) for row in adj_in for v in row):
+            # an integer beyond 64 bits: read it as a float, as orjson does (the diagonal is
+            # ignored whatever number it holds; off it, such a number is no 0, 1 or 2)
+            try:
+                adj = np.array(adj_in, dtype=np.float64)
+            except OverflowError:
+                raise _Reject("adjacency entries must be 0, 1 or 2 (found a number too large for a float)") from None
         if adj.dtype.kind not in "biuf":
             raise _Reject("adjacency entries must be 0, 1 or 2")
         # Every off-diagonal entry must be 0, 1 or 2; the diagonal is ignored.

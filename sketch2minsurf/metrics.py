@@ -33,7 +33,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
-from .skeleton import MAX_COORD, SOLID, Skeleton, SkeletonError, check_bounds, laplacian_spectra
+from .skeleton import MAX_COORD, SOLID, Skeleton, SkeletonError, check_skeleton_bounds, laplacian_spectra
 
 __all__ = ["METRIC_KEYS", "ZERO_METRICS", "structural_metrics", "score", "check_ground_truth", "METRIC_BOUND"]
 
@@ -68,7 +68,7 @@ def check_ground_truth(gt: Skeleton) -> None:
     coordinates and sizes within :data:`METRIC_BOUND`)."""
     if "_gt_checked" in gt.__dict__:  # skeletons are immutable: one check per ground truth
         return
-    check_bounds(gt.positions, gt.sizes, METRIC_BOUND)
+    check_skeleton_bounds(gt, METRIC_BOUND)
     if not gt.has_sizes:
         i = int(np.flatnonzero(np.isnan(gt.sizes))[0])
         raise SkeletonError(f"ground truth node {i} has no size; the ground truth needs every size")

@@ -24,7 +24,7 @@ from typing import Any, Iterable
 from .description import ParseResult, parse
 from .frames import to_frame
 from .metrics import METRIC_BOUND, METRIC_KEYS, ZERO_METRICS, check_ground_truth, structural_metrics
-from .skeleton import Skeleton, SkeletonError, check_bounds
+from .skeleton import Skeleton, SkeletonError, check_skeleton_bounds
 
 __all__ = ["interpret_prediction", "score_sample", "score_batch", "summarise"]
 
@@ -70,7 +70,7 @@ def score_sample(pred: ParseResult, gt: Skeleton) -> SampleScore:
     try:
         # parse() and Skeleton.from_dict bound their skeletons already; one built in code may
         # not be, and beyond the bound distances overflow
-        check_bounds(pred.skeleton.positions, pred.skeleton.sizes, METRIC_BOUND)
+        check_skeleton_bounds(pred.skeleton, METRIC_BOUND)
     except SkeletonError as e:
         return SampleScore(ParseResult("invalid", None, str(e)).label, dict(ZERO_METRICS))
     return SampleScore("ok", structural_metrics(pred.skeleton, to_frame(gt, pred.frame)))

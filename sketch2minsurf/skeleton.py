@@ -36,6 +36,7 @@ __all__ = [
     "MAX_NODES",
     "MAX_FILE_BYTES",
     "check_bounds",
+    "check_skeleton_bounds",
     "laplacian_spectra",
     "atomic_write_text",
 ]
@@ -104,14 +105,28 @@ def bound_error(i: int, key: str, value: Any, limit: float = MAX_COORD) -> Skele
 def check_bounds(pos: np.ndarray, sz: np.ndarray, limit: float = MAX_COORD) -> None:
     """Raise :class:`SkeletonError` unless every coordinate and given size is within ``limit``
     (non-finite values are left to the finiteness checks)."""
-    if pos.size and not float(np.maximum.reduce(np.abs(pos), axis=None)) <= limit:
+    # two reductions answer the common case; only a failure looks for the culprit
+    if pos.size and not (float(_maxr(pos, axis=None)) <= limit and float(_minr(pos, axis=None)) >= -limit):
         bad = np.abs(pos) > limit
         if bad.any():
             i, k = map(int, np.argwhere(bad)[0])
             raise bound_error(i, "xyz"[k], float(pos[i, k]), limit)
-    if sz.size and (np.abs(sz) > limit).any():  # nan (no size) compares False
-        i = int(np.flatnonzero(np.abs(sz) > limit)[0])
-        raise bound_error(i, "size", float(sz[i]), limit)
+    if sz.size and not float(_maxr(sz)) <= limit:  # nan (a missing size) sends us to look closer
+        big = np.abs(sz) > limit  # nan compares False
+        if big.any():
+            i = int(np.flatnonzero(big)[0])
+            raise bound_error(i, "size", float(sz[i]), limit)
+
+
+def check_skeleton_bounds(skeleton: "Skeleton", limit: float = MAX_COORD) -> None:
+    """:func:`check_bounds` on a skeleton's nodes; free for one that the parser or
+    :meth:`Skeleton.from_dict` built (they check the bound as they read)."""
+    if "_bounded" not in skeleton.__dict__ or limit < MAX_COORD:
+        check_bounds(skeleton.positions, skeleton.sizes, limit)
+
+
+_maxr = np.maximum.reduce
+_minr = np.minimum.reduce
 
 
 def _check_nodes(pos: np.ndarray, sz: np.ndarray, bounded: bool = False) -> None:
@@ -287,6 +302,7 @@ class Skeleton:
         types8 = types.astype(np.int8, copy=False)
         self = object.__new__(cls)
         self._set(pos, sz, edges, types8, tuple(map(_DEFAULT_OPERATOR.__getitem__, types8.tolist())))
+        self.__dict__["_bounded"] = True
         return self
 
     # ----------------------------------------------------------------- construction / export
@@ -362,8 +378,10 @@ class Skeleton:
             pairs.append((a, b))
             types.append(code)
             ops.append(ed.get("operator"))
-        return cls(pos if pos else np.zeros((0, 3)), np.array(sizes, dtype=np.float64), pairs,
-                   np.array(types, dtype=np.int64), ops)
+        out = cls(pos if pos else np.zeros((0, 3)), np.array(sizes, dtype=np.float64), pairs,
+                  np.array(types, dtype=np.int64), ops)
+        out.__dict__["_bounded"] = True  # every value was held to MAX_COORD above
+        return out
 
     def to_dict(self) -> dict[str, Any]:
         """The canonical JSON object; sizes that are absent come out as ``null``."""

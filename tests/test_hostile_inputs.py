@@ -271,3 +271,15 @@ def test_table_with_a_bad_tracking_uri_is_one_line_within_seconds(uri, tmp_path)
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"error: cannot read the MLflow store {uri}"), p.stderr
     assert "check --tracking-uri" in lines[0]
+
+
+@pytest.mark.parametrize("size", [0.01, 5e-324])
+@pytest.mark.parametrize("command", ["decode", "render"])
+def test_a_skeleton_too_long_for_its_sizes_is_named(command, size, tmp_path):
+    # once a marching-cubes ValueError, an OverflowError or a ZeroDivisionError
+    path = tmp_path / "long.json"
+    path.write_text(json.dumps({"nodes": [node(size=size), node(x=1e6 if size == 0.01 else 1.0, size=0.01)],
+                                "edges": [{"source": 0, "target": 1, "type": "solid"}]}))
+    out = ("-o", tmp_path / "out") if command == "decode" else ("-o", tmp_path / "out.png")
+    msg = one_line_error(run(command, path, *out))
+    assert "times its smallest size (at most 512)" in msg

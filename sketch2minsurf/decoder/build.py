@@ -58,6 +58,11 @@ def _band(tubes: Tubes, blend: float) -> np.ndarray:
     return tubes.max_radius * (1.0 + 6.0 * blend)
 
 
+# Largest ratio of the grid's extent to the thinnest tube radius: at the finest grid (256 cells)
+# that tube is then still half a cell across, below which the level set can miss it.
+_MAX_SPAN = 512
+
+
 def grid_for(tubes: Tubes, resolution: int | None, config: DecodeConfig) -> Grid:
     """The grid that holds every tube's band, with ``resolution`` cells along its longest side.
 
@@ -69,8 +74,14 @@ def grid_for(tubes: Tubes, resolution: int | None, config: DecodeConfig) -> Grid
     hi = np.maximum(tubes.start, tubes.end) + band[:, None]
     lo, hi = lo.min(axis=0), hi.max(axis=0)
     extent = float((hi - lo).max())
+    r_min = float(tubes.radii.min())
+    span = extent / r_min if r_min > 0 else math.inf
+    if not span <= _MAX_SPAN:
+        raise DecodeError(
+            f"the skeleton spans {span:.3g} times its smallest size (at most {_MAX_SPAN}): even the finest "
+            "grid would not resolve the thinnest tube; enlarge the smallest sizes or bring the nodes closer"
+        )
     if resolution is None:
-        r_min = float(tubes.radii.min())
         resolution = int(math.ceil(extent / (r_min / config.cells_per_radius)))
         resolution = min(max(resolution, config.min_resolution), config.max_resolution)
     if resolution < 8:
@@ -80,6 +91,11 @@ def grid_for(tubes: Tubes, resolution: int | None, config: DecodeConfig) -> Grid
         # took about a gigabyte and over six minutes, 256 is an eighth of the grid.
         raise DecodeError(f"resolution {resolution} is too fine; use at most 256 cells")
     h = extent / resolution
+    if r_min < 0.5 * h:
+        raise DecodeError(
+            f"at resolution {resolution} a grid cell ({h:.3g}) is more than twice the thinnest tube's "
+            f"radius ({r_min:.3g}); give a finer --resolution (at most 256) or larger sizes"
+        )
     # Two empty cells on every side keep the level set closed inside the grid.
     origin = lo - 2 * h
     shape = tuple(int(math.ceil((hi[k] - lo[k]) / h)) + 5 for k in range(3))
@@ -322,9 +338,12 @@ def _closed_level_set(tubes: Tubes, grid: Grid, config: DecodeConfig) -> trimesh
     # log turns the sum into a field that is 0 on the surface and grows with distance; the tiny
     # floor keeps empty cells finite. A level a hair off 0 avoids vertices exactly on samples.
     field = -np.log(total + 1e-30)
-    verts, faces, _, _ = marching_cubes(
-        field, level=1e-7, spacing=(grid.h,) * 3, gradient_direction="ascent", allow_degenerate=False
-    )
+    try:
+        verts, faces, _, _ = marching_cubes(
+            field, level=1e-7, spacing=(grid.h,) * 3, gradient_direction="ascent", allow_degenerate=False
+        )
+    except ValueError as e:  # no sample inside any tube: the grid is too coarse for the sizes
+        raise DecodeError(f"the grid ({grid.h:.3g} per cell) misses the tubes ({e}); give larger sizes or a finer --resolution") from e
     # Lewiner marching cubes already shares vertices between cells, so no merging is needed.
     verts = verts + grid.origin
     tri = verts[faces]

@@ -219,8 +219,13 @@ def _scan_objects(text: str) -> dict[str, Any]:
                 what = "truncated JSON" if e.pos >= len(text) else "malformed JSON"
                 first_error = f"{what}: {e.msg} at character {e.pos}"
             end = start + 1
-        except (ValueError, RecursionError) as e:  # e.g. an integer with too many digits
-            first_error = first_error or f"malformed JSON: {e}"
+        except RecursionError:
+            first_error = first_error or "malformed JSON: nested too deeply"
+            end = start + 1
+        except ValueError as e:  # Python's own limit on the digits of an integer
+            first_error = first_error or (
+                "malformed JSON: an integer with too many digits (at most 4300)" if "digits" in str(e)
+                else "malformed JSON: a value Python cannot read")
             end = start + 1
         else:
             if isinstance(obj, dict) and "adjacency" in obj:

@@ -40,6 +40,7 @@ __all__ = [
     "parse",
     "MAX_NODES",
     "MAX_TEXT",
+    "MAX_REASON",
 ]
 
 
@@ -63,15 +64,16 @@ VERSIONS: dict[str, VersionSpec] = {
     "v4": VersionSpec("v4", "TextDetailed", "camera", True, True),
 }
 
-#: Descriptions with more nodes than :data:`MAX_NODES` are refused (the domain has 3 to 16).
+# Descriptions with more nodes than MAX_NODES (sketch2minsurf.skeleton) are refused; the domain
+# has 3 to 16.
 #: Texts longer than this (in characters) are refused before any JSON parsing.
 MAX_TEXT = 2_000_000
+#: Failure reasons are cut to this many characters (a key of a million characters is not echoed).
+MAX_REASON = 200
 # How many '{' positions parse() tries before giving up; bounds the work on adversarial text.
 _MAX_CANDIDATES = 32
 _chain = chain.from_iterable
 # ufunc reductions called directly (the ndarray methods wrap them in Python)
-#: Failure reasons are cut to this many characters (a key of a million characters is not echoed).
-MAX_REASON = 200
 _min = np.minimum.reduce
 _max = np.maximum.reduce
 _KEYS = ("node_count", "adjacency", "x", "y", "z", "size")

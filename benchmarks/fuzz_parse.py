@@ -21,8 +21,9 @@ It counts, and prints the first few of each:
 
 - escapes: an exception out of ``parse`` or ``score_sample``;
 - violations: a result that breaks the contract (status not ok/parse_failed/invalid, a skeleton
-  without ok or ok without a skeleton, a reason that is missing, longer than 200 characters or
-  not one line, a metric outside [0, 1]);
+  without ok or ok without a skeleton, a reason that is missing, longer than 200 characters,
+  not one line or from the parser's last-resort catch (``unexpected ...``), a metric outside
+  [0, 1]);
 - disagreements: a structured object whose status changes with prose around it.
 
 Exit status 1 when any count is not zero. The seed fixes every text, so a reported case can be
@@ -191,6 +192,8 @@ def _contract(res) -> str | None:
         return "failure without a reason"
     if len(res.reason) > MAX_REASON or "\n" in res.reason:
         return f"reason of {len(res.reason)} characters or several lines"
+    if res.reason.startswith("unexpected "):  # the parser's last-resort catch: an unforeseen path
+        return f"unforeseen failure: {res.reason[:80]}"
     return None
 
 

@@ -27,6 +27,7 @@ def test_the_fuzz_finds_what_it_looks_for():
     assert fuzz._contract(ParseResult("ok", None)) is not None
     assert fuzz._contract(ParseResult("parse_failed", None, None)) is not None
     assert fuzz._contract(ParseResult("parse_failed", None, "fine")) is None
+    assert fuzz._contract(ParseResult("parse_failed", None, "unexpected KeyError: 'x'")) is not None
     assert "[" * 100_000 in fuzz.hostile_cases()[1]
 
 

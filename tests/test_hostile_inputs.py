@@ -283,3 +283,7 @@ def test_a_skeleton_too_long_for_its_sizes_is_named(command, size, tmp_path):
     out = ("-o", tmp_path / "out") if command == "decode" else ("-o", tmp_path / "out.png")
     msg = one_line_error(run(command, path, *out))
     assert "times its smallest size (at most 512)" in msg
+
+
+def test_render_negative_seed(tmp_path, ring_json):
+    assert "the seed must be >= 0" in one_line_error(run("render", ring_json, "-o", tmp_path / "o.png", "--seed", "-1"))

@@ -35,6 +35,8 @@ def render_command(
 
     if mode not in MODES:
         _fail(f"unknown mode {mode!r}; choose one of {', '.join(MODES)}")
+    if seed < 0:
+        _fail(f"--seed {seed}: the seed must be >= 0")
     if out.suffix.lower() != ".png":
         _fail(f"{out}: the output must be a .png file")
     try:

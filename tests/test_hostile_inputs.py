@@ -227,10 +227,15 @@ def images(tmp_path):
     bomb = tmp_path / "bomb.png"
     bomb.write_bytes(b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", struct.pack(">IIBBBBB", w, w, 1, 0, 0, 0, 0))
                      + _png_chunk(b"IDAT", rows) + _png_chunk(b"IEND", b""))
-    return {"ok": ok, "bad_crc": bad_crc, "bomb": bomb}
+    # 5,000 x 5,000: under Pillow's own limit, over the command's
+    big = tmp_path / "big.png"
+    big.write_bytes(b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", struct.pack(">IIBBBBB", 5000, 5000, 1, 0, 0, 0, 0))
+                    + _png_chunk(b"IDAT", rows) + _png_chunk(b"IEND", b""))
+    return {"ok": ok, "bad_crc": bad_crc, "bomb": bomb, "big": big}
 
 
-@pytest.mark.parametrize("image, message", [("bad_crc", "not a readable image"), ("bomb", "image too large")])
+@pytest.mark.parametrize("image, message", [("bad_crc", "not a readable image"), ("bomb", "image too large"),
+                                            ("big", "image too large (5000 x 5000 pixels; at most 16,777,216")])
 def test_predict_refuses_broken_and_oversized_images(image, message, images, tmp_path):
     # the model folder does not exist: the image check must come first
     msg = one_line_error(run("predict", images[image], "--model", tmp_path / "no-model"))

@@ -17,7 +17,11 @@ from typing import List, Optional
 
 import typer
 
-__all__ = ["predict_command", "write_prediction"]
+__all__ = ["predict_command", "write_prediction", "MAX_IMAGE_PIXELS"]
+
+#: Largest sketch read (pixels), checked from the header before any pixel is decoded; the
+#: datasets' images are 750 x 750.
+MAX_IMAGE_PIXELS = 4096 * 4096
 
 
 def _fail(message: str) -> None:
@@ -116,16 +120,27 @@ def predict_command(
                 raise ValueError(f"{im}: no such image file")
         from PIL import Image, UnidentifiedImageError
 
+        import warnings
+
         for im in images:
             try:
-                with Image.open(im) as f:  # refuses a decompression bomb from its header
-                    f.verify()
-                with Image.open(im) as f:  # verify() checks the chunks; load() decodes the pixels
-                    f.load()
+                with warnings.catch_warnings():
+                    # Pillow only warns between its limit and twice it; the size check below refuses
+                    warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+                    with Image.open(im) as f:  # reads the header only
+                        w, h = f.size
+                        if w * h <= MAX_IMAGE_PIXELS:
+                            f.verify()
+                    if w * h <= MAX_IMAGE_PIXELS:
+                        with Image.open(im) as f:  # verify() checks the chunks; load() decodes the pixels
+                            f.load()
             except Image.DecompressionBombError as e:
-                raise ValueError(f"{im}: image too large ({e}); give a sketch of at most a few thousand pixels a side") from e
+                raise ValueError(f"{im}: image too large ({e}); give a sketch of at most 4096 x 4096 pixels") from e
             except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
                 raise ValueError(f"{im}: not a readable image ({e})") from e
+            if w * h > MAX_IMAGE_PIXELS:
+                raise ValueError(f"{im}: image too large ({w} x {h} pixels; at most {MAX_IMAGE_PIXELS:,}, "
+                                 "e.g. 4096 x 4096); give a smaller sketch")
         if temperature < 0 or not 0 < top_p <= 1 or max_new_tokens < 1:
             raise ValueError("--temperature >= 0, --top-p in (0, 1] and --max-new-tokens >= 1 needed")
         adapter_dir, trained_prompt = _adapter(adapter)

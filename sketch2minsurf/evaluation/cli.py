@@ -21,7 +21,11 @@ from typing import List, Optional
 
 import typer
 
-__all__ = ["predict_command", "learning_check_command", "write_prediction"]
+__all__ = ["predict_command", "learning_check_command", "write_prediction", "MAX_IMAGE_PIXELS"]
+
+#: Largest sketch read (pixels), checked from the header before any pixel is decoded; the
+#: datasets' images are 750 x 750.
+MAX_IMAGE_PIXELS = 4096 * 4096
 
 
 def _fail(message: str) -> None:
@@ -41,6 +45,21 @@ def _adapter(path: Optional[Path]) -> tuple[Optional[Path], Optional[str]]:
     if not (path / "adapter_config.json").is_file():
         raise ValueError(f"{path}: neither a LoRA adapter folder (adapter_config.json) nor a training folder (train.json)")
     return path, None
+
+
+def _check_out_dir(out: Path) -> None:
+    """``ValueError`` unless ``out`` is, or can become, a writable folder."""
+    import os
+
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: exists and is not a folder; -o takes an output folder")
+    parent = out
+    while not parent.exists():  # the nearest existing folder must let us create OUT in it
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f"{out}: {parent} is not a folder; -o takes an output folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"{out}: {parent} is not writable; give a writable output folder")
 
 
 def write_prediction(text: str, version: str, out: Optional[Path], decode: bool = False, repair: bool = True) -> dict:
@@ -114,17 +133,34 @@ def predict_command(
         spec = get_version(version)
         if decode and out is None:
             raise ValueError("--decode writes surface files: give an output folder with -o OUT_DIR")
+        if out is not None:
+            _check_out_dir(out)  # before the model loads and generates, which takes minutes
         for im in images:
             if not im.is_file():
                 raise ValueError(f"{im}: no such image file")
         from PIL import Image, UnidentifiedImageError
 
+        import warnings
+
         for im in images:
             try:
-                with Image.open(im) as f:
-                    f.verify()
-            except (UnidentifiedImageError, OSError) as e:
+                with warnings.catch_warnings():
+                    # Pillow only warns between its limit and twice it; the size check below refuses
+                    warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+                    with Image.open(im) as f:  # reads the header only
+                        w, h = f.size
+                        if w * h <= MAX_IMAGE_PIXELS:
+                            f.verify()
+                    if w * h <= MAX_IMAGE_PIXELS:
+                        with Image.open(im) as f:  # verify() checks the chunks; load() decodes the pixels
+                            f.load()
+            except Image.DecompressionBombError as e:
+                raise ValueError(f"{im}: image too large ({e}); give a sketch of at most 4096 x 4096 pixels") from e
+            except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
                 raise ValueError(f"{im}: not a readable image ({e})") from e
+            if w * h > MAX_IMAGE_PIXELS:
+                raise ValueError(f"{im}: image too large ({w} x {h} pixels; at most {MAX_IMAGE_PIXELS:,}, "
+                                 "e.g. 4096 x 4096); give a smaller sketch")
         if temperature < 0 or not 0 < top_p <= 1 or max_new_tokens < 1:
             raise ValueError("--temperature >= 0, --top-p in (0, 1] and --max-new-tokens >= 1 needed")
         adapter_dir, trained_prompt = _adapter(adapter)
@@ -145,7 +181,10 @@ def predict_command(
         rec = Record("predict", prompt_text, "", tuple(p.resolve() for p in images), None)
         text = generate_texts(net, proc, [rec], batch_size=1, max_new_tokens=max_new_tokens, temperature=temperature,
                               top_p=top_p, seed=seed, progress=False, grammar=grammar)[0][0]
-        res = write_prediction(text, version, out, decode, repair)
+        try:
+            res = write_prediction(text, version, out, decode, repair)
+        except OSError as e:
+            raise ValueError(f"{out}: cannot write the prediction ({e.strerror or e})") from e
     except ValueError as e:
         _fail(str(e))
     if out is None:

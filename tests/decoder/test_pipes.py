@@ -93,8 +93,10 @@ def test_segment_distance_matches_brute_force(c):
     a = p1 + (q1 - p1) * t[:, None]
     b = p2 + (q2 - p2) * t[:, None]
     brute = np.linalg.norm(a[:, None] - b[None], axis=2).min()
-    assert d[0] <= brute + 1e-9
-    assert d[0] >= brute - 0.02 * (np.linalg.norm(q1 - p1) + np.linalg.norm(q2 - p2)) - 1e-9
+    # Rounding on a near-degenerate segment (length ~1e-9) reaches ~1e-8; the decoder compares
+    # distances at the scale of tube radii (~1e-2), so 1e-7 is the accuracy that matters.
+    assert d[0] <= brute + 1e-7
+    assert d[0] >= brute - 0.02 * (np.linalg.norm(q1 - p1) + np.linalg.norm(q2 - p2)) - 1e-7
 
 
 def test_open_end_near_other_pipe_named():

@@ -89,7 +89,9 @@ def grid_resolution(skeleton: Skeleton, config: DecodeConfig = RENDER_DECODE) ->
     smallest = float(np.nanmin(skeleton.sizes)) if skeleton.has_any_size else 0.0
     if not smallest > 0:
         return int(config.max_resolution)  # the decoder rejects the skeleton with a message that names the node
-    want = int(np.ceil(config.cells_per_radius * extent / smallest))
+    want = np.ceil(config.cells_per_radius * extent / smallest)
+    if not np.isfinite(want):  # a size near the smallest float: the decoder's span check names it
+        return int(config.max_resolution)
     return int(np.clip(want, config.min_resolution, config.max_resolution))
 
 

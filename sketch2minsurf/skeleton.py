@@ -406,18 +406,7 @@ class Skeleton:
         """Read and validate a skeleton JSON file; errors name the file. Files over
         :data:`MAX_FILE_BYTES` are refused before they are read."""
         path = Path(path)
-        try:
-            obj = json.loads(read_bounded(path))
-        except RecursionError:
-            raise SkeletonError(f"{path}: JSON nested too deeply; a skeleton nests three levels") from None
-        except FileNotFoundError as e:
-            raise SkeletonError(f"{path}: no such file") from e
-        except IsADirectoryError as e:
-            raise SkeletonError(f"{path}: is a directory, expected a skeleton JSON file") from e
-        except (OSError, UnicodeDecodeError) as e:
-            raise SkeletonError(f"{path}: cannot read ({e})") from e
-        except json.JSONDecodeError as e:
-            raise SkeletonError(f"{path}: not valid JSON ({e.msg} at line {e.lineno} column {e.colno})") from e
+        obj = read_json_file(path)
         try:
             return cls.from_dict(obj)
         except SkeletonError as e:
@@ -614,6 +603,25 @@ def read_bounded(path: Path, limit: int = MAX_FILE_BYTES) -> str:
             f"{path}: file too large ({size / 1e6:.1f} MB; at most {limit / 1e6:.1f} MB for a skeleton of at most {MAX_NODES} nodes)"
         )
     return path.read_text(encoding="utf-8")
+
+
+def read_json_file(path: str | os.PathLike[str]) -> Any:
+    """The JSON value in the file at ``path``, read within :data:`MAX_FILE_BYTES`; every failure
+    (missing, unreadable, too large, nested too deeply, not JSON) is a one-line
+    :class:`SkeletonError` naming the file."""
+    path = Path(path)
+    try:
+        return json.loads(read_bounded(path))
+    except RecursionError:
+        raise SkeletonError(f"{path}: JSON nested too deeply; a skeleton nests three levels") from None
+    except FileNotFoundError as e:
+        raise SkeletonError(f"{path}: no such file") from e
+    except IsADirectoryError as e:
+        raise SkeletonError(f"{path}: is a directory, expected a skeleton JSON file") from e
+    except (OSError, UnicodeDecodeError) as e:
+        raise SkeletonError(f"{path}: cannot read ({e})") from e
+    except json.JSONDecodeError as e:
+        raise SkeletonError(f"{path}: not valid JSON ({e.msg} at line {e.lineno} column {e.colno})") from e
 
 
 @lru_cache(maxsize=1024)

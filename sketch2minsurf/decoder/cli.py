@@ -71,20 +71,15 @@ def decode_command(
 
 def _decode_repaired(path: Path, alpha: float, thickness: Optional[float], resolution: Optional[int]):
     """The skeleton file read, its impossible edges dropped, repaired and decoded."""
-    import json
-
+    from ..skeleton import SkeletonError, read_json_file
     from .api import as_skeleton
     from .pipes import DecodeError
     from .repair import clean_edges, decode_repaired
 
     try:
-        obj = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError as e:
-        raise DecodeError(f"{path}: no such file") from e
-    except (OSError, UnicodeDecodeError) as e:
-        raise DecodeError(f"{path}: cannot read ({e})") from e
-    except json.JSONDecodeError as e:
-        raise DecodeError(f"{path}: not valid JSON ({e.msg} at line {e.lineno} column {e.colno})") from e
+        obj = read_json_file(path)
+    except SkeletonError as e:
+        raise DecodeError(str(e)) from e
     obj, dropped = clean_edges(obj)
     try:
         sk = as_skeleton(obj)

@@ -29,3 +29,21 @@ def decoded():
         return _CACHE[name]
 
     return get
+
+
+@pytest.fixture(scope="session")
+def app():
+    """The decoder's command on a typer app of its own (a second command keeps typer from
+    collapsing the group into a single command)."""
+    import typer
+
+    from sketch2minsurf.decoder.cli import decode_command
+
+    a = typer.Typer()
+    a.command("decode")(decode_command)
+
+    @a.command("other")
+    def other() -> None:
+        pass
+
+    return a

@@ -6,25 +6,13 @@ import json
 
 import pytest
 import trimesh
-import typer
 from typer.testing import CliRunner
 
 from sketch2minsurf.decoder import DecodeError, write_outputs
-from sketch2minsurf.decoder.cli import decode_command
 from sketch2minsurf.skeleton import Skeleton
 
 
 
-@pytest.fixture(scope="module")
-def app():
-    a = typer.Typer()
-    a.command("decode")(decode_command)
-
-    @a.command("other")
-    def other() -> None:  # a second command keeps typer from collapsing the group
-        pass
-
-    return a
 
 
 def test_write_all_formats(decoded, tmp_path):

@@ -11,11 +11,9 @@ import json
 
 import numpy as np
 import pytest
-import typer
 from typer.testing import CliRunner
 
 from sketch2minsurf.decoder import DecodeError, decode
-from sketch2minsurf.decoder.cli import decode_command
 from sketch2minsurf.decoder.pipes import check_skeleton
 from sketch2minsurf.decoder.repair import (
     RepairConfig,
@@ -222,16 +220,6 @@ def test_decode_repaired_records_the_changes_in_the_report():
 
 
 # ------------------------------------------------------------------------------------- CLI
-@pytest.fixture
-def app():
-    a = typer.Typer()
-    a.command("decode")(decode_command)
-
-    @a.command("other")
-    def other() -> None:  # a second command keeps typer from collapsing the group
-        pass
-
-    return a
 
 
 def test_cli_refuses_without_repair_and_repairs_with_it(app, tmp_path):

@@ -134,7 +134,12 @@ def run_stage(name: str, stage: StageParams, params: TrainParams, *, base_model:
                        {"stage": name, "recipe": params.recipe, **dict(tags or {})})
         run_id = run.info.run_id
     try:
-        # 1-2. Model, processor, adapter.
+        # 1-2. Model, processor, adapter. The LoRA matrices are drawn from torch's global
+        # generator before the Trainer seeds it, so seed it here: the same seed gives the same
+        # adapter on every run.
+        from transformers import set_seed
+
+        set_seed(params.seed)
         model, processor = load_vlm(base_model, dtype=params.dtype, trust_remote_code=params.trust_remote_code)
         model = attach_lora(model, params, init_adapter)
         trainable = sum(p.numel() for p in model.parameters() if p.requires_grad)

@@ -122,3 +122,19 @@ def test_dataset_hash_from_dvc_lock(tmp_path):
     assert dataset_hash("data/datasets/v4", lock) == "abc123.dir"
     assert dataset_hash("data/datasets/v1", lock) == "untracked"
     assert dataset_hash("data/datasets/v4", tmp_path / "missing.lock") == "untracked"
+
+
+def test_the_same_seed_trains_the_same_adapter(tiny_model_dir, tiny_data, tracking, tmp_path):
+    """Two runs of a stage with the same seed write byte-identical adapters (the LoRA matrices
+    are drawn before the Trainer seeds torch), and another seed writes another adapter."""
+    ds, renders = tiny_data
+    recs = load_records(ds / "train.jsonl", load_ground_truth(renders))[:4]
+    torch.manual_seed(12345)  # whatever state the generator was left in must not matter
+    weights = []
+    for k, seed in enumerate((0, 0, 1)):
+        p = _params(tracking, recipe="single", single=StageParams(0.0, 1), seed=seed, save_steps=10)
+        run_stage("single", p.single, p, base_model=tiny_model_dir, records=recs, out_dir=tmp_path / f"r{k}")
+        weights.append((tmp_path / f"r{k}" / "adapter" / "adapter_model.safetensors").read_bytes())
+        torch.rand(7)  # move the global generator on between the runs
+    assert weights[0] == weights[1]
+    assert weights[0] != weights[2]

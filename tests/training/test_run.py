@@ -124,6 +124,7 @@ def test_dataset_hash_from_dvc_lock(tmp_path):
     assert dataset_hash("data/datasets/v4", tmp_path / "missing.lock") == "untracked"
 
 
+@pytest.mark.slow
 def test_the_same_seed_trains_the_same_adapter(tiny_model_dir, tiny_data, tracking, tmp_path):
     """Two runs of a stage with the same seed write byte-identical adapters (the LoRA matrices
     are drawn before the Trainer seeds torch), and another seed writes another adapter."""

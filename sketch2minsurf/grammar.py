@@ -114,6 +114,15 @@ class DescriptionGrammar:
         """The text so far is a whole description."""
         return state[0] >= len(self._segs)
 
+    def accepts(self, text: str) -> bool:
+        """Whether ``text`` is a whole description of this version within the limits."""
+        state = self.initial
+        for ch in text:
+            state = self.advance(state, ch)
+            if state is None:
+                return False
+        return self.accepting(state)
+
     def cache_key(self, state: tuple, span: int) -> tuple | None:
         """A key shared by the states that allow the same strings of up to ``span`` numbers,
         or None inside the matrix (there the rows written so far matter).
@@ -153,9 +162,7 @@ class DescriptionGrammar:
                 return self._enter(seg + 1, n)
             return (seg, sub + 1, n, None)
         if kind == _COUNT:
-            if "0" <= ch <= "9":
-                if sub == 0 and ch == "0":
-                    return None
+            if "0" <= ch <= "9":  # the prefixes hold no leading zero and nothing above max_nodes
                 v = sub * 10 + (ord(ch) - 48)
                 return (seg, v, None, None) if str(v) in self._count_prefixes else None
             if sub >= self.min_nodes:
@@ -437,9 +444,4 @@ class TokenGrammar:
 
     def accepts(self, text: str) -> bool:
         """Whether ``text`` is a whole description under this grammar (for tests and checks)."""
-        state = self.grammar.initial
-        for ch in text:
-            state = self.grammar.advance(state, ch)
-            if state is None:
-                return False
-        return self.grammar.accepting(state)
+        return self.grammar.accepts(text)

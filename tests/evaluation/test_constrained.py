@@ -20,13 +20,7 @@ def skeletons():
 
 
 def _accepts(version: str, text: str, limits: GrammarLimits | None = None) -> bool:
-    g = DescriptionGrammar(version, limits)
-    state = g.initial
-    for ch in text:
-        state = g.advance(state, ch)
-        if state is None:
-            return False
-    return g.accepting(state)
+    return DescriptionGrammar(version, limits).accepts(text)
 
 
 @pytest.mark.parametrize("version", VERSIONS)

@@ -108,6 +108,9 @@ base_model:
     vision_lr_scale: 0.0          # vision tower's lr in the joint phase, relative; 0 freezes it
     count_weight: 4.0             # CE weight of the answer's first token (it holds node_count)
     count_class_weight: 1.0       # node count as a class in every image token (dense loss)
+    presence_weight: 4.0          # a node cell's presence in the dense loss (empty cells weigh 1)
+    pointer_weight: 0.0           # attention supervision: head 0 of the last pointer_layers layers looks at the next number's node
+    pointer_layers: 2
     max_length: 1024
     seed: 0
     num_threads: 2

@@ -7,6 +7,11 @@ towards the viewer, origin at the image centre, units such that the image spans 
 The **relative frame** is the camera frame translated so that the top-left node is the origin:
 the node with the largest y and, among the nodes within :data:`TOP_TOLERANCE` of that y, the
 smallest x. Versions v1 and v2 describe skeletons in it; v3 and v4 use the camera frame.
+
+The **reading order** extends that rule to every node: the top-left node first, then the
+top-left node of the rest, and so on (:func:`reading_order`). The datasets list nodes in it, so
+the order of a description is one a reader of the picture can see: top to bottom, and left to
+right among nodes at about the same height, as the image's rows are laid out.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ __all__ = [
     "FRAMES",
     "TOP_TOLERANCE",
     "relative_anchor",
+    "reading_order",
     "to_relative",
     "to_frame",
     "camera_to_pixel",
@@ -35,6 +41,18 @@ def relative_anchor(positions: np.ndarray) -> int:
     y = positions[:, 1]
     top = np.flatnonzero(y >= y.max() - TOP_TOLERANCE)
     return int(top[np.argmin(positions[top, 0])])
+
+
+def reading_order(positions: np.ndarray) -> list[int]:
+    """Node indices in reading order: repeatedly the :func:`relative_anchor` of the nodes left."""
+    pos = np.asarray(positions, dtype=np.float64)
+    left = list(range(len(pos)))
+    out: list[int] = []
+    while left:
+        k = left[relative_anchor(pos[left])]
+        out.append(k)
+        left.remove(k)
+    return out
 
 
 def to_relative(skeleton: Skeleton) -> Skeleton:

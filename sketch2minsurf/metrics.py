@@ -35,7 +35,8 @@ from scipy.spatial.distance import cdist
 
 from .skeleton import MAX_COORD, SOLID, Skeleton, SkeletonError, check_skeleton_bounds, laplacian_spectra
 
-__all__ = ["METRIC_KEYS", "ZERO_METRICS", "structural_metrics", "score", "check_ground_truth", "METRIC_BOUND"]
+__all__ = ["METRIC_KEYS", "ZERO_METRICS", "structural_metrics", "score", "check_ground_truth", "METRIC_BOUND",
+           "matched_position_errors"]
 
 METRIC_KEYS: tuple[str, ...] = (
     "node_num_acc",
@@ -173,6 +174,16 @@ def structural_metrics(pred: Skeleton, gt: Skeleton) -> dict[str, float]:
         "nodesize_acc": nodesize,
         "score": total,
     }
+
+
+def matched_position_errors(pred: Skeleton, gt: Skeleton) -> np.ndarray:
+    """``(pairs, 3)`` absolute x, y, z differences of the node pairs the metrics match (the
+    Hungarian matching on Euclidean distance of step 2), in the skeletons' own units: for the
+    camera frame the picture spans [-1, 1], so 0.05 is 2.5 % of its width."""
+    if not len(pred.positions) or not len(gt.positions):
+        return np.zeros((0, 3))
+    rows, cols = linear_sum_assignment(cdist(pred.positions, gt.positions))
+    return np.abs(pred.positions[rows] - gt.positions[cols])
 
 
 def score(pred: Skeleton | None, gt: Skeleton) -> float:

@@ -34,6 +34,7 @@ from typing import Any, Mapping
 
 
 from sketch2minsurf.description import VERSIONS, describe
+from sketch2minsurf.frames import reading_order
 from sketch2minsurf.prompts import get_prompt
 from sketch2minsurf.io import atomic_write, atomic_write_text
 from sketch2minsurf.skeleton import SOLID, Skeleton
@@ -98,6 +99,8 @@ def _record(entry: dict[str, Any], version: str, prompt: str, modes: tuple[str, 
         )
     images = [os.path.relpath(_image(renders, entry, m), out) for m in modes]
     sk = Skeleton.from_dict(entry["skeleton"])
+    # Nodes in reading order, so that a model never has to guess which node comes first.
+    sk = sk.permuted(reading_order(sk.positions))
     return {
         "messages": [
             {"role": "user", "content": "<image>" * len(images) + prompt},

@@ -14,7 +14,7 @@ import pytest
 import yaml
 
 from sketch2minsurf.description import VERSIONS, parse
-from sketch2minsurf.frames import to_frame
+from sketch2minsurf.frames import reading_order, to_frame
 from sketch2minsurf.skeleton import Skeleton
 from tasks.dataset import TREATMENTS, SheetParams, VersionParams, make_dataset
 from tasks.renders import RendersParams, make_renders
@@ -84,7 +84,7 @@ def test_image_tags_match_images_and_resolve(built):
     assert all(len(r["images"]) == 2 for r in v3)
 
 
-def test_descriptions_parse_back_to_their_subjects(built):
+def test_descriptions_parse_back_to_their_subjects_in_reading_order(built):
     index = {e["id"]: e for e in _records(built / "renders" / "index.jsonl")}
     for v, spec in VERSIONS.items():
         for f in _files(built / "datasets" / v):
@@ -92,6 +92,7 @@ def test_descriptions_parse_back_to_their_subjects(built):
                 res = parse(r["messages"][1]["content"], v)
                 assert res.status == "ok", res.reason
                 truth = to_frame(Skeleton.from_dict(index[r["id"]]["skeleton"]), spec.frame)
+                truth = truth.permuted(reading_order(truth.positions))
                 got = res.skeleton
                 assert np.array_equal(got.adjacency, truth.adjacency)
                 assert np.abs(got.positions - truth.positions).max() <= 0.005 + 1e-9

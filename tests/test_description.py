@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from _strategies import skeletons
 from sketch2minsurf.description import VERSIONS, describe, description_dict, parse
-from sketch2minsurf.frames import camera_to_pixel, pixel_to_camera, relative_anchor, to_frame
+from sketch2minsurf.frames import camera_to_pixel, pixel_to_camera, reading_order, relative_anchor, to_frame
 from sketch2minsurf.skeleton import Skeleton, SkeletonError
 
 
@@ -316,3 +316,18 @@ def test_reasons_are_cut_to_one_bounded_line():
 
     long = ParseResult("invalid", None, "a " * 500 + "\nb")
     assert len(long.reason) == 200 and long.reason.endswith("\u2026") and "\n" not in long.reason
+
+
+def test_reading_order_goes_top_to_bottom_and_left_to_right_within_the_tolerance():
+    # y 0.50 and 0.47 are one "row" (within 0.05): the left one first; then 0.1, then -0.4.
+    pos = np.array([[0.0, -0.4, 0], [0.6, 0.50, 0], [-0.3, 0.1, 0], [0.2, 0.47, 0], [0.9, 0.1, 0]])
+    assert reading_order(pos) == [3, 1, 2, 4, 0]
+    assert reading_order(pos[:0]) == []
+
+
+@given(s=skeletons(max_nodes=16))
+def test_reading_order_is_a_permutation_led_by_the_relative_anchor(s):
+    order = reading_order(s.positions)
+    assert sorted(order) == list(range(s.n_nodes))
+    if s.n_nodes:
+        assert order[0] == relative_anchor(s.positions)

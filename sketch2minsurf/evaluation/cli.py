@@ -201,21 +201,24 @@ def learning_check_command(
     renders: Path = typer.Option(..., help="renders folder holding the ground truth"),
     adapter: Optional[Path] = typer.Option(None, help="LoRA adapter folder (e.g. data/train/v4_2/stage2/adapter)"),
     version: str = typer.Option("v4", help="dataset version"),
-    test_file: str = typer.Option("test_overlay.jsonl", help="test file inside the dataset folder"),
-    limit: Optional[int] = typer.Option(None, help="first N test records only"),
+    test_file: Optional[List[str]] = typer.Option(
+        None, help="test file inside the dataset folder; repeat for several (default: every test_*.jsonl, test_overlay.jsonl "
+                   "first: the pass rule is the first one's)"),
+    limit: Optional[int] = typer.Option(None, help="first N records of each test file only"),
     max_new_tokens: int = typer.Option(1024, help="generation budget per sample"),
     out: Optional[Path] = typer.Option(None, help="also write the report here (JSON)"),
+    predictions: Optional[Path] = typer.Option(None, help="write every generated description here (JSONL: test_file, id, text, status, score)"),
     constrained: bool = typer.Option(False, "--constrained/--free",
                                      help="generate under the description grammar (free by default: the parse rate then says what the model learnt)"),
 ) -> None:
-    """Parse rate, score against the best blind answer, and true- vs shuffled-image loss."""
+    """Per test set: parse rate, score, node count and position error against the best blind answer, and true- vs shuffled-image loss."""
     from sketch2minsurf.io import atomic_write_text
 
     from .learning_check import learning_check
 
     try:
-        report = learning_check(base_model, dataset, renders, adapter=adapter, version=version, test_file=test_file,
-                                limit=limit, max_new_tokens=max_new_tokens, constrained=constrained)
+        report = learning_check(base_model, dataset, renders, adapter=adapter, version=version, test_files=test_file or None,
+                                limit=limit, max_new_tokens=max_new_tokens, constrained=constrained, predictions=predictions)
     except ValueError as e:
         _fail(str(e))
     text = json.dumps(report, indent=2)

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["learning_check", "judge", "pass_rule", "teacher_forced_loss", "generate_descriptions"]
+__all__ = ["learning_check", "judge", "pass_rule", "teacher_forced_loss", "generate_descriptions", "test_files_of"]
 
 
 def teacher_forced_loss(model, proc, records, image_override=None, batch_size: int = 4, max_length: int = 4096) -> float:
@@ -77,11 +77,28 @@ def pass_rule(parse_rate: float, mean_score: float, blind_score: float, loss_tru
     }
 
 
+def _position_medians(pairs: list[np.ndarray]) -> dict[str, float | None]:
+    """Median |dx| and |dy| over every matched node pair of a test set (None without any)."""
+    if not pairs or not sum(len(p) for p in pairs):
+        return {"x": None, "y": None}
+    d = np.concatenate([p for p in pairs if len(p)])
+    return {"x": float(np.median(d[:, 0])), "y": float(np.median(d[:, 1]))}
+
+
+def _matched(results, test) -> list[np.ndarray]:
+    from sketch2minsurf.frames import to_frame
+    from sketch2minsurf.metrics import matched_position_errors
+
+    return [matched_position_errors(pr.skeleton, to_frame(r.gt, pr.frame)) for pr, r in zip(results, test) if pr.ok]
+
+
 def judge(texts, test, train, version: str, *, loss_true: float, loss_shuffled: float, seed: int = 0,
-          score_margin: float = 0.02, loss_margin: float = 0.02) -> dict[str, Any]:
+          score_margin: float = 0.02, loss_margin: float = 0.02, blind=None) -> dict[str, Any]:
     """Measurements 1 and 2 of generated ``texts`` (one per ``test`` record, whose ``gt`` is the
-    truth) against the best blind answer chosen on ``train``, and :func:`pass_rule` on them and the
-    two losses of measurement 3."""
+    truth) against the best blind answer chosen on ``train`` (or ``blind``, a ``(skeleton,
+    train score)`` chosen before), and :func:`pass_rule` on them and the two losses of
+    measurement 3. Also the node-count accuracy and the matched-node position error (median
+    |dx|, |dy| of the Hungarian-matched nodes) of both."""
     from sketch2minsurf.baselines import best_blind_skeleton
     from sketch2minsurf.description import ParseResult, get_version, parse
     from sketch2minsurf.frames import to_frame
@@ -93,65 +110,97 @@ def judge(texts, test, train, version: str, *, loss_true: float, loss_shuffled: 
     scores = [m["score"] for m in metrics]
     parse_ok = float(np.mean([pr.ok for pr in results]))
     # The best blind answer, chosen on the training skeletons in the version's frame.
-    blind, blind_train = best_blind_skeleton([to_frame(r.gt, spec.frame) for r in train], seed=seed)
-    blind_pr = ParseResult("ok", blind, None, spec.frame)
+    if blind is None:
+        blind = best_blind_skeleton([to_frame(r.gt, spec.frame) for r in train], seed=seed)
+    blind_skeleton, blind_train = blind
+    blind_pr = ParseResult("ok", blind_skeleton, None, spec.frame)
     blind_metrics = [score_sample(blind_pr, r.gt).metrics for r in test]
     blind_test = float(np.mean([m["score"] for m in blind_metrics]))
     mean_score = float(np.mean(scores))
     return {
-        "parse_rate": parse_ok, "mean_score": mean_score,
+        "n_test": len(test), "parse_rate": parse_ok, "mean_score": mean_score,
         "blind_score_test": blind_test, "blind_score_train": float(blind_train),
         # The score's factor: a wrong node count scores 0, so this is what the model must read.
         "node_num_acc": float(np.mean([m["node_num_acc"] for m in metrics])),
         "blind_node_num_acc": float(np.mean([m["node_num_acc"] for m in blind_metrics])),
+        "position_error_median": _position_medians(_matched(results, test)),
+        "blind_position_error_median": _position_medians(_matched([blind_pr] * len(test), test)),
         "loss_true_images": loss_true, "loss_shuffled_images": loss_shuffled,
         "distinct_outputs": len(set(texts)),
         "margins": {"score": score_margin, "loss_relative": loss_margin},
         "passed": pass_rule(parse_ok, mean_score, blind_test, loss_true, loss_shuffled, score_margin, loss_margin),
-        "scores": scores,
+        "scores": scores, "statuses": [pr.status for pr in results],
+        "node_right": [m["node_num_acc"] == 1.0 for m in metrics],
     }
 
 
+def test_files_of(dataset_dir: str | Path, first: str = "test_overlay.jsonl") -> list[str]:
+    """Every ``test_*.jsonl`` of a dataset folder, ``first`` (the pass rule's set) leading when present."""
+    names = sorted(p.name for p in Path(dataset_dir).glob("test_*.jsonl"))
+    if not names:
+        raise ValueError(f"{dataset_dir}: no test_*.jsonl; build the dataset first (dvc repro dataset@vN)")
+    return sorted(names, key=lambda n: n != first)
+
+
 def learning_check(base_model: str | Path, dataset_dir: str | Path, renders_dir: str | Path, *, adapter: str | Path | None = None,
-                   version: str = "v4", test_file: str = "test_overlay.jsonl", limit: int | None = None,
+                   version: str = "v4", test_files: list[str] | str | None = None, limit: int | None = None,
                    max_new_tokens: int = 1024, seed: int = 0, num_threads: int = 2, progress: bool = True,
-                   score_margin: float = 0.02, loss_margin: float = 0.02, constrained: bool = False) -> dict[str, Any]:
-    """The three measurements of the module docstring, as a dict (also what the CLI prints).
+                   score_margin: float = 0.02, loss_margin: float = 0.02, constrained: bool = False,
+                   predictions: str | Path | None = None) -> dict[str, Any]:
+    """The three measurements of the module docstring on each of ``test_files`` (default: every
+    test set of the dataset folder, ``test_overlay.jsonl`` first), as a dict (also what the CLI
+    prints). The pass rule is the first set's (``passed``); every set reports its own beside it.
 
     ``constrained`` generates under the description grammar; off by default, since the parse
     rate is then 1 by construction and no longer says whether the model learnt the format.
+    ``predictions``: a JSONL file that receives one line per generated description.
     """
     import torch
 
+    from sketch2minsurf.baselines import best_blind_skeleton
+    from sketch2minsurf.description import get_version
+    from sketch2minsurf.frames import to_frame
     from sketch2minsurf.models.load import load_model
     from sketch2minsurf.training.data import load_ground_truth, load_records
+
+    from .generate import token_grammar
 
     torch.set_num_threads(num_threads)
     torch.manual_seed(seed)
     t0 = time.time()
+    files = [test_files] if isinstance(test_files, str) else list(test_files or test_files_of(dataset_dir))
     gt = load_ground_truth(renders_dir)
-    test = load_records(Path(dataset_dir) / test_file, gt, limit=limit)
+    tests = {f: load_records(Path(dataset_dir) / f, gt, limit=limit) for f in files}
     train = load_records(Path(dataset_dir) / "train.jsonl", gt)
+    blind = best_blind_skeleton([to_frame(r.gt, get_version(version).frame) for r in train], seed=seed)
     model, proc = load_model(base_model, adapter)
-
-    # 3. Teacher-forced loss, own images against a derangement (shift by one).
-    shuffled = {r.id: test[(i + 1) % len(test)].images for i, r in enumerate(test)}
-    loss_true = teacher_forced_loss(model, proc, test)
-    loss_shuf = teacher_forced_loss(model, proc, test, image_override=shuffled)
-
-    # 1. Parse rate and 2. score of generated descriptions, against the best blind answer.
-    from .generate import token_grammar
-
     grammar = token_grammar(proc, version) if constrained else None
-    texts = generate_descriptions(model, proc, test, max_new_tokens=max_new_tokens, progress=progress, grammar=grammar)
-    verdict = judge(texts, test, train, version, loss_true=loss_true, loss_shuffled=loss_shuf, seed=seed,
-                    score_margin=score_margin, loss_margin=loss_margin)
-    scores = verdict.pop("scores")
+    sets: dict[str, Any] = {}
+    lines: list[str] = []
+    for f, test in tests.items():
+        # 3. Teacher-forced loss, own images against a derangement (shift by one).
+        shuffled = {r.id: test[(i + 1) % len(test)].images for i, r in enumerate(test)}
+        loss_true = teacher_forced_loss(model, proc, test)
+        loss_shuf = teacher_forced_loss(model, proc, test, image_override=shuffled)
+        # 1. Parse rate and 2. score of generated descriptions, against the best blind answer.
+        texts = generate_descriptions(model, proc, test, max_new_tokens=max_new_tokens, progress=progress, grammar=grammar)
+        verdict = judge(texts, test, train, version, loss_true=loss_true, loss_shuffled=loss_shuf, seed=seed,
+                        score_margin=score_margin, loss_margin=loss_margin, blind=blind)
+        scores, statuses, right = verdict.pop("scores"), verdict.pop("statuses"), verdict.pop("node_right")
+        lines += [json.dumps({"test_file": f, "id": r.id, "text": t, "status": st, "score": sc, "node_count_right": ok})
+                  for r, t, st, sc, ok in zip(test, texts, statuses, scores, right)]
+        verdict["examples"] = [{"id": r.id, "text": t[:300], "score": sc} for r, t, sc in list(zip(test, texts, scores))[:3]]
+        sets[f] = verdict
+    if predictions is not None:
+        from sketch2minsurf.io import atomic_write_text
+
+        atomic_write_text(predictions, "".join(line + "\n" for line in lines))
+    first = sets[files[0]]
     return {
-        "version": version, "test_file": test_file, "n_test": len(test), "adapter": str(adapter or ""),
-        "constrained": constrained,
-        **verdict, "seconds": time.time() - t0,
-        "examples": [{"id": r.id, "text": t[:300], "score": s} for r, t, s in list(zip(test, texts, scores))[:3]],
+        "version": version, "test_file": files[0], "adapter": str(adapter or ""), "constrained": constrained,
+        # The first set's verdict at the top level, where the pass rule reads it.
+        **{k: v for k, v in first.items() if k != "examples"},
+        "test_sets": sets, "seconds": time.time() - t0,
     }
 
 

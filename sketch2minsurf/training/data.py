@@ -132,7 +132,7 @@ class S2MSCollator:
     """Records to a padded batch with labels, pixel inputs and ``s2ms_gt`` (ground-truth skeletons)."""
 
     def __init__(self, processor, max_length: int = 4096, image_override: dict[str, tuple[Path, ...]] | None = None,
-                 cache: bool = False):
+                 cache: bool = False, image_size: int | None = None):
         self.processor = processor
         self.tok = processor.tokenizer
         self.max_length = max_length
@@ -140,9 +140,19 @@ class S2MSCollator:
         self.pad = self.tok.pad_token_id if self.tok.pad_token_id is not None else self.eos
         self.image_override = image_override or {}
         self._prompt_cache: dict[tuple[int, str], str] = {}
-        # Processed prompt + pixels per record: decoding and resizing a 750-pixel PNG costs more
-        # than the tiny model's step, and the images never change within a run.
-        self._enc_cache: dict[tuple, Any] | None = {} if cache else None
+        # Decoding and resizing a 750-pixel PNG costs more than the tiny model's step, and the
+        # images never change within a run, so ``cache`` keeps them. With ``image_size`` (a model
+        # that reads every image as that square, like the tiny ones) the cache holds each image
+        # file once, resized and losslessly compressed: the processor's own resize of it is then
+        # the identity, so the pixels are the same, at a few per cent of a float tensor's memory
+        # and once per file rather than once per record (v1 and v2 share their line drawings).
+        # Without it, the processed prompt and pixels of each record are kept; so too for a
+        # processor that adds coordinate channels, which it computes before resizing.
+        if getattr(processor, "coordinate_channels", False):
+            image_size = None
+        self.image_size = image_size
+        self._image_cache: dict[Path, Any] | None = {} if cache and image_size else None
+        self._enc_cache: dict[tuple, Any] | None = {} if cache and not image_size else None
 
     def _prompt_text(self, n_images: int, prompt: str) -> str:
         key = (n_images, prompt)
@@ -152,15 +162,33 @@ class S2MSCollator:
             )
         return self._prompt_cache[key]
 
+    def _image(self, path: Path):
+        import io
+
+        from PIL import Image
+
+        if self._image_cache is not None and path in self._image_cache:
+            return Image.open(io.BytesIO(self._image_cache[path])).convert("RGB")
+        im = Image.open(path).convert("RGB")
+        if self.image_size:
+            resample = getattr(self.processor.image_processor, "resample", None) or Image.BICUBIC
+            im = im.resize((self.image_size, self.image_size), resample)
+        if self._image_cache is not None:
+            # Kept as a PNG: a drawing compresses about tenfold, and a small PNG decodes in
+            # well under a millisecond.
+            buf = io.BytesIO()
+            im.save(buf, format="PNG", compress_level=1)
+            self._image_cache[path] = buf.getvalue()
+        return im
+
     def encode(self, rec: Record) -> dict[str, Any]:
         import torch
-        from PIL import Image
 
         paths = self.image_override.get(rec.id, rec.images)
         key = (tuple(paths), rec.prompt)
         enc = self._enc_cache.get(key) if self._enc_cache is not None else None
         if enc is None:
-            images = [Image.open(p).convert("RGB") for p in paths]
+            images = [self._image(Path(p)) for p in paths]
             enc = self.processor(text=[self._prompt_text(len(images), rec.prompt)], images=images, return_tensors="pt")
             if self._enc_cache is not None:
                 self._enc_cache[key] = enc

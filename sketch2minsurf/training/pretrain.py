@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -65,12 +66,17 @@ __all__ = ["PretrainParams", "BaseModelParams", "PretrainCapError", "dense_targe
 #: count as a class (``COUNT_CLASSES`` one-hot channels, the same in every cell, trained with a
 #: cross-entropy in every cell): every image token then carries the count as one direction per
 #: value, which the language model can read with any attention over the image tokens.
+#: Last, the node's place inside its cell (x and y, in cell widths from the cell's centre, in
+#: [-0.5, 0.5]), trained where a node is: a convolutional tower sees where a node lies relative
+#: to its cell far better than where the cell lies in the picture, and the two together put the
+#: node's position, to a fraction of a cell, into the token the language model reads.
 COUNT_CLASSES = 17  # 0 .. 16 nodes; more are clipped to 16
-DENSE_CHANNELS = 10 + COUNT_CLASSES
+DENSE_CHANNELS = 12 + COUNT_CLASSES
 _BINARY = slice(0, 3)
 _AT_NODE = slice(3, 7)
 _EVERYWHERE = slice(7, 10)
 _CLASSES = slice(10, 10 + COUNT_CLASSES)
+_OFFSETS = slice(10 + COUNT_CLASSES, 12 + COUNT_CLASSES)
 #: The dense head's weights, written beside the model (which does not load them).
 DENSE_HEAD = "dense_head.safetensors"
 
@@ -104,6 +110,9 @@ class PretrainParams:
     vision_lr_scale: float = field(default=0.0, metadata={"help": "the vision tower's learning rate in the joint phase, relative"})
     count_weight: float = field(default=4.0, metadata={"help": "weight of the answer's first token (it holds the node count) in the LM loss"})
     count_class_weight: float = field(default=1.0, metadata={"help": "weight of the node-count class (every image token) in the dense loss"})
+    presence_weight: float = field(default=4.0, metadata={"help": "weight of a node cell's presence in the dense loss (empty cells weigh 1)"})
+    pointer_weight: float = field(default=0.0, metadata={"help": "weight of the pointer loss: one attention head per layer of pointer_layers looks at the image token of the node whose number comes next"})
+    pointer_layers: int = field(default=2, metadata={"help": "the last this many language-model layers have a pointer head (head 0)"})
     max_length: int = field(default=1024, metadata={"help": "longest sequence"})
     seed: int = field(default=0, metadata={"help": "init and data order"})
     num_threads: int = field(default=2, metadata={"help": "torch CPU threads"})
@@ -151,6 +160,7 @@ def dense_targets(gt, grid: int) -> np.ndarray:
         r, c = int(row[i]), int(col[i])
         t[r, c, 0] = 1.0
         t[r, c, 3:7] = pos[i, 0], pos[i, 1], sizes[i] * 10.0, pos[i, 2]
+        t[r, c, _OFFSETS] = col[i] - c - 0.5, row[i] - r - 0.5
     from sketch2minsurf.skeleton import SOLID
 
     for (a, b), ty in zip(gt.edges.tolist(), gt.edge_types.tolist()):
@@ -162,19 +172,24 @@ def dense_targets(gt, grid: int) -> np.ndarray:
     return t.reshape(-1, DENSE_CHANNELS)
 
 
-def dense_loss(pred, target, class_weight: float = 1.0):
-    """``(total, parts)``: logistic loss on the binary channels, squared error on the others
-    (the per-node ones only in cells holding a node), and ``class_weight`` x the cross-entropy
-    of every cell's node-count class."""
+def dense_loss(pred, target, class_weight: float = 1.0, presence_weight: float = 1.0):
+    """``(total, parts)``: logistic loss on the binary channels (a node cell's presence weighted
+    ``presence_weight``: a picture has a few node cells among many empty ones), squared error on
+    the others (the per-node ones only in cells holding a node), and ``class_weight`` x the
+    cross-entropy of every cell's node-count class."""
+    import torch
     import torch.nn.functional as F
 
-    binary = F.binary_cross_entropy_with_logits(pred[:, _BINARY], target[:, _BINARY])
+    weight = torch.ones_like(pred[:, _BINARY])
+    weight[:, 0] = torch.where(target[:, 0] > 0, presence_weight, 1.0)
+    binary = F.binary_cross_entropy_with_logits(pred[:, _BINARY], target[:, _BINARY], weight=weight)
     mask = target[:, :1]
-    at_node = (((pred[:, _AT_NODE] - target[:, _AT_NODE]) ** 2) * mask).sum() / (mask.sum() * 4).clamp(min=1.0)
+    per_node = torch.cat([pred[:, _AT_NODE] - target[:, _AT_NODE], pred[:, _OFFSETS] - target[:, _OFFSETS]], dim=1)
+    at_node = ((per_node ** 2) * mask).sum() / (mask.sum() * per_node.shape[1]).clamp(min=1.0)
     everywhere = F.mse_loss(pred[:, _EVERYWHERE], target[:, _EVERYWHERE])
     total = binary + at_node + everywhere
     parts = {"binary": float(binary.detach()), "at_node": float(at_node.detach()), "everywhere": float(everywhere.detach())}
-    if target.shape[1] > _CLASSES.start:
+    if class_weight:
         count = F.cross_entropy(pred[:, _CLASSES], target[:, _CLASSES])
         total = total + class_weight * count
         parts["count_class"] = float(count.detach())
@@ -225,6 +240,59 @@ def _cosine(step: int, warmup: int, total: int) -> float:
     return min(1.0, (step + 1) / max(1, warmup)) * 0.5 * (1 + math.cos(math.pi * min(1.0, step / max(1, total))))
 
 
+_LISTS = re.compile(r'"(x|y|z|size)":\[([^\]]*)\]')
+_NUMBER = re.compile(r"-?\d+(?:\.\d+)?")
+
+
+def pointer_pairs(tokenizer, target: str) -> list[tuple[int, int]]:
+    """``(answer token index, node k)`` for the first token of every number of the target's
+    ``x``, ``y``, ``z`` and ``size`` lists: the k-th number of each list is node k's."""
+    offsets = tokenizer(target, add_special_tokens=False, return_offsets_mapping=True)["offset_mapping"]
+    starts = np.array([a for a, _ in offsets])
+    out: list[tuple[int, int]] = []
+    for m in _LISTS.finditer(target):
+        for k, num in enumerate(_NUMBER.finditer(m.group(2))):
+            at = m.start(2) + num.start()
+            i = int(np.searchsorted(starts, at, side="right")) - 1
+            if i >= 0 and offsets[i][0] <= at < max(offsets[i][1], offsets[i][0] + 1):
+                out.append((i, k))
+    return out
+
+
+def _pointer_loss(attentions, batch_ids, labels, records, tokenizer, image_token_id: int, grid: int, layers: int):
+    """Mean ``-log`` attention of head 0 in the last ``layers`` layers, from the position that
+    predicts a node's number to the image token (of the first image) whose cell holds that node,
+    over every number of the batch's answers. Nodes are in reading order in the descriptions."""
+    import torch
+
+    from sketch2minsurf.frames import reading_order
+
+    queries, keys, rows = [], [], []
+    for b, rec in enumerate(records):
+        if rec.gt is None:
+            continue
+        image_pos = (batch_ids[b] == image_token_id).nonzero().flatten()[: grid * grid]
+        answer = (labels[b] != -100).nonzero().flatten()
+        if len(image_pos) < grid * grid or not len(answer):
+            continue
+        order = reading_order(rec.gt.positions)
+        pos = rec.gt.positions[order]
+        col = np.clip((pos[:, 0] + 1.0) / 2.0 * grid, 0, grid - 1e-6).astype(int)
+        row = np.clip((1.0 - pos[:, 1]) / 2.0 * grid, 0, grid - 1e-6).astype(int)
+        start = int(answer[0])
+        for i, k in pointer_pairs(tokenizer, rec.target):
+            q = start + i - 1
+            if k < len(order) and start <= q + 1 < labels.shape[1]:
+                queries.append(q)
+                keys.append(int(image_pos[row[k] * grid + col[k]]))
+                rows.append(b)
+    if not queries:
+        return torch.zeros(())
+    b, q, k = (torch.tensor(x) for x in (rows, queries, keys))
+    losses = [-torch.log(a[b, 0, q, k].float() + 1e-6).mean() for a in attentions[-layers:]]
+    return torch.stack(losses).mean()
+
+
 class _Batches:
     """Record batches in a seeded, reshuffled-every-epoch order."""
 
@@ -262,7 +330,7 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     tok = train_tokenizer(_texts(records), params.model.vocab_size)
     model = build_tiny(params.model, tok, seed=p.seed)
     processor = processor_for(params.model, tok)
-    collate = S2MSCollator(processor, p.max_length, cache=True)
+    collate = S2MSCollator(processor, p.max_length, cache=True, image_size=params.model.image_size)
     grid = token_grid(params.model)
     head = torch.nn.Linear(params.model.hidden_size, DENSE_CHANNELS)
     captured: list[torch.Tensor] = []
@@ -294,7 +362,7 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
             pixels = [collate.encode(records[i])["extra"] for i in idx]
             captured.clear()
             image_features(model, {k: torch.cat([px[k] for px in pixels]) for k in pixels[0]})
-            dense, parts = dense_loss(head(captured[0]), dense_of(idx), p.count_class_weight)
+            dense, parts = dense_loss(head(captured[0]), dense_of(idx), p.count_class_weight, p.presence_weight)
             opt.zero_grad(set_to_none=True)
             dense.backward()
             torch.nn.utils.clip_grad_norm_(vision_params, 1.0)
@@ -321,6 +389,13 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     opt = torch.optim.AdamW(groups, weight_decay=p.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _cosine(s, p.warmup_steps, p.steps))
     batches = _Batches(len(records), rng)
+    # The pointer loss reads attention weights, which only the eager attention returns.
+    pointing = p.pointer_weight > 0
+    language = model.model.language_model
+    attn_before = language.config._attn_implementation
+    if pointing:
+        language.set_attn_implementation("eager")
+    image_token_id = tok.convert_tokens_to_ids("<|image_pad|>")
     bar = tqdm(range(p.steps), desc="pretrain", disable=not progress)
     step = -1
     for step in bar:
@@ -330,12 +405,16 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
         labels = batch.pop("labels")
         batch.pop("s2ms_gt")
         captured.clear()
-        out = model(**batch)
+        out = model(**batch, output_attentions=pointing)
         lm = _lm_loss(out.logits, labels, p.count_weight)
         loss = lm
+        pointer = torch.zeros(())
+        if pointing:
+            pointer = _pointer_loss(out.attentions, batch["input_ids"], labels, batch_recs, tok, image_token_id, grid, p.pointer_layers)
+            loss = loss + p.pointer_weight * pointer
         dense, parts = torch.zeros(()), {}
         if captured and not frozen:
-            dense, parts = dense_loss(head(captured[0]), dense_of(idx), p.count_class_weight)
+            dense, parts = dense_loss(head(captured[0]), dense_of(idx), p.count_class_weight, p.presence_weight)
             loss = loss + dense
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -343,11 +422,14 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
         opt.step()
         sched.step()
         if step % p.log_every == 0 or step == p.steps - 1:
-            log.append({"phase": "joint", "step": step, "lm_loss": float(lm.detach()), "dense_loss": float(dense.detach()), **parts,
+            log.append({"phase": "joint", "step": step, "lm_loss": float(lm.detach()), "dense_loss": float(dense.detach()),
+                        "pointer_loss": float(pointer.detach()), **parts,
                         "lr": sched.get_last_lr()[0], "seconds": round(time.time() - t0, 2)})
             bar.set_postfix(lm=f"{float(lm.detach()):.3f}", dense=f"{float(dense.detach()):.4f}")
         _check_cap(p, t0, "joint", step + 1, p.steps)
     hook.remove()
+    if pointing:
+        language.set_attn_implementation(attn_before)
     for x in vision_params:
         x.requires_grad_(True)
     # 5. Save.

@@ -23,6 +23,9 @@ def test_answers_that_copy_the_truth_pass(records):
     assert v["parse_rate"] == 1.0 and v["node_num_acc"] == 1.0 and v["mean_score"] > 0.95
     assert v["mean_score"] > v["blind_score_test"] + 0.02
     assert v["passed"] == {"parse_rate>=0.9": True, "beats_blind": True, "true_below_shuffled": True}
+    # Copied positions are off by the 2-decimal rounding at most; the blind answer's are not.
+    assert max(v["position_error_median"].values()) <= 0.005
+    assert min(v["blind_position_error_median"].values()) > 0.01
 
 
 def test_a_blind_constant_fails(records):

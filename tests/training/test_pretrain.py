@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from sketch2minsurf.training.pretrain import DENSE_CHANNELS, BaseModelParams, dense_targets
+from sketch2minsurf.training.pretrain import COUNT_CLASSES, DENSE_CHANNELS, BaseModelParams, dense_targets
 from sketch2minsurf.skeleton import Skeleton
 from sketch2minsurf.training.data import load_ground_truth, load_records
 
@@ -26,7 +26,10 @@ def test_dense_targets_mark_nodes_and_edges():
     assert t[0, 0, 3:7] == pytest.approx([-0.9, 0.9, 1.0, 0.3]) and t[0, 3, 5] == pytest.approx(2.0)  # x, y, size x10, z
     assert not t[1:, :, 3:7].any()  # per-node values only where a node is
     assert t[2, 1, 7:9] == pytest.approx([-0.25, -0.25]) and (t[..., 9] == 0.2).all()  # cell centre; node count / 10
-    assert (t[..., 12] == 1).all() and t[..., 10:].sum() == 16  # the count class (2 nodes), one-hot in every cell
+    assert (t[..., 12] == 1).all() and t[..., 10:10 + COUNT_CLASSES].sum() == 16  # the count class (2 nodes), one-hot in every cell
+    # Where inside its cell each node lies, in cell widths from the centre (x right, y down).
+    assert t[0, 0, -2:] == pytest.approx([-0.3, -0.3]) and t[0, 3, -2:] == pytest.approx([0.3, -0.3])
+    assert not t[1:, :, -2:].any()
 
 
 def test_dense_loss_trains_the_count_class_and_dense_counts_reads_it():
@@ -64,7 +67,10 @@ def test_pretrain_saves_a_loadable_model_and_diagnose_reports(tiny_data, tmp_pat
 
     # The diagnostic on the training file itself (the tiny dataset has no test split).
     (ds / "test_line.jsonl").write_text((ds / "train.jsonl").read_text())
-    rep = learning_check(tmp_path / "tiny", ds, renders, test_file="test_line.jsonl", limit=3, max_new_tokens=8, progress=False)
+    rep = learning_check(tmp_path / "tiny", ds, renders, test_files="test_line.jsonl", limit=3, max_new_tokens=8, progress=False,
+                         predictions=tmp_path / "preds.jsonl")
+    assert len((tmp_path / "preds.jsonl").read_text().splitlines()) == 3 and set(rep["test_sets"]) == {"test_line.jsonl"}
+    assert set(rep["position_error_median"]) == {"x", "y"}
     assert rep["n_test"] == 3 and 0.0 <= rep["parse_rate"] <= 1.0
     assert rep["loss_true_images"] > 0 and rep["loss_shuffled_images"] > 0
     assert 0.0 <= rep["node_num_acc"] <= rep["parse_rate"] and rep["blind_node_num_acc"] * 3 == pytest.approx(round(rep["blind_node_num_acc"] * 3))
@@ -179,3 +185,40 @@ def test_the_time_cap_fails_the_stage_in_one_line_and_writes_no_model(vision_ste
     with pytest.raises(PretrainCapError, match="no model was written"):
         pretrain_tiny(BaseModelParams.from_dict({"model": dict(TINY_MODEL), "pretrain": pretrain}), recs, tmp_path / "m2", progress=False)
     assert not (tmp_path / "m2").exists()
+
+
+def test_pointer_pairs_name_each_numbers_first_token_and_node(tiny_data):
+    from sketch2minsurf.description import describe
+    from sketch2minsurf.models.tokenizer import train_tokenizer
+    from sketch2minsurf.training.pretrain import pointer_pairs
+
+    ds, renders = tiny_data
+    recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
+    tok = train_tokenizer([r.target for r in recs] + [recs[0].prompt], 300)
+    sk = recs[0].gt
+    text = describe(sk, "v4")
+    ids = tok(text, add_special_tokens=False)["input_ids"]
+    pairs = pointer_pairs(tok, text)
+    assert len(pairs) == 4 * sk.n_nodes  # x, y, z and size of every node
+    assert [k for _, k in pairs] == list(range(sk.n_nodes)) * 4
+    d = __import__("json").loads(text)
+    firsts = [tok.decode(ids[i:]) for i, _ in pairs]
+    numbers = [str(v) for key in ("x", "y", "z", "size") for v in d[key]]
+    assert all(f.startswith(n) for f, n in zip(firsts, numbers))  # each index is where its number starts
+
+
+def test_pointer_loss_trains_attention_to_the_nodes_image_token(tiny_data, tmp_path):
+    from sketch2minsurf.models.load import load_vlm
+    from sketch2minsurf.training.pretrain import pretrain_tiny
+
+    ds, renders = tiny_data
+    recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
+    fast = tiny_model("fast_vlm")
+    params = BaseModelParams.from_dict({"model": fast, "pretrain": {**JOINT, "steps": 12, "batch_size": 2, "log_every": 1,
+                                                                     "pointer_weight": 1.0, "learning_rate": 1e-2}})
+    log = pretrain_tiny(params, recs, tmp_path / "m", progress=False)["log"]
+    pointer = [e["pointer_loss"] for e in log if e["phase"] == "joint"]
+    assert all(np.isfinite(pointer)) and pointer[0] > 0
+    assert np.mean(pointer[-3:]) < pointer[0]  # the supervised heads learn to look at the node's cell
+    model, _ = load_vlm(tmp_path / "m", dtype="float32")  # saved with its usual attention
+    assert model.model.language_model.config._attn_implementation != "eager"

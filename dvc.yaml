@@ -23,6 +23,7 @@ stages:
       - sketch2minsurf/decoder/relax.py
       - sketch2minsurf/frames.py
       - sketch2minsurf/io.py
+      - sketch2minsurf/progress.py
       - sketch2minsurf/render/__init__.py
       - sketch2minsurf/render/camera.py
       - sketch2minsurf/render/lines.py
@@ -51,6 +52,7 @@ stages:
       - sketch2minsurf/decoder/relax.py
       - sketch2minsurf/frames.py
       - sketch2minsurf/io.py
+      - sketch2minsurf/progress.py
       - sketch2minsurf/render/__init__.py
       - sketch2minsurf/render/camera.py
       - sketch2minsurf/render/lines.py
@@ -77,6 +79,7 @@ stages:
         - sketch2minsurf/description.py
         - sketch2minsurf/frames.py
         - sketch2minsurf/io.py
+        - sketch2minsurf/progress.py
         - sketch2minsurf/settings.py
         - sketch2minsurf/skeleton.py
         - data/renders/index.jsonl
@@ -103,6 +106,7 @@ stages:
         - sketch2minsurf/__init__.py
         - sketch2minsurf/io.py
         - sketch2minsurf/models
+        - sketch2minsurf/progress.py
         - sketch2minsurf/prompts.py
         - sketch2minsurf/settings.py
         - sketch2minsurf/skeleton.py
@@ -137,6 +141,7 @@ stages:
         - sketch2minsurf/io.py
         - sketch2minsurf/metrics.py
         - sketch2minsurf/models
+        - sketch2minsurf/progress.py
         - sketch2minsurf/prompts.py
         - sketch2minsurf/scoring.py
         - sketch2minsurf/settings.py
@@ -183,6 +188,7 @@ stages:
         - sketch2minsurf/io.py
         - sketch2minsurf/metrics.py
         - sketch2minsurf/models
+        - sketch2minsurf/progress.py
         - sketch2minsurf/prompts.py
         - sketch2minsurf/scoring.py
         - sketch2minsurf/settings.py
@@ -243,6 +249,7 @@ stages:
         - sketch2minsurf/io.py
         - sketch2minsurf/metrics.py
         - sketch2minsurf/models
+        - sketch2minsurf/progress.py
         - sketch2minsurf/prompts.py
         - sketch2minsurf/render/__init__.py
         - sketch2minsurf/render/camera.py
@@ -307,6 +314,7 @@ stages:
         - sketch2minsurf/evaluation/tracking.py
         - sketch2minsurf/frames.py
         - sketch2minsurf/io.py
+        - sketch2minsurf/progress.py
         - sketch2minsurf/render/__init__.py
         - sketch2minsurf/render/camera.py
         - sketch2minsurf/render/lines.py

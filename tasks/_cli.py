@@ -1,6 +1,12 @@
 """What every stage's command line does with bad input: one ``error: ...`` line on stderr and
-exit status 2 (docs/cli.md), instead of a traceback; and the lock that keeps two runs of a
-stage from writing the same output folder.
+exit status 2 (docs/cli.md), instead of a traceback; the lock that keeps two runs of a
+stage from writing the same output folder; and the two lines that frame every stage's log.
+
+On stdout a stage says first what it will do (``renders: rendering the subjects of
+data/subjects into data/renders``) and last what it made, with the time it took (``renders:
+made data/renders: 9 of 9 subjects rendered, 0 failed (41.2 s)``). Between them come its
+progress lines on stderr (:mod:`sketch2minsurf.progress`). stdout is made line-buffered, so
+that in a log file (``dvc repro > log``) the lines of both streams stay in order.
 
 The lock is ``.<name>.lock`` beside the output folder (``data/.renders.lock`` for
 ``data/renders``), held with ``flock`` for the whole run and holding the run's PID. The kernel
@@ -22,6 +28,7 @@ import errno
 import os
 import shutil
 import sys
+import time
 from pathlib import Path
 from typing import Callable, Iterator
 
@@ -99,19 +106,31 @@ def _read_pid(path: Path) -> str | None:
 
 
 def run_stage(body: Callable[[], object], errors: tuple[type[BaseException], ...] = (ValueError,),
-              out: str | os.PathLike[str] | None = None, clean_stale: bool = False) -> int:
+              out: str | os.PathLike[str] | None = None, clean_stale: bool = False, *,
+              start: str | None = None) -> int:
     """Run a stage's body; ``errors`` (bad params or data) become one line and status 2.
 
+    ``start`` is the stage's first line (what it will do); a string the body returns is its last
+    (what it made), printed with the seconds it took (``made <out>`` when it returns nothing).
     With ``out`` (the stage's output folder) the body runs under :func:`stage_lock`; a live
     earlier run is refused with one line and status 2.
     """
+    with contextlib.suppress(AttributeError, ValueError):
+        sys.stdout.reconfigure(line_buffering=True)  # type: ignore[union-attr]
+    if start:
+        print(start, flush=True)
+    t0 = time.perf_counter()
     try:
         with stage_lock(out, clean_stale) if out is not None else contextlib.nullcontext():
-            body()
+            made = body()
     except StageBusy as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except errors as e:
         print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
         return 2
+    if start or made:
+        what = made if isinstance(made, str) and made else f"made {out}" if out is not None else "done"
+        name = start.split(":", 1)[0] + ": " if start and ":" in start else ""  # the stage's name, as in start
+        print(f"{name}{what} ({time.perf_counter() - t0:.1f} s)", flush=True)
     return 0

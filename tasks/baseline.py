@@ -68,11 +68,13 @@ def main(argv: list[str] | None = None) -> int:
         res = baseline(read_params(a.params, "evaluate"), a.baseline, a.dataset, a.renders, a.out)
         o = res["metrics"]["overall"]
         s = res["surfaces"]
-        print(f"{a.out}: score {o['score']:.4f} +- {o['score_std']:.4f} over test sets, "
-              f"parse failures {o['parse_failure_rate']:.1%}, manifold {s['manifold_rate']:.1%}, "
-              f"watertight {s['watertight_rate']:.1%}, run {res['run']['mlflow_run_id']}")
+        return (f"made {a.out}: score {o['score']:.4f} +- {o['score_std']:.4f} over test sets, "
+                f"parse failures {o['parse_failure_rate']:.1%}, manifold {s['manifold_rate']:.1%}, "
+                f"watertight {s['watertight_rate']:.1%}, run {res['run']['mlflow_run_id']}")
 
-    return run_stage(body, out=a.out)
+    return run_stage(body, out=a.out,
+                     start=f"baseline {a.baseline}: predicting, scoring and decoding the test sets of {a.dataset} "
+                           f"into {a.out}")
 
 
 if __name__ == "__main__":

@@ -124,13 +124,75 @@ def _dataset_info(version: str, files: dict[str, str]) -> dict[str, Any]:
     }
 
 
-def contact_sheet(entries: list[dict[str, Any]], mode: str, renders: Path, sheet: SheetParams):
+#: Colours of the contact sheet's skeleton: solid edges, virtual edges, node size rings.
+SHEET_SOLID, SHEET_VIRTUAL, SHEET_NODE = (220, 30, 30), (30, 80, 230), (0, 150, 0)
+
+
+def sheet_font_px(thumb: int) -> int:
+    """Label size of a contact sheet with ``thumb``-pixel tiles: never under 16 px (readable at a glance)."""
+    return max(16, thumb // 16)
+
+
+def _wrap_px(draw, text: str, font, width: int) -> list[str]:
+    """``text`` in lines no wider than ``width`` pixels in ``font``."""
+    lines: list[str] = []
+    for word in text.split():
+        if lines and draw.textlength(f"{lines[-1]} {word}", font=font) <= width:
+            lines[-1] += f" {word}"
+        else:
+            lines.append(word)
+    return lines or [""]
+
+
+def _sheet_header(width: int, version: str, mode: str, font) -> "Image.Image":
+    """The sheet's title, what is drawn over the images, and the colour legend."""
+    from PIL import Image, ImageDraw
+
+    probe = ImageDraw.Draw(Image.new("RGB", (1, 1)))
+    pad, line_h = 8, int(font.size * 1.3)
+    text = (f"Dataset {version}: training images ({mode}) with the target skeleton drawn over them, "
+            f"in the camera frame. A ring off the surface means the frame and the image disagree.")
+    lines = _wrap_px(probe, text, font, width - 2 * pad)
+    legend = [("solid edge", SHEET_SOLID, "line"), ("virtual edge", SHEET_VIRTUAL, "line"), ("node size", SHEET_NODE, "ring")]
+    # legend entries flow onto as many rows as the width needs
+    rows: list[list[tuple[str, tuple[int, int, int], str]]] = [[]]
+    x = pad
+    for entry in legend:
+        w = 34 + probe.textlength(entry[0], font=font) + 18
+        if rows[-1] and x + w > width - pad:
+            rows.append([])
+            x = pad
+        rows[-1].append(entry)
+        x += w
+    img = Image.new("RGB", (width, pad * 2 + line_h * (len(lines) + len(rows))), (255, 255, 255))
+    draw = ImageDraw.Draw(img)
+    y = pad
+    for line in lines:
+        draw.text((pad, y), line, fill=(0, 0, 0), font=font)
+        y += line_h
+    for row in rows:
+        x = pad
+        for label, color, kind in row:
+            cy = y + line_h // 2
+            if kind == "line":
+                draw.line([(x, cy), (x + 26, cy)], fill=color, width=4)
+            else:
+                draw.ellipse([x + 5, cy - 8, x + 21, cy + 8], outline=color, width=3)
+            draw.text((x + 34, y), label, fill=(0, 0, 0), font=font)
+            x += 34 + probe.textlength(label, font=font) + 18
+        y += line_h
+    return img
+
+
+def contact_sheet(entries: list[dict[str, Any]], mode: str, renders: Path, sheet: SheetParams, version: str = ""):
     """A grid of ``mode`` images with each camera-frame skeleton drawn over it (PIL image, RGB).
 
-    Solid edges are red, virtual edges blue, nodes are rings of their size: if a ring is off the
-    surface in this picture, the frame and the image disagree.
+    Solid edges are red, virtual edges blue, nodes are green rings of their size: if a ring is off
+    the surface in this picture, the frame and the image disagree. A header says so, with the
+    colour legend; each tile's label (id, family, node count) is drawn at the tile's own scale,
+    at least 16 px high, in a band under it.
     """
-    from PIL import Image, ImageDraw
+    from PIL import Image, ImageDraw, ImageFont
 
     from sketch2minsurf.frames import camera_to_pixel
 
@@ -138,28 +200,42 @@ def contact_sheet(entries: list[dict[str, Any]], mode: str, renders: Path, sheet
     cols = max(1, min(sheet.sheet_columns, n))
     rows = max(1, -(-n // cols))
     t = sheet.sheet_thumb
-    img = Image.new("RGB", (cols * t, rows * t), (255, 255, 255))
+    font = ImageFont.load_default(size=sheet_font_px(t))
+    band = int(font.size * 1.5)
+    header = _sheet_header(cols * t, version, mode, font)
+    img = Image.new("RGB", (cols * t, header.height + rows * (t + band)), (255, 255, 255))
+    img.paste(header, (0, 0))
+    draw_sheet = ImageDraw.Draw(img)
     for k, e in enumerate(entries[:n]):
         im = Image.open(_image(renders, e, mode)).convert("RGB")
         w = im.width
+        scale = w / t  # lines are drawn at full size, then shrunk to the tile: keep them >= 2 px there
         draw = ImageDraw.Draw(im)
         sk = Skeleton.from_dict(e["skeleton"])
         col, row = camera_to_pixel(sk.positions[:, 0], sk.positions[:, 1], w, w)
         for (a, b), ty in zip(sk.edges.tolist(), sk.edge_types.tolist()):
-            color = (220, 30, 30) if ty == SOLID else (30, 80, 230)
-            draw.line([(col[a], row[a]), (col[b], row[b])], fill=color, width=3)
+            color = SHEET_SOLID if ty == SOLID else SHEET_VIRTUAL
+            draw.line([(col[a], row[a]), (col[b], row[b])], fill=color, width=max(3, round(2.5 * scale)))
         for i in range(sk.n_nodes):
             r = max(4.0, sk.sizes[i] * (w - 1) / 2)
-            draw.ellipse([col[i] - r, row[i] - r, col[i] + r, row[i] + r], outline=(0, 150, 0), width=2)
-        draw.text((8, 8), f"{e['id']} {e['family']} n={sk.n_nodes}", fill=(0, 0, 0))
-        img.paste(im.resize((t, t), Image.Resampling.LANCZOS), ((k % cols) * t, (k // cols) * t))
+            draw.ellipse([col[i] - r, row[i] - r, col[i] + r, row[i] + r], outline=SHEET_NODE,
+                         width=max(2, round(2 * scale)))
+        x0, y0 = (k % cols) * t, header.height + (k // cols) * (t + band)
+        img.paste(im.resize((t, t), Image.Resampling.LANCZOS), (x0, y0))
+        label = f"{e['id']} {e['family']} n={sk.n_nodes}"
+        while draw_sheet.textlength(label, font=font) > t - 8 and len(label) > 4:
+            label = label.rstrip("…")[:-1] + "…"
+        draw_sheet.text((x0 + 4, y0 + t + (band - font.size) // 2), label, fill=(0, 0, 0), font=font)
     return img
 
 
 def make_dataset(
-    version: str, vparams: VersionParams, sheet: SheetParams, renders_dir: str | Path, out_dir: str | Path
+    version: str, vparams: VersionParams, sheet: SheetParams, renders_dir: str | Path, out_dir: str | Path,
+    progress: bool = True,
 ) -> dict[str, Any]:
     """Write the version's records, test sets, dataset_info.json, contact sheet and card."""
+    from sketch2minsurf.progress import progress as progress_bar
+
     if version not in VERSIONS:
         raise ValueError(f"unknown version {version!r} (allowed: {', '.join(VERSIONS)})")
     renders, out = Path(renders_dir), Path(out_dir)
@@ -176,21 +252,28 @@ def make_dataset(
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, str] = {}
     counts: dict[str, int] = {}
+    bar = progress_bar(total=2 + len(TREATMENTS) + 1, desc=f"dataset {version}", unit="file", disable=not progress)
     # 1. Train and validation records.
     for split in ("train", "val"):
         recs = [_record(e, version, prompt, vparams.images, renders, out) for e in by_split[split]]
         _jsonl(out / f"{split}.jsonl", recs)
         files[split], counts[split] = f"{split}.jsonl", len(recs)
+        bar.update()
     # 2. Five test sets on the same subjects, one treatment each.
+    test_sets: dict[str, list[str]] = {}
     for tr in TREATMENTS:
         modes = tuple(m.replace("{treatment}", tr) for m in vparams.test_images)
+        test_sets[tr] = list(modes)
         recs = [_record(e, version, prompt, modes, renders, out) for e in by_split["test"]]
         _jsonl(out / f"test_{tr}.jsonl", recs)
         files[f"test_{tr}"], counts[f"test_{tr}"] = f"test_{tr}.jsonl", len(recs)
+        bar.update()
     atomic_write_text(out / "dataset_info.json", json.dumps(_dataset_info(version, files), indent=2) + "\n")
     # 3. A look at the data: contact sheet and card.
     if by_split["train"]:
-        save_png_rgb(out / "contact_sheet.png", contact_sheet(by_split["train"], vparams.images[0], renders, sheet))
+        save_png_rgb(out / "contact_sheet.png", contact_sheet(by_split["train"], vparams.images[0], renders, sheet, version))
+    bar.update()
+    bar.close()
     spec = VERSIONS[version]
     card: dict[str, Any] = {
         "version": version,
@@ -198,7 +281,8 @@ def make_dataset(
         "frame": spec.frame,
         "sizes": spec.sizes,
         "images": list(vparams.images),
-        "test_images": list(vparams.test_images),
+        # the images of each test set's records, "{treatment}" of the params filled in
+        "test_images": test_sets,
         "counts": counts,
         "render_failures": n_failed,
     }
@@ -229,7 +313,9 @@ def _card_md(card: Mapping[str, Any]) -> str:
         f"# Dataset {card['version']}",
         "",
         f"- prompt: {card['prompt']}; frame: {card['frame']}; sizes: {'yes' if card['sizes'] else 'no'}",
-        f"- images per training record: {', '.join(card['images'])}; per test record: {', '.join(card['test_images'])}",
+        f"- images per training record: {', '.join(card['images'])}",
+        f"- test sets ({len(card['test_images'])} treatments of the same test subjects), images per record: "
+        + "; ".join(f"{tr}: {', '.join(modes)}" for tr, modes in card["test_images"].items()),
         f"- records: {_hist(card['counts'])}",
         f"- subjects that failed to render (left out): {card['render_failures']}",
         "",
@@ -262,9 +348,14 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"{a.params}: no dataset.versions.{a.version} section; add prompt and images for it")
         vp = VersionParams.from_dict(a.version, versions[a.version])
         sheet = SheetParams.from_dict(section.get("common") or {})
-        make_dataset(a.version, vp, sheet, a.renders, a.out)
+        card = make_dataset(a.version, vp, sheet, a.renders, a.out)
+        c = card["counts"]
+        return (f"made {a.out}: {c['train']} train and {c['val']} val records, {len(TREATMENTS)} test sets of "
+                f"{c[f'test_{TREATMENTS[0]}']} records ({', '.join(TREATMENTS)}), contact_sheet.png, card.md")
 
-    return run_stage(body, out=a.out, clean_stale=True)
+    return run_stage(body, out=a.out, clean_stale=True,
+                     start=f"dataset {a.version}: building the {a.version} records, test sets and card from {a.renders} "
+                           f"into {a.out}")
 
 
 if __name__ == "__main__":

@@ -19,11 +19,10 @@ Run by ``dvc.yaml``::
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from pathlib import Path
 from typing import Any, Mapping
 
+from sketch2minsurf.evaluation.sheets import decode_summary
 from tasks._cli import run_stage
 
 
@@ -61,11 +60,10 @@ def main(argv: list[str] | None = None) -> int:
 
         data = read_params(a.params, "decode_predictions")
         summary = decode_predictions(data, a.row, a.eval, a.dataset, a.out, log_mlflow=not a.no_mlflow)
-        keys = ("manifold_rate", "watertight_rate", "decode_failure_rate", "parsed", "distinct", "decoded", "repaired",
-                "seconds")
-        print(json.dumps({k: summary.get(k) for k in keys}), file=sys.stderr)
+        return f"made {a.out}: " + decode_summary(summary)
 
-    return run_stage(body, out=a.out, clean_stale=True)
+    return run_stage(body, out=a.out, clean_stale=True,
+                     start=f"decode_predictions {a.row}: decoding the parsed predictions of {a.eval} into {a.out}")
 
 
 if __name__ == "__main__":

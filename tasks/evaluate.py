@@ -46,10 +46,12 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> None:
         res = evaluate(read_params(a.params, "evaluate"), a.row, a.train, a.dataset, a.renders, a.out)
         o = res["metrics"]["overall"]
-        print(f"{a.out}: score {o['score']:.4f} +- {o['score_std']:.4f} over test sets, "
-              f"parse failures {o['parse_failure_rate']:.1%}, run {res['run']['mlflow_run_id']}")
+        return (f"made {a.out}: score {o['score']:.4f} +- {o['score_std']:.4f} over test sets, "
+                f"parse failures {o['parse_failure_rate']:.1%}, run {res['run']['mlflow_run_id']}")
 
-    return run_stage(body, out=a.out)
+    return run_stage(body, out=a.out,
+                     start=f"evaluate {a.row}: generating and scoring predictions on the test sets of {a.dataset} "
+                           f"into {a.out}")
 
 
 if __name__ == "__main__":

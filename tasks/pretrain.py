@@ -68,15 +68,20 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError(f"{a.params}: no base_models.{a.model}; known: {', '.join(models) or '(none)'}")
             entry = dict(models[a.model] or {})
             if "path" in entry:
-                link_model(entry.pop("path"), a.out)
+                path = entry.pop("path")
+                link_model(path, a.out)
                 if entry:
                     raise ValueError(f"params base_models.{a.model}: a 'path' entry takes no other keys, got {sorted(entry)}")
-                return
+                return f"made {a.out}: a link to the local model {path}"
             section = overlay(section, entry)
-        make_base_model(BaseModelParams.from_dict(section), a.datasets, a.renders, a.out)
+        s = make_base_model(BaseModelParams.from_dict(section), a.datasets, a.renders, a.out)
+        return (f"made {a.out}: a {s['n_parameters']:,}-parameter model, {s['vision_steps_done']} vision and "
+                f"{s['steps_done']} joint steps on {s['records']} records")
 
     # A safety cap that fires fails the stage in one line, like bad input (no model is written).
-    return run_stage(body, errors=(ValueError, PretrainCapError), out=a.out)
+    return run_stage(body, errors=(ValueError, PretrainCapError), out=a.out,
+                     start=f"base_model{' ' + a.model if a.model else ''}: making the base model from "
+                           f"{', '.join(a.datasets)} into {a.out}")
 
 
 if __name__ == "__main__":

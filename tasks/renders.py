@@ -349,12 +349,12 @@ def make_renders(
 
 
 def _render_into(params: RendersParams, subjects_dir: str | Path, out: Path, progress: bool) -> dict[str, Any]:
-    from tqdm import tqdm
+    from sketch2minsurf.progress import progress as progress_bar
 
     jobs = render_jobs(params, subjects_dir, out)
     t0 = time.perf_counter()
     results: list[dict[str, Any]] = []
-    bar = tqdm(total=len(jobs), desc="renders", unit="subject", disable=not progress, file=sys.stderr)
+    bar = progress_bar(total=len(jobs), desc="renders", unit="subject", disable=not progress, file=sys.stderr)
     if params.workers == 1 or len(jobs) <= 1:
         for job in jobs:
             results.append(render_subject(job))
@@ -383,10 +383,13 @@ def main(argv: list[str] | None = None) -> int:
 
     def body() -> None:
         params = RendersParams.from_dict(load_section(a.params, "renders"))
-        make_renders(params, a.subjects, a.out, progress=not a.no_progress)
+        s = make_renders(params, a.subjects, a.out, progress=not a.no_progress)
+        n, ok = (sum(v[k] for v in s["splits"].values()) for k in ("subjects", "rendered"))
+        return f"made {a.out}: {ok} of {n} subjects rendered, {n - ok} failed, on {s.get('workers')} worker(s)"
 
     # RuntimeError: too many subjects failed to render (the stage lists them)
-    return run_stage(body, errors=(ValueError, RuntimeError), out=a.out)
+    return run_stage(body, errors=(ValueError, RuntimeError), out=a.out,
+                     start=f"renders: rendering every subject of {a.subjects} into {a.out}")
 
 
 if __name__ == "__main__":

@@ -43,10 +43,10 @@ def main(argv: list[str] | None = None) -> int:
         for line in report_notes(result):
             print(line, file=sys.stderr)
         store = result["store"]
-        print(f"report: {len(store.rows)} rows from {store.experiment}, {len(result['files'])} files in {a.out}",
-              file=sys.stderr)
+        return f"made {a.out}: {len(result['files'])} files from {len(store.rows)} rows of {store.experiment}"
 
-    return run_stage(body, (ValueError, OSError), out=a.out)
+    return run_stage(body, (ValueError, OSError), out=a.out,
+                     start=f"report: building the tables and charts of the MLflow runs into {a.out}")
 
 
 if __name__ == "__main__":

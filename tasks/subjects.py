@@ -58,7 +58,7 @@ class SubjectsParams:
 
 def make_subjects(params: SubjectsParams, out_dir: str | Path, progress: bool = True) -> dict[str, Any]:
     """Generate the three splits into ``out_dir``; returns the summary written beside them."""
-    from tqdm import tqdm
+    from sketch2minsurf.progress import progress as progress_bar
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -68,7 +68,7 @@ def make_subjects(params: SubjectsParams, out_dir: str | Path, progress: bool = 
         n = getattr(params, f"n_{split}")
         lines, fam, nodes = [], Counter(), Counter()
         it = generate_subjects(params.split_seed(split), n, params.generator, exclude=seen)
-        for s in tqdm(it, total=n, desc=f"subjects {split}", disable=not progress, file=sys.stderr):
+        for s in progress_bar(it, total=n, desc=f"subjects {split}", unit="subject", disable=not progress, file=sys.stderr):
             seen.add(s.hash)
             d = {"id": f"{split}-{s.index:05d}", "split": split, **s.to_dict()}
             lines.append(json.dumps(d, separators=(",", ":")))
@@ -93,9 +93,11 @@ def main(argv: list[str] | None = None) -> int:
 
     def body() -> None:
         params = SubjectsParams.from_dict(load_section(a.params, "subjects"))
-        make_subjects(params, a.out, progress=not a.no_progress)
+        s = make_subjects(params, a.out, progress=not a.no_progress)["splits"]
+        return f"made {a.out}: " + ", ".join(f"{s[k]['count']} {k}" for k in s) + " subjects"
 
-    return run_stage(body, out=a.out, clean_stale=True)
+    return run_stage(body, out=a.out, clean_stale=True,
+                     start=f"subjects: generating the train, val and test subjects of {a.params} into {a.out}")
 
 
 if __name__ == "__main__":

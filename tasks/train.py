@@ -15,6 +15,7 @@ Run by ``dvc.yaml``::
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -59,9 +60,15 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> None:
         data = read_params(a.params, "train")
         params = row_params(data["train"], data.get("train_rows"), a.row)
-        train_row(params, a.base_model, a.dataset, a.renders, a.out, a.lock, a.row)
+        s = train_row(params, a.base_model, a.dataset, a.renders, a.out, a.lock, a.row)
+        if "stages" not in s:  # another rank's process of a distributed run
+            return f"done (rank {os.environ.get('RANK')})"
+        steps = ", ".join(f"{k} {v['global_step']} steps" for k, v in s["stages"].items())
+        return f"made {a.out}: the {s['recipe']} adapter {s['adapter']} ({steps}), train.json"
 
-    return run_stage(body, out=a.out)
+    return run_stage(body, out=a.out,
+                     start=f"train{' ' + a.row if a.row else ''}: training a LoRA adapter on {a.base_model} with "
+                           f"{a.dataset} into {a.out}")
 
 
 if __name__ == "__main__":

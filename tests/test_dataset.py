@@ -229,3 +229,24 @@ def test_dvc_repro_tiny_then_noop(tmp_path):
     assert "dataset@v1" in status
     assert not any(f"dataset@{v}" in status for v in ("v2", "v3", "v4"))
     assert "renders" not in status and "subjects:" not in status
+
+
+def test_card_names_the_treatments_and_the_sheet_has_a_readable_legend(built):
+    from PIL import Image
+
+    from tasks.dataset import sheet_font_px
+
+    for v in VERSIONS:
+        ds = built / "datasets" / v
+        card_md = (ds / "card.md").read_text()
+        card = json.loads((ds / "card.json").read_text())
+        assert "{treatment}" not in card_md and "{treatment}" not in json.dumps(card)
+        assert list(card["test_images"]) == list(TREATMENTS)
+        assert card["test_images"]["scan"][0] == "scan"
+        assert "scan: scan" in card_md and "sketch_overlay: sketch_overlay" in card_md
+    assert json.loads((built / "datasets" / "v3" / "card.json").read_text())["test_images"]["line"] == ["line", "shaded"]
+    # labels of the shipped sheet size (300 px tiles) and of the tiny one are >= 14 px
+    assert sheet_font_px(300) >= 14 and sheet_font_px(150) >= 14
+    with Image.open(built / "datasets" / "v1" / "contact_sheet.png") as im:
+        # 2 x 2 tiles of 150 px, each with a label band under it, below a header with the legend
+        assert im.width == 300 and im.height > 2 * 150 + 2 * sheet_font_px(150)

@@ -64,9 +64,9 @@ def as_skeleton(obj: Skeleton | Mapping[str, Any] | str | os.PathLike[str]) -> S
 def _progress(enabled: bool, total: int):
     if not enabled:
         return None
-    from tqdm import tqdm
+    from sketch2minsurf.progress import progress
 
-    return tqdm(total=total, desc="decode", unit="step", leave=False)
+    return progress(total=total, desc="decode", unit="step", leave=False)
 
 
 def decode(

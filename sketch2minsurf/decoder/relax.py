@@ -371,9 +371,9 @@ def relax(
     steps = 0
     bar = None
     if progress:
-        from tqdm import tqdm
+        from sketch2minsurf.progress import progress
 
-        bar = tqdm(total=config.max_iterations, desc="relax", leave=False)
+        bar = progress(total=config.max_iterations, desc="relax", leave=False)
     neck = float("inf")
     move = None
     fn_next = None  # face normals of ``v`` when the last step already computed them

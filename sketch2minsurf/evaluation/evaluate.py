@@ -255,7 +255,7 @@ def evaluate_baseline(key: str, baseline: BaselineParams, params: EvaluateParams
 
     A baseline predicts a skeleton directly (``text`` is null) and once per image (``samples`` 1).
     """
-    from tqdm import tqdm
+    from sketch2minsurf.progress import progress as progress_bar
 
     from sketch2minsurf.training.data import load_ground_truth, load_records
 
@@ -271,7 +271,7 @@ def evaluate_baseline(key: str, baseline: BaselineParams, params: EvaluateParams
         predict = prior_predictor(baseline.version, [r.gt for r in train])
     lines: list[dict[str, Any]] = []
     for name, recs in sets.items():
-        preds = [[(None, predict(r))] for r in tqdm(recs, desc=f"{key} {name}", disable=not progress)]
+        preds = [[(None, predict(r))] for r in progress_bar(recs, desc=f"{key} {name}", unit="image", disable=not progress)]
         lines += score_predictions(key, name, recs, preds)
     tags = {"s2ms.name": baseline.name, "s2ms.label": baseline.label, "s2ms.method": baseline.method,
             "s2ms.tables": ",".join(baseline.tables), "s2ms.order": order, "s2ms.arch": "none", "s2ms.recipe": "none",

@@ -201,7 +201,7 @@ def generate_texts(model, proc, records: Sequence, *, batch_size: int = 16, max_
     """
     import torch
     from PIL import Image
-    from tqdm import tqdm
+    from sketch2minsurf.progress import progress as progress_bar
 
     from sketch2minsurf.training.data import conversation
 
@@ -214,7 +214,7 @@ def generate_texts(model, proc, records: Sequence, *, batch_size: int = 16, max_
     jobs = [(i, k) for i in range(len(records)) for k in range(samples)]
     out: list[list[str]] = [[""] * samples for _ in records]
     templates: dict[tuple[int, str], str] = {}
-    with _Padding(proc.tokenizer) as pad_id, torch.no_grad(), tqdm(total=len(jobs), desc=desc, disable=not progress, unit="sample") as bar:
+    with _Padding(proc.tokenizer) as pad_id, torch.no_grad(), progress_bar(total=len(jobs), desc=desc, disable=not progress, unit="sample") as bar:
         for start in range(0, len(jobs), batch_size):
             batch = jobs[start:start + batch_size]
             texts, images = [], []

@@ -14,14 +14,21 @@ as :func:`sketch2minsurf.evaluation.surfaces.decode_row` picks them):
    surface of a repaired skeleton is titled in amber with ``REPAIRED`` and the kinds of change.
 
 Skeletons are drawn in the x-y plane (x right, y up, as in the image): solid edges as full lines,
-virtual edges dashed, nodes as circles of their size where they have one. The figure is drawn
-with matplotlib's Agg canvas (no pyplot state, no display) and written atomically.
+virtual edges dashed, nodes as circles of their size where they have one; a legend above the
+panels says so. The title says what was measured in counts (:func:`decode_summary`: "0 of 30
+predictions parsed", not a rate of 0.00 that reads as success). Text is at least
+``FONT_PT`` points at ``DPI`` (15 px), and text the model wrote is drawn with its control
+characters escaped (:func:`printable`), so a stray ``\x08`` is readable, not a missing glyph.
+The figure is drawn with matplotlib's Agg canvas (no pyplot state, no display) and written
+atomically.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import textwrap
+import unicodedata
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -30,11 +37,67 @@ import numpy as np
 from ..io import atomic_write
 from ..skeleton import SOLID, Skeleton
 
-__all__ = ["write_sheet", "draw_skeleton", "truth_skeleton", "DatasetTests"]
+__all__ = ["write_sheet", "sheet_figure", "draw_skeleton", "truth_skeleton", "DatasetTests", "decode_summary", "printable"]
 
-_OK, _BAD, _TRUTH, _PRED = "#1a7f37", "#c62828", "#555555", "#1f5fbf"
+_OK, _BAD, _TRUTH, _PRED = "#1a7f37", "#b71c1c", "#555555", "#1f5fbf"
 #: Title colour of a surface decoded from a repaired skeleton: good, but not the model's own.
 _REPAIRED = "#b26a00"
+#: Reasons are dark text on a pale red box: thin red letters on white are hard to read.
+_REASON_TEXT, _REASON_BOX = "#4a0000", "#fde7e7"
+#: Every text of the sheet is at least FONT_PT points at DPI dots per inch: 11 pt = 15 px.
+DPI, FONT_PT = 100, 11.0
+_PANEL_IN = 4.0  # inches per panel: 400 px
+
+
+@functools.lru_cache(maxsize=1)
+def _font_chars() -> frozenset[int]:
+    """The code points matplotlib's default font draws (others would be a missing-glyph box)."""
+    from matplotlib import font_manager
+    from matplotlib.ft2font import FT2Font
+
+    return frozenset(FT2Font(font_manager.findfont(font_manager.FontProperties())).get_charmap())
+
+
+def printable(text: object) -> str:
+    """``text`` with control and format characters, and characters the font lacks, escaped.
+
+    Model output is drawn as it came; a ``\x03`` or ``\x08`` in it would otherwise be drawn as a
+    box (with a matplotlib "Glyph missing" warning), hiding what the model wrote. Newlines and
+    tabs become spaces (the sheet wraps the text itself).
+    """
+    chars = _font_chars()
+    out = []
+    for c in str(text):
+        if c in "\n\t\r":
+            out.append(" ")
+        elif unicodedata.category(c)[0] == "C" or (ord(c) not in chars and not c.isspace()):
+            out.append(c.encode("unicode_escape").decode("ascii"))
+        else:
+            out.append(c)
+    return "".join(out)
+
+
+def decode_summary(summary: Mapping[str, Any]) -> str:
+    """What a row's decoding measured, in counts: ``28 of 30 predictions parsed (12 distinct
+    skeletons); of the 28: 27 manifold, 27 watertight, 1 failed to decode``.
+
+    Counts, not rates: a decode-failure rate of 0.00 over nothing parsed reads as success.
+    """
+    predictions, parsed = int(summary.get("predictions") or 0), int(summary.get("parsed") or 0)
+    text = f"{parsed} of {predictions} predictions parsed"
+    if not parsed:
+        return text + ", nothing to decode"
+    distinct = summary.get("distinct")
+    text += f" ({distinct} distinct skeleton{'' if distinct == 1 else 's'})"
+    rated = int(summary.get("rated", parsed) or 0)
+    if not rated:
+        return text + ", none decoded (max_skeletons is 0)"
+    count = lambda key: round(float(summary.get(key) or 0.0) * rated)  # noqa: E731
+    text += f"; of the {rated}{'' if rated == parsed else ' decoded (max_skeletons)'}: {count('manifold_rate')} manifold, " \
+            f"{count('watertight_rate')} watertight, {count('decode_failure_rate')} failed to decode"
+    if summary.get("repaired"):
+        text += f", {summary['repaired']} after a repair"
+    return text
 
 
 class DatasetTests:
@@ -118,7 +181,7 @@ def draw_skeleton(ax, sk: Skeleton, color: str, alpha: float = 1.0, label_nodes:
         if np.isfinite(s) and s > 0:
             ax.add_patch(Circle((x, y), s, fill=False, color=color, alpha=0.6 * alpha, lw=0.8))
         if label_nodes:
-            ax.annotate(str(i), (x, y), fontsize=6, color=color, alpha=alpha)
+            ax.annotate(str(i), (x, y), fontsize=FONT_PT, color=color, alpha=alpha)
     ax.scatter(p[:, 0], p[:, 1], s=9, color=color, alpha=alpha, zorder=3)
 
 
@@ -138,16 +201,25 @@ def _limits(sks: Sequence[Skeleton | None]) -> tuple[tuple[float, float], tuple[
 
 
 def _wrap(text: str, width: int = 38, lines: int = 3) -> str:
-    out = textwrap.wrap(" ".join(str(text).split()), width) or [""]
+    out = textwrap.wrap(" ".join(printable(text).split()), width) or [""]
     return "\n".join(out[:lines]) + ("..." if len(out) > lines else "")
+
+
+def _reason(ax, text: str) -> None:
+    """A failure's reason in the middle of ``ax``: dark text on a pale red box."""
+    ax.text(0.5, 0.5, text, ha="center", va="center", fontsize=FONT_PT, color=_REASON_TEXT, transform=ax.transAxes,
+            bbox={"boxstyle": "round,pad=0.4", "facecolor": _REASON_BOX, "edgecolor": _BAD, "linewidth": 1.2})
 
 
 def _blank(ax, message: str | None = None, color: str = _BAD) -> None:
     ax.set_xticks([])
     ax.set_yticks([])
     if message:
-        ax.text(0.5, 0.5, _wrap(message, 34, 8), ha="center", va="center", fontsize=7, color=color,
-                transform=ax.transAxes)
+        if color == _BAD:
+            _reason(ax, _wrap(message, 34, 8))
+        else:
+            ax.text(0.5, 0.5, _wrap(message, 34, 8), ha="center", va="center", fontsize=FONT_PT, color=color,
+                    transform=ax.transAxes)
 
 
 def _surface_title(res: Mapping[str, Any] | None, status: str) -> tuple[str, str]:
@@ -163,7 +235,7 @@ def _surface_title(res: Mapping[str, Any] | None, status: str) -> tuple[str, str
             f"genus {res.get('genus')}, {res.get('boundary_loops')} boundary loops")
     if res.get("repaired"):
         acts = sorted({a.get("action", "?") for a in res.get("repair") or []})
-        text += "\n" + _wrap(f"REPAIRED ({len(res.get('repair') or [])} changes: {', '.join(acts)})", 46, 2)
+        text += "\n" + _wrap(f"REPAIRED ({len(res.get('repair') or [])} changes: {', '.join(acts)})", 38, 2)
     elif res.get("sizes") == "filled":
         text += "\n(sizes filled in)"
     return text, (_REPAIRED if res.get("repaired") else _OK) if good else _BAD
@@ -172,16 +244,25 @@ def _surface_title(res: Mapping[str, Any] | None, status: str) -> tuple[str, str
 def write_sheet(path: str | Path, lines: Sequence[Mapping[str, Any]], results: Sequence[Mapping[str, Any] | None],
                 meshes: Sequence[Any], *, dataset_dir: str | Path | None = None, title: str = "") -> Path:
     """Draw the sheet of ``lines`` (prediction lines) with their decode ``results`` and ``meshes``."""
+    fig = sheet_figure(lines, results, meshes, dataset_dir=dataset_dir, title=title)
+    return atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=DPI))
+
+
+def sheet_figure(lines: Sequence[Mapping[str, Any]], results: Sequence[Mapping[str, Any] | None],
+                 meshes: Sequence[Any], *, dataset_dir: str | Path | None = None, title: str = ""):
+    """The matplotlib figure :func:`write_sheet` writes (at ``DPI``)."""
     from matplotlib.figure import Figure
 
     from ..decoder.preview import render_preview
 
     tests = DatasetTests(dataset_dir)
     n = max(len(lines), 1)
-    fig = Figure(figsize=(11.0, 2.9 * n + 0.5))
+    top = 1.1 + (0.5 if title else 0.0)  # inches above the panels: title, legend and its note
+    fig = Figure(figsize=(4 * _PANEL_IN, (_PANEL_IN + 0.5) * n + top))
     axes = fig.subplots(n, 4, squeeze=False)
     if title:
-        fig.suptitle(_wrap(title, 120, 2), fontsize=10)
+        fig.suptitle(_wrap(title, 130, 2), fontsize=FONT_PT + 2)
+    _legend(fig, top)
     if not lines:
         for ax in axes[0]:
             _blank(ax)
@@ -199,7 +280,7 @@ def write_sheet(path: str | Path, lines: Sequence[Mapping[str, Any]], results: S
         else:
             _blank(a_img, "image not found" if dataset_dir is not None else "no dataset given", _TRUTH)
         sample = f" #{d.get('sample')}" if d.get("sample") not in (None, 0) else ""
-        a_img.set_title(f"{d.get('test_set')} / {d.get('id')}{sample}", fontsize=8)
+        a_img.set_title(printable(f"test image {d.get('test_set')} / {d.get('id')}{sample}"), fontsize=FONT_PT)
         # 2-3. skeletons in one frame
         truth = truth_skeleton(rec, frame, tests.version)
         pred = None
@@ -218,35 +299,54 @@ def write_sheet(path: str | Path, lines: Sequence[Mapping[str, Any]], results: S
                 ax.set_ylim(*lim[1])
         if truth is not None:
             draw_skeleton(a_true, truth, _TRUTH)
-            a_true.set_title(f"truth: {truth.n_nodes} nodes, {truth.n_edges} edges ({frame} frame)", fontsize=8)
+            a_true.set_title(f"truth: {truth.n_nodes} nodes, {truth.n_edges} edges\n({frame} frame)", fontsize=FONT_PT)
         else:
             _blank(a_true, "no ground truth record", _TRUTH)
-            a_true.set_title("truth", fontsize=8)
+            a_true.set_title("truth", fontsize=FONT_PT)
         score = (d.get("metrics") or {}).get("score")
         if pred is not None:
             if truth is not None:
                 draw_skeleton(a_pred, truth, _TRUTH, alpha=0.25)
             draw_skeleton(a_pred, pred, _PRED)
             s = f"score {score:.2f}" if isinstance(score, (int, float)) else "no score"
-            a_pred.set_title(f"predicted: {pred.n_nodes} nodes, {pred.n_edges} edges, {s}", fontsize=8)
+            a_pred.set_title(f"predicted: {pred.n_nodes} nodes, {pred.n_edges} edges\n{s}", fontsize=FONT_PT)
         else:
             _blank(a_pred)
-            text = _wrap(d.get("reason") or status, 34, 4)
+            text = _wrap(d.get("reason") or status, 34, 5)
             if d.get("text"):  # the start of what the model wrote
-                text += "\n\n" + _wrap(f"output: {d['text']}", 40, 5)
-            a_pred.text(0.5, 0.5, text, ha="center", va="center", fontsize=6.5, color=_BAD, transform=a_pred.transAxes)
-            a_pred.set_title(f"predicted: {status}", fontsize=8, color=_BAD)
+                text += "\n\n" + _wrap(f"output: {d['text']}", 34, 5)
+            _reason(a_pred, text)
+            a_pred.set_title(printable(f"predicted: {status}"), fontsize=FONT_PT, color=_BAD)
         # 4. surface
         text, color = _surface_title(res, status)
         if mesh is not None:
             a_surf.imshow(np.asarray(render_preview(mesh, 300)))
             _blank(a_surf)
-            a_surf.set_title(text, fontsize=7, color=color)
+            a_surf.set_title(text, fontsize=FONT_PT, color=color)
         elif res is not None and res.get("error"):
             _blank(a_surf, str(res["error"]))  # the whole reason, in the panel
-            a_surf.set_title("decode failed", fontsize=8, color=_BAD)
+            a_surf.set_title("decode failed", fontsize=FONT_PT, color=_BAD)
         else:
             _blank(a_surf, None)
-            a_surf.set_title(text, fontsize=7, color=color)
-    fig.tight_layout(rect=(0, 0, 1, 1 - 0.45 / fig.get_figheight()) if title else None)
-    return atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=80))
+            a_surf.set_title(text, fontsize=FONT_PT, color=color)
+    fig.tight_layout(rect=(0, 0, 1, 1 - top / fig.get_figheight()))
+    return fig
+
+
+def _legend(fig, top: float) -> None:
+    """What the colours and line styles mean, under the title."""
+    from matplotlib.lines import Line2D
+
+    handles = [
+        Line2D([], [], color=_TRUTH, lw=2, label="true skeleton"),
+        Line2D([], [], color=_PRED, lw=2, label="predicted skeleton"),
+        Line2D([], [], color="black", lw=2, ls="-", label="solid edge"),
+        Line2D([], [], color="black", lw=2, ls="--", label="virtual edge"),
+        Line2D([], [], color="black", marker="o", ls="", markerfacecolor="none", markersize=12, label="node size"),
+    ]
+    y = 1 - (top - 0.55) / fig.get_figheight()
+    fig.legend(handles=handles, loc="upper center", ncol=len(handles), fontsize=FONT_PT, frameon=False,
+               bbox_to_anchor=(0.5, y + 0.45 / fig.get_figheight()))
+    fig.text(0.5, y - 0.1 / fig.get_figheight(),
+             "surface titles: green = manifold and watertight, red = failed or not closed, "
+             "amber = decoded after a repair of the skeleton", ha="center", va="top", fontsize=FONT_PT)

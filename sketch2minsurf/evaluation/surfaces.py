@@ -394,7 +394,7 @@ def decode_row(eval_dir: str | Path, out_dir: str | Path, params: Any = None, *,
         ``attempted``, ``decoded`` (distinct skeletons without a decode error), per test set rates,
         timings and settings; plus ``mlflow_run_id`` when it was logged.
     """
-    from tqdm import tqdm
+    from sketch2minsurf.progress import progress as progress_bar
 
     p = _as_params(params)
     config = p.decode_config()
@@ -429,7 +429,7 @@ def decode_row(eval_dir: str | Path, out_dir: str | Path, params: Any = None, *,
         order = order[: p.max_skeletons]
     results: dict[str, dict[str, Any]] = {}
     meshes: dict[str, Any] = {}
-    for h in tqdm(order, desc=f"decode {run_info.get('row') or row or eval_dir.name}", unit="skeleton",
+    for h in progress_bar(order, desc=f"decode {run_info.get('row') or row or eval_dir.name}", unit="skeleton",
                   disable=not progress, file=sys.stderr):
         sk = skeletons[h]
         if sk is None:
@@ -452,13 +452,11 @@ def decode_row(eval_dir: str | Path, out_dir: str | Path, params: Any = None, *,
     summary["seconds_per_skeleton"] = round(float(np.mean(secs)), 3) if secs else 0.0
     summary["settings"] = p.settings()
 
-    from .sheets import write_sheet
+    from .sheets import decode_summary, write_sheet
 
     write_sheet(out / SHEET, [lines[i] for i in examples], [results.get(hashes[i]) if hashes[i] else None for i in examples],
                 [meshes.get(hashes[i]) if hashes[i] else None for i in examples], dataset_dir=dataset_dir,
-                title=f"{run_info.get('name') or row or eval_dir.name}: manifold {summary['manifold_rate']:.2f}, "
-                      f"watertight {summary['watertight_rate']:.2f}, decode failures {summary['decode_failure_rate']:.2f} "
-                      f"({summary['parsed']} parsed, {summary['distinct']} distinct)")
+                title=f"{run_info.get('name') or row or eval_dir.name}: {decode_summary(summary)}")
     summary["sheet_examples"] = len(examples)
     atomic_write_text(out / SUMMARY, json.dumps(_jsonable(summary), indent=2) + "\n")
 

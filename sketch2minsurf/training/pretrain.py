@@ -243,7 +243,7 @@ class _Batches:
 def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Path, progress: bool = True) -> dict[str, Any]:
     """Steps 1-5 of the module docstring on ``records`` (with ground truth); returns the summary."""
     import torch
-    from tqdm import tqdm
+    from sketch2minsurf.progress import progress as progress_bar
 
     from sketch2minsurf.io import atomic_write_text
     from sketch2minsurf.models.tiny import (build_tiny, image_features, processor_for, save_tiny, token_grid, vision_modules,
@@ -288,7 +288,7 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
         opt = torch.optim.AdamW(vision_params + list(head.parameters()), lr=p.learning_rate, weight_decay=p.weight_decay)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _cosine(s, p.warmup_steps, p.vision_steps))
         batches = _Batches(len(records), rng)
-        bar = tqdm(range(p.vision_steps), desc="pretrain vision", disable=not progress)
+        bar = progress_bar(range(p.vision_steps), desc="pretrain vision", unit="step", disable=not progress)
         for step in bar:
             idx = batches.take(min(p.vision_batch_size, len(records)))
             pixels = [collate.encode(records[i])["extra"] for i in idx]
@@ -321,7 +321,7 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     opt = torch.optim.AdamW(groups, weight_decay=p.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _cosine(s, p.warmup_steps, p.steps))
     batches = _Batches(len(records), rng)
-    bar = tqdm(range(p.steps), desc="pretrain", disable=not progress)
+    bar = progress_bar(range(p.steps), desc="pretrain", unit="step", disable=not progress)
     step = -1
     for step in bar:
         idx = batches.take(min(p.batch_size, len(records)))

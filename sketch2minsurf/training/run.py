@@ -115,7 +115,9 @@ def run_stage(name: str, stage: StageParams, params: TrainParams, *, base_model:
 
     from .data import S2MSCollator, S2MSDataset
     from .s2ms_trainer import S2MSTrainer
-    from .callback import S2MSTrackingCallback
+    from transformers.trainer_callback import ProgressCallback
+
+    from .callback import S2MSProgressCallback, S2MSTrackingCallback
     from .tracking import _mlflow, flatten, open_run
 
     out = Path(out_dir)
@@ -162,6 +164,9 @@ def run_stage(name: str, stage: StageParams, params: TrainParams, *, base_model:
             data_collator=S2MSCollator(processor, params.max_length, cache=params.cache_images), processing_class=processor, callbacks=[callback, *callbacks],
         )
         callback.trainer = trainer
+        if main:  # our bar: plain lines when the output is a log file, not one endless \r line
+            trainer.remove_callback(ProgressCallback)
+            trainer.add_callback(S2MSProgressCallback(f"train {name}"))
         resume = last_checkpoint(out / "checkpoints")
         t0 = time.time()
         result = trainer.train(resume_from_checkpoint=resume)

@@ -209,13 +209,27 @@ def _skeleton_key(d: Mapping[str, Any]) -> tuple[str, Skeleton | None, str | Non
 
 
 def _filled(sk: Skeleton, factor: float | None) -> tuple[Skeleton, str]:
-    """The skeleton with sizes (``predicted``, or ``filled`` where none were given)."""
+    """The skeleton with sizes (``predicted``, or ``filled`` where none were given).
+
+    Raises ``DecodeError`` (rule ``coincide``) when the sizes are to be filled but the median
+    edge length is 0: then at least half the edges join nodes at one point, and that, not the
+    sizes the version never predicts, is the first thing wrong with the prediction.
+    """
     if sk.has_sizes or factor is None or sk.has_any_size or sk.n_edges == 0:
         return sk, "predicted"
     p = sk.positions
-    length = float(np.median(np.linalg.norm(p[sk.edges[:, 0]] - p[sk.edges[:, 1]], axis=1)))
+    lengths = np.linalg.norm(p[sk.edges[:, 0]] - p[sk.edges[:, 1]], axis=1)
+    length = float(np.median(lengths))
     if not length > 0:
-        return sk, "predicted"
+        from ..decoder import DecodeError
+        from ..decoder.pipes import coincident_pairs
+
+        zero = int(np.sum(~(lengths > 0)))
+        pairs = coincident_pairs(sk)
+        what = (f"nodes {min(map(int, pairs[0]))} and {max(map(int, pairs[0]))} coincide" if len(pairs)
+                else "the skeleton's edges have no length")
+        raise DecodeError(f"{what} ({zero} of {sk.n_edges} edges have length 0, so no size can be filled in from "
+                          "the median edge length); move the nodes apart or delete the extra ones", "coincide")
     return sk.with_sizes([factor * length] * sk.n_nodes), "filled"
 
 
@@ -240,11 +254,10 @@ def decode_skeleton(sk: Skeleton, params: DecodePredictionsParams, config=None) 
     config = config if config is not None else params.decode_config()
     t = time.perf_counter()
     actions: list = []
+    # without repair, _filled below says whether the sizes were filled
+    sk2, sizes = sk, ("predicted" if sk.has_sizes or not params.repair else "filled")
     if params.repair:
-        sk2, sizes = sk, ("predicted" if sk.has_sizes else "filled")
         settings = RepairConfig(size_factor=params.missing_size)
-    else:
-        sk2, sizes = _filled(sk, params.missing_size)
     out: dict[str, Any] = {"edge_manifold": False, "watertight": False, "genus": None, "boundary_loops": None,
                            "error": None, "seconds": 0.0, "sizes": sizes, "nodes": sk.n_nodes, "edges": sk.n_edges}
     mesh = None
@@ -252,6 +265,7 @@ def decode_skeleton(sk: Skeleton, params: DecodePredictionsParams, config=None) 
         if params.repair:
             sk2, actions = repair(sk, config, settings)
         else:
+            sk2, out["sizes"] = _filled(sk, params.missing_size)
             check_skeleton(sk2, config)
     except DecodeError as e:
         out["error"] = " ".join(str(e).split())

@@ -211,6 +211,25 @@ def test_predictions_without_sizes_are_filled_or_fail(tmp_path):
     assert mesh is None and refused["error"] and "size" in refused["error"]
 
 
+def test_a_prediction_at_one_point_is_refused_for_its_coincident_nodes_not_its_sizes():
+    """A v1 prediction (no sizes) with every node at one point: the sizes cannot be filled in from
+    an edge length of 0, and the refusal names the coincident nodes, the first real cause."""
+    from sketch2minsurf.evaluation.surfaces import DecodePredictionsParams, decode_skeleton
+
+    point = _sk([(0.2, 0.3, 0.0)] * 6, 0.1, [(i, i + 1) for i in range(5)]).with_sizes(None)
+    res, mesh = decode_skeleton(point, DecodePredictionsParams(repair=False))
+    assert mesh is None and res["sizes"] == "predicted"
+    assert res["error"].startswith("nodes 0 and 1 coincide (5 of 5 edges have length 0"), res["error"]
+    assert "no size;" not in res["error"]
+    # half the edges of length 0 is a median of 0 too
+    half = _sk([(0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.5, 0.0, 0.0), (0.5, 0.0, 0.0)], 0.1, [(0, 1), (2, 3), (1, 2)])
+    res, _ = decode_skeleton(half.with_sizes(None), DecodePredictionsParams(repair=False))
+    assert res["error"].startswith("nodes 0 and 1 coincide (2 of 3 edges have length 0"), res["error"]
+    # with repair on, the sizes are filled from a fallback length and the nodes spread apart
+    res, _ = decode_skeleton(point, DecodePredictionsParams())
+    assert [a["action"] for a in res["repair"]][:2] == ["fill_sizes", "spread_nodes"]
+
+
 def test_repair_off_refuses_as_predicted_and_scores_stay_unrepaired(decoded, tmp_path):
     from sketch2minsurf.evaluation.surfaces import DecodePredictionsParams, decode_skeleton
 

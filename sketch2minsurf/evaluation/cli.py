@@ -11,6 +11,11 @@ and ``report.json`` (a skeleton the decoder refuses is repaired first, the chang
 skeleton JSON. Generation follows the version's description grammar unless ``--free`` is given
 (see :mod:`sketch2minsurf.grammar`). Bad input, or model output
 that does not parse, is one ``error: ...`` line and exit status 2.
+
+``s2ms learning-check`` prints its report (JSON) and exits 0 when every condition of the pass
+rule holds; when one fails it exits 1, after one line on stderr naming each failed condition
+with its numbers (:func:`failed_criteria`), so a script or CI job cannot take a failed check
+for a passed one.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ from typing import List, Optional
 
 import typer
 
-__all__ = ["predict_command", "learning_check_command", "write_prediction", "MAX_IMAGE_PIXELS"]
+__all__ = ["predict_command", "learning_check_command", "write_prediction", "failed_criteria", "MAX_IMAGE_PIXELS"]
 
 #: Largest sketch read (pixels), checked from the header before any pixel is decoded; the
 #: datasets' images are 750 x 750.
@@ -222,6 +227,36 @@ def learning_check_command(
     if out:
         atomic_write_text(out, text + "\n")
     typer.echo(text)
+    failed = failed_criteria(report)
+    if failed:
+        typer.echo(f"learning check failed: {'; '.join(failed)}", err=True)
+        raise typer.Exit(1)
+
+
+def failed_criteria(report: dict) -> list[str]:
+    """The conditions of the report's ``passed`` that do not hold, each with the numbers it compared.
+
+    A report without ``passed``, or with an empty one, counts as failed: nothing was checked.
+    """
+    passed = report.get("passed")
+    if not isinstance(passed, dict) or not passed:
+        return ["no pass rule in the report"]
+    margins = report.get("margins") or {}
+
+    def num(key: str) -> str:
+        v = report.get(key)
+        return f"{v:.3f}" if isinstance(v, (int, float)) else "?"
+
+    rel = margins.get("loss_relative")
+    rel = f"{rel:.0%}" if isinstance(rel, (int, float)) else "?"
+    why = {
+        "parse_rate>=0.9": f"parse rate {num('parse_rate')} < 0.9",
+        "beats_blind": f"mean score {num('mean_score')} not above the blind answer's {num('blind_score_test')} "
+                       f"+ {margins.get('score', '?')}",
+        "true_below_shuffled": f"loss with the true images {num('loss_true_images')} not {rel} below the shuffled "
+                               f"images' {num('loss_shuffled_images')}",
+    }
+    return [f"{name} ({why.get(name, 'false')})" for name, ok in passed.items() if not ok]
 
 
 if __name__ == "__main__":  # python -m sketch2minsurf.evaluation.cli --help

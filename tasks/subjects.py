@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> None:
         params = SubjectsParams.from_dict(load_section(a.params, "subjects"))
         s = make_subjects(params, a.out, progress=not a.no_progress)["splits"]
-        return f"made {a.out}: " + ", ".join(f"{s[k]['count']} {k}" for k in s) + " subjects"
+        return f"made {a.out}: " + ", ".join(f"{s[k]['count']} {k}" for k in ("train", "val", "test") if k in s) + " subjects"
 
     return run_stage(body, out=a.out, clean_stale=True,
                      start=f"subjects: generating the train, val and test subjects of {a.params} into {a.out}")

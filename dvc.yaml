@@ -349,6 +349,7 @@ stages:
       - sketch2minsurf/__init__.py
       - sketch2minsurf/_lazy.py
       - sketch2minsurf/io.py
+      - sketch2minsurf/progress.py
       - sketch2minsurf/report/__init__.py
       - sketch2minsurf/report/build.py
       - sketch2minsurf/report/render.py

@@ -15,6 +15,9 @@ The lines are counted in steps, not seconds, so that two runs of a stage log the
 (``every`` defaults to a tenth of ``total``, rounded up). ``S2MS_PROGRESS=lines`` or ``=bar`` overrides the
 choice (``=off`` silences both), e.g. to read the lines on a terminal.
 
+:func:`quiet_library_bars` turns the libraries' own bars off where this module writes lines
+(Hugging Face's "Loading weights" bar would be one more ``\r`` line in the log).
+
 The object returned is a tqdm in both cases (iterate it, ``update``, ``set_postfix``,
 ``close``, use it as a context manager), so tqdm's own rate and time-left estimates are used.
 """
@@ -28,7 +31,7 @@ from typing import Any, Iterable, TextIO
 
 from tqdm import tqdm
 
-__all__ = ["progress", "LineProgress", "line_mode", "log_line"]
+__all__ = ["progress", "LineProgress", "line_mode", "log_line", "quiet_library_bars"]
 
 ENV = "S2MS_PROGRESS"
 _LINE = "{desc}: {n_fmt}{total_part} {unit}{percent_part}, {rate_fmt}, {elapsed} elapsed{remaining_part}{postfix}"
@@ -46,6 +49,27 @@ def line_mode(file: TextIO | None = None) -> str:
         return "bar" if f.isatty() else "lines"
     except (AttributeError, ValueError):  # a closed or file-like stream without isatty
         return "lines"
+
+
+def quiet_library_bars(file: TextIO | None = None) -> None:
+    """Off with the Hugging Face libraries' progress bars unless a bar is shown on ``file``.
+
+    They read ``HF_HUB_DISABLE_PROGRESS_BARS`` when first imported; a library already imported
+    is told directly. A value the user set is left as it is.
+    """
+    if line_mode(file) == "bar":
+        return
+    os.environ.setdefault("HF_HUB_DISABLE_PROGRESS_BARS", "1")
+    if os.environ["HF_HUB_DISABLE_PROGRESS_BARS"] != "1":
+        return
+    if "huggingface_hub" in sys.modules:
+        from huggingface_hub.utils import disable_progress_bars
+
+        disable_progress_bars()
+    if "transformers" in sys.modules:
+        from transformers.utils import logging as hf_logging
+
+        hf_logging.disable_progress_bar()
 
 
 def log_line(text: str, file: TextIO | None = None) -> None:

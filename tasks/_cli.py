@@ -117,6 +117,9 @@ def run_stage(body: Callable[[], object], errors: tuple[type[BaseException], ...
     """
     with contextlib.suppress(AttributeError, ValueError):
         sys.stdout.reconfigure(line_buffering=True)  # type: ignore[union-attr]
+    from sketch2minsurf.progress import quiet_library_bars
+
+    quiet_library_bars()
     if start:
         print(start, flush=True)
     t0 = time.perf_counter()

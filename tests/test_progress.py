@@ -70,3 +70,25 @@ def test_disabled_writes_nothing(monkeypatch):
     out = io.StringIO()
     assert list(progress(range(4), desc="x", disable=True, file=out)) == [0, 1, 2, 3]
     assert out.getvalue() == ""
+
+
+def test_library_bars_are_off_where_lines_are_written(monkeypatch):
+    import os
+
+    from huggingface_hub.utils import enable_progress_bars
+    from transformers.utils import logging as hf_logging
+
+    from sketch2minsurf.progress import quiet_library_bars
+
+    monkeypatch.delenv("S2MS_PROGRESS", raising=False)
+    monkeypatch.setenv("HF_HUB_DISABLE_PROGRESS_BARS", "")
+    monkeypatch.delenv("HF_HUB_DISABLE_PROGRESS_BARS")  # restored as it was after the test
+    try:
+        quiet_library_bars(_Tty())
+        assert "HF_HUB_DISABLE_PROGRESS_BARS" not in os.environ and hf_logging.is_progress_bar_enabled()
+        quiet_library_bars(io.StringIO())
+        assert os.environ["HF_HUB_DISABLE_PROGRESS_BARS"] == "1" and not hf_logging.is_progress_bar_enabled()
+    finally:
+        os.environ.pop("HF_HUB_DISABLE_PROGRESS_BARS", None)
+        hf_logging.enable_progress_bar()
+        enable_progress_bars()

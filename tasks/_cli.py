@@ -2,11 +2,12 @@
 exit status 2 (docs/cli.md), instead of a traceback; the lock that keeps two runs of a
 stage from writing the same output folder; and the two lines that frame every stage's log.
 
-On stdout a stage says first what it will do (``renders: rendering the subjects of
+On stdout a stage says first what it will do (``renders: rendering every subject of
 data/subjects into data/renders``) and last what it made, with the time it took (``renders:
-made data/renders: 9 of 9 subjects rendered, 0 failed (41.2 s)``). Between them come its
-progress lines on stderr (:mod:`sketch2minsurf.progress`). stdout is made line-buffered, so
-that in a log file (``dvc repro > log``) the lines of both streams stay in order.
+made data/renders: 9 of 9 subjects rendered, 0 failed, on 1 worker(s) (41.2 s)``). Between
+them come its progress lines on stderr (:mod:`sketch2minsurf.progress`). stdout is made
+line-buffered, so that in a log file (``dvc repro > log``) the lines of both streams stay in
+order.
 
 The lock is ``.<name>.lock`` beside the output folder (``data/.renders.lock`` for
 ``data/renders``), held with ``flock`` for the whole run and holding the run's PID. The kernel

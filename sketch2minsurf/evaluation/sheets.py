@@ -47,6 +47,7 @@ _REASON_TEXT, _REASON_BOX = "#4a0000", "#fde7e7"
 #: Every text of the sheet is at least FONT_PT points at DPI dots per inch: 11 pt = 15 px.
 DPI, FONT_PT = 100, 11.0
 _PANEL_IN = 4.0  # inches per panel: 400 px
+_TITLES_IN = 1.0  # inches above each row of panels for their titles
 
 
 @functools.lru_cache(maxsize=1)
@@ -257,12 +258,18 @@ def sheet_figure(lines: Sequence[Mapping[str, Any]], results: Sequence[Mapping[s
 
     tests = DatasetTests(dataset_dir)
     n = max(len(lines), 1)
-    top = 1.1 + (0.5 if title else 0.0)  # inches above the panels: title, legend and its note
-    fig = Figure(figsize=(4 * _PANEL_IN, (_PANEL_IN + 0.5) * n + top))
-    axes = fig.subplots(n, 4, squeeze=False)
+    # A fixed layout in inches: the title (two lines), the legend and its note, then per row the
+    # panel titles (up to four lines) above the 4-inch panels.
+    title_in = 0.75 if title else 0.1
+    header_in = title_in + 0.9
+    height = header_in + n * (_PANEL_IN + _TITLES_IN) + 0.2
+    fig = Figure(figsize=(4 * _PANEL_IN, height))
+    axes = fig.subplots(n, 4, squeeze=False, gridspec_kw={
+        "left": 0.01, "right": 0.99, "bottom": 0.2 / height, "top": 1 - (header_in + _TITLES_IN) / height,
+        "hspace": _TITLES_IN / _PANEL_IN, "wspace": 0.06})
     if title:
-        fig.suptitle(_wrap(title, 130, 2), fontsize=FONT_PT + 2)
-    _legend(fig, top)
+        fig.suptitle(_wrap(title, 130, 2), fontsize=FONT_PT + 2, y=1 - 0.12 / height, va="top")
+    _legend(fig, title_in / height, 0.5 / height)
     if not lines:
         for ax in axes[0]:
             _blank(ax)
@@ -329,11 +336,10 @@ def sheet_figure(lines: Sequence[Mapping[str, Any]], results: Sequence[Mapping[s
         else:
             _blank(a_surf, None)
             a_surf.set_title(text, fontsize=FONT_PT, color=color)
-    fig.tight_layout(rect=(0, 0, 1, 1 - top / fig.get_figheight()))
     return fig
 
 
-def _legend(fig, top: float) -> None:
+def _legend(fig, below: float, gap: float) -> None:
     """What the colours and line styles mean, under the title."""
     from matplotlib.lines import Line2D
 
@@ -344,9 +350,8 @@ def _legend(fig, top: float) -> None:
         Line2D([], [], color="black", lw=2, ls="--", label="virtual edge"),
         Line2D([], [], color="black", marker="o", ls="", markerfacecolor="none", markersize=12, label="node size"),
     ]
-    y = 1 - (top - 0.55) / fig.get_figheight()
     fig.legend(handles=handles, loc="upper center", ncol=len(handles), fontsize=FONT_PT, frameon=False,
-               bbox_to_anchor=(0.5, y + 0.45 / fig.get_figheight()))
-    fig.text(0.5, y - 0.1 / fig.get_figheight(),
+               bbox_to_anchor=(0.5, 1 - below), borderaxespad=0)
+    fig.text(0.5, 1 - below - gap,
              "surface titles: green = manifold and watertight, red = failed or not closed, "
              "amber = decoded after a repair of the skeleton", ha="center", va="top", fontsize=FONT_PT)

@@ -83,6 +83,8 @@ def test_library_bars_are_off_where_lines_are_written(monkeypatch):
     monkeypatch.delenv("S2MS_PROGRESS", raising=False)
     monkeypatch.setenv("HF_HUB_DISABLE_PROGRESS_BARS", "")
     monkeypatch.delenv("HF_HUB_DISABLE_PROGRESS_BARS")  # restored as it was after the test
+    hf_logging.enable_progress_bar()  # as a fresh process has them (a stage run in this one may not)
+    enable_progress_bars()
     try:
         quiet_library_bars(_Tty())
         assert "HF_HUB_DISABLE_PROGRESS_BARS" not in os.environ and hf_logging.is_progress_bar_enabled()

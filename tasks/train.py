@@ -35,12 +35,20 @@ def row_params(section: Mapping[str, Any], rows: Mapping[str, Any] | None, row: 
     return TrainParams.from_dict(d, f"train (row {row})" if row else "train")
 
 
+def row_title(rows: Mapping[str, Any] | None, training: str | None) -> str | None:
+    """The table's names of the rows that evaluate ``training`` (``v4.2``; ``v1.0, v1.1`` for a
+    training two rows share), for the MLflow run names; the training's key when no row uses it."""
+    names = [str(r["name"]) for r in (rows or {}).values()
+             if isinstance(r, Mapping) and r.get("training") == training and r.get("name") is not None]
+    return ", ".join(dict.fromkeys(names)) or training
+
+
 def train_row(params, base_model: str | Path, dataset_dir: str | Path, renders_dir: str | Path, out_dir: str | Path,
-              lock_path: str | Path | None = "dvc.lock", row: str | None = None) -> dict[str, Any]:
+              lock_path: str | Path | None = "dvc.lock", row: str | None = None, title: str | None = None) -> dict[str, Any]:
     from sketch2minsurf.training.run import run_training
 
     return run_training(params, base_model=base_model, dataset_dir=dataset_dir, renders_dir=renders_dir,
-                        out_dir=out_dir, lock_path=lock_path, row=row)
+                        out_dir=out_dir, lock_path=lock_path, row=row, title=title)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -59,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> None:
         data = read_params(a.params, "train")
         params = row_params(data["train"], data.get("train_rows"), a.row)
-        train_row(params, a.base_model, a.dataset, a.renders, a.out, a.lock, a.row)
+        train_row(params, a.base_model, a.dataset, a.renders, a.out, a.lock, a.row, row_title(data.get("rows"), a.row))
 
     return run_stage(body, out=a.out)
 

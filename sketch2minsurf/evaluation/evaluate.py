@@ -133,11 +133,13 @@ def write_results(out_dir: str | Path, lines: Sequence[Mapping[str, Any]], metri
 def _finish(key: str, name: str, params: EvaluateParams, out_dir: Path, lines, tags: Mapping[str, str],
             run_params: Mapping[str, Any], images_per_set: int, samples: int, t0: float) -> dict[str, Any]:
     """Steps 2-3 of the module docstring: files, the MLflow run, ``run.json``."""
-    from .tracking import log_row_run
+    from .tracking import log_row_run, run_title
 
     metrics = summarise(lines, params.test_sets, samples)
     pred, met = write_results(out_dir, lines, metrics)
-    logged = log_row_run(params.tracking, key, name, tags, run_params, mlflow_metrics(metrics), [pred, met])
+    stage = "baseline" if tags.get("s2ms.method", "model") != "model" else "evaluate"
+    logged = log_row_run(params.tracking, key, run_title(name, stage), tags, run_params, mlflow_metrics(metrics),
+                         [pred, met], started=t0)
     run = {"row": key, "name": name, "mlflow_run_id": logged["run_id"], "experiment": logged["experiment"],
            "tracking_uri": logged["tracking_uri"], "seconds": round(time.time() - t0, 3),
            "images_per_set": images_per_set, "samples": samples}

@@ -18,7 +18,7 @@ from typing import Any, Iterable, Mapping
 
 from sketch2minsurf.training.tracking import _mlflow, ensure_experiment
 
-__all__ = ["KIND", "row_runs", "log_row_run", "reopen_row_run"]
+__all__ = ["KIND", "row_runs", "log_row_run", "reopen_row_run", "run_title"]
 
 #: ``s2ms.kind`` of every evaluation run.
 KIND = "evaluation"
@@ -27,6 +27,18 @@ KIND = "evaluation"
 def _metrics(mlflow, metrics: Mapping[str, float]) -> list:
     now = int(time.time() * 1000)
     return [mlflow.entities.Metric(k, float(v), now, 0) for k, v in metrics.items()]
+
+
+def run_title(name: str, stage: str) -> str:
+    """An evaluation run's name: the row as the table names it, then the stage (``v4.2 / evaluate``)."""
+    from sketch2minsurf.training.tracking import run_title as title
+
+    return title(name, stage)
+
+
+def _start_time(started: float | None) -> dict[str, int]:
+    """``create_run``'s start time, in ms, for work measured from ``started`` (seconds since the epoch)."""
+    return {} if started is None else {"start_time": int(started * 1000)}
 
 
 def row_runs(client, experiment_id: str, row: str) -> list:
@@ -42,17 +54,20 @@ def row_runs(client, experiment_id: str, row: str) -> list:
 
 
 def log_row_run(tracking, row: str, run_name: str, tags: Mapping[str, str], params: Mapping[str, Any],
-                metrics: Mapping[str, float], artifacts: Iterable[str | Path] = ()) -> dict[str, str]:
+                metrics: Mapping[str, float], artifacts: Iterable[str | Path] = (),
+                started: float | None = None) -> dict[str, str]:
     """Log one row's evaluation as a fresh run and delete the row's earlier ACTIVE runs.
 
-    ``tracking`` is a :class:`~sketch2minsurf.training.params.TrackingParams`. Returns
+    ``tracking`` is a :class:`~sketch2minsurf.training.params.TrackingParams`. ``started`` is
+    when the stage began its work (``time.time()``): the run is logged once the work is done,
+    so without it the UI would show the run lasting the milliseconds of the logging. Returns
     ``{"run_id", "experiment", "tracking_uri", "experiment_id"}`` (what ``run.json`` records).
     """
     mlflow = _mlflow()
     exp_id = ensure_experiment(tracking.uri, tracking.experiment, tracking.artifacts)
     client = mlflow.tracking.MlflowClient(tracking.uri)
     all_tags = {**{k: str(v) for k, v in tags.items()}, "s2ms.kind": KIND, "s2ms.row": row}
-    run = client.create_run(exp_id, run_name=run_name, tags=all_tags)
+    run = client.create_run(exp_id, run_name=run_name, tags=all_tags, **_start_time(started))
     run_id = run.info.run_id
     try:
         client.log_batch(run_id, params=[mlflow.entities.Param(k, str(v)) for k, v in params.items()])

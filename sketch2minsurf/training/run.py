@@ -107,8 +107,12 @@ def _training_args(params: TrainParams, stage: StageParams, out: Path):
 
 def run_stage(name: str, stage: StageParams, params: TrainParams, *, base_model: str | Path, records: Sequence,
               out_dir: str | Path, init_adapter: str | Path | None = None, log_params: Mapping[str, Any] | None = None,
-              tags: Mapping[str, str] | None = None, callbacks: Sequence = ()) -> dict[str, Any]:
-    """Train one stage into ``out_dir`` (see the module docstring); returns its ``run.json``."""
+              tags: Mapping[str, str] | None = None, callbacks: Sequence = (), title: str | None = None,
+              parent_run_id: str | None = None) -> dict[str, Any]:
+    """Train one stage into ``out_dir`` (see the module docstring); returns its ``run.json``.
+
+    The stage's MLflow run is named ``<title> / <stage>`` (``v4.2 / stage2``; the stage alone
+    without a title) and is a child of ``parent_run_id`` when given."""
     import torch
 
     from sketch2minsurf.models.load import load_vlm
@@ -116,7 +120,7 @@ def run_stage(name: str, stage: StageParams, params: TrainParams, *, base_model:
     from .data import S2MSCollator, S2MSDataset
     from .s2ms_trainer import S2MSTrainer
     from .callback import S2MSTrackingCallback
-    from .tracking import _mlflow, flatten, open_run
+    from .tracking import _mlflow, flatten, open_run, run_title
 
     out = Path(out_dir)
     done = out / "run.json"
@@ -130,8 +134,8 @@ def run_stage(name: str, stage: StageParams, params: TrainParams, *, base_model:
     tp = params.tracking
     run_id = None
     if main:
-        run = open_run(tp.uri, tp.experiment, tp.artifacts, out / "mlflow_run_id", name,
-                       {"stage": name, "recipe": params.recipe, **dict(tags or {})})
+        run = open_run(tp.uri, tp.experiment, tp.artifacts, out / "mlflow_run_id", run_title(title, name) if title else name,
+                       {"stage": name, "recipe": params.recipe, **dict(tags or {})}, parent_run_id=parent_run_id)
         run_id = run.info.run_id
     try:
         # 1-2. Model, processor, adapter. The LoRA matrices are drawn from torch's global
@@ -194,8 +198,14 @@ def run_stage(name: str, stage: StageParams, params: TrainParams, *, base_model:
 
 
 def run_training(params: TrainParams, *, base_model: str | Path, dataset_dir: str | Path, renders_dir: str | Path,
-                 out_dir: str | Path, lock_path: str | Path | None = "dvc.lock", row: str | None = None) -> dict[str, Any]:
-    """The recipe of ``params`` (single or two-stage) on ``dataset_dir``/train.jsonl; writes ``train.json``."""
+                 out_dir: str | Path, lock_path: str | Path | None = "dvc.lock", row: str | None = None,
+                 title: str | None = None) -> dict[str, Any]:
+    """The recipe of ``params`` (single or two-stage) on ``dataset_dir``/train.jsonl; writes ``train.json``.
+
+    ``title`` names the runs in MLflow (the table's names of the rows this training serves,
+    ``v4.2``; by default ``row``). A recipe of several stages gets one training run
+    (``v4.2 / train``) with a child run per stage, so the runs table shows them together.
+    """
     from .data import load_ground_truth, load_records, select_records
     from .tracking import dataset_hash
 
@@ -206,17 +216,46 @@ def run_training(params: TrainParams, *, base_model: str | Path, dataset_dir: st
     log = {"dataset_version": params.version, "dataset_dir": str(dataset_dir),
            "dataset_dvc_md5": dataset_hash(dataset_dir, lock_path), "row": row or ""}
     tags = {"dataset_version": params.version, **({"row": row} if row else {})}
+    title = title or row
+    stages = list(params.stages())
+    main = int(os.environ.get("RANK", "0")) == 0
+    parent = _open_training_run(params, out, title, tags) if main and len(stages) > 1 else None
     runs: dict[str, Any] = {}
     adapter: Path | None = None
-    for name, stage in params.stages():
-        info = run_stage(name, stage, params, base_model=base_model, records=records, out_dir=out / name,
-                         init_adapter=adapter, log_params=log, tags=tags)
-        runs[name] = info
-        adapter = out / name / "adapter"
-    if int(os.environ.get("RANK", "0")) != 0:
-        return {"runs": {k: v["run_id"] for k, v in runs.items()}}
-    summary = {"recipe": params.recipe, "version": params.version, "row": row, "adapter": str(adapter.relative_to(out)),
-               "base_model": str(base_model), "dataset_dvc_md5": log["dataset_dvc_md5"],
-               "runs": {k: v["run_id"] for k, v in runs.items()}, "stages": runs, "params": asdict(params)}
-    atomic_write_text(out / "train.json", json.dumps(summary, indent=2, default=str) + "\n")
+    try:
+        for name, stage in stages:
+            info = run_stage(name, stage, params, base_model=base_model, records=records, out_dir=out / name,
+                             init_adapter=adapter, log_params=log, tags=tags, title=title, parent_run_id=parent)
+            runs[name] = info
+            adapter = out / name / "adapter"
+        if not main:
+            return {"runs": {k: v["run_id"] for k, v in runs.items()}}
+        summary = {"recipe": params.recipe, "version": params.version, "row": row, "adapter": str(adapter.relative_to(out)),
+                   "base_model": str(base_model), "dataset_dvc_md5": log["dataset_dvc_md5"],
+                   "runs": {k: v["run_id"] for k, v in runs.items()}, "stages": runs, "params": asdict(params)}
+        if parent:
+            summary["training_run"] = parent
+        atomic_write_text(out / "train.json", json.dumps(summary, indent=2, default=str) + "\n")
+    except BaseException:
+        if parent:
+            from .tracking import close_parent_run
+
+            close_parent_run(params.tracking.uri, parent, ok=False)
+        raise
+    if parent:
+        from .tracking import close_parent_run
+
+        close_parent_run(params.tracking.uri, parent, ok=True,
+                         params={"recipe": params.recipe, **{k: v for k, v in log.items()},
+                                 **{f"{n}.{k}": info[k] for n, info in runs.items() for k in ("beta", "steps")}},
+                         artifacts=(out / "train.json",))
     return summary
+
+
+def _open_training_run(params: TrainParams, out: Path, title: str | None, tags: Mapping[str, str]) -> str:
+    """The row's training run, parent of its stages' runs (:func:`.tracking.open_parent_run`)."""
+    from .tracking import open_parent_run, run_title
+
+    tp = params.tracking
+    return open_parent_run(tp.uri, tp.experiment, tp.artifacts, out / "mlflow_run_id",
+                           run_title(title, "train") if title else "train", {"stage": "train", "recipe": params.recipe, **tags})

@@ -64,7 +64,13 @@ def test_evaluate_writes_the_contract_files_and_one_run_per_row(train_dir, eval_
     assert {k: run[k] for k in ("row", "name", "experiment", "images_per_set", "samples")} == \
         {"row": "r1", "name": "v0.1", "experiment": "eval-contract", "images_per_set": 2, "samples": 2}
     (active,) = _active(store, "r1")
-    assert active.info.run_id == run["mlflow_run_id"] and active.info.run_name == "v0.1" and active.info.status == "FINISHED"
+    assert active.info.run_id == run["mlflow_run_id"] and active.info.run_name == "v0.1 / evaluate"
+    assert active.info.status == "FINISHED"
+    # The run spans the stage's work (it is logged once the work is done), not the logging alone.
+    took = (active.info.end_time - active.info.start_time) / 1000
+    assert run["seconds"] - 1.0 <= took <= run["seconds"] + 0.01, (took, run["seconds"])
+    # A classic ML experiment, so that the MLflow UI opens it on the runs table.
+    assert _client(store).get_experiment_by_name("eval-contract").tags["mlflow.experimentKind"] == "custom_model_development"
     tags, p, mm = active.data.tags, active.data.params, active.data.metrics
     assert {k: tags[k] for k in ("s2ms.kind", "s2ms.row", "s2ms.name", "s2ms.label", "s2ms.method", "s2ms.tables",
                                  "s2ms.order", "s2ms.arch", "s2ms.recipe", "s2ms.training_runs")} == {

@@ -34,7 +34,8 @@ def test_two_stage_lora_changes_adapter_only_and_tracks(tiny_model_dir, tiny_dat
     ds, renders = tiny_data
     p = _params(tracking)
     out = tmp_path / "train"
-    summary = run_training(p, base_model=tiny_model_dir, dataset_dir=ds, renders_dir=renders, out_dir=out, lock_path=None)
+    summary = run_training(p, base_model=tiny_model_dir, dataset_dir=ds, renders_dir=renders, out_dir=out, lock_path=None,
+                           row="v4_2", title="v4.2")
     assert set(summary["runs"]) == {"stage1", "stage2"} and summary["adapter"] == "stage2/adapter"
     assert json.loads((out / "train.json").read_text())["runs"] == summary["runs"]
 
@@ -73,6 +74,18 @@ def test_two_stage_lora_changes_adapter_only_and_tracks(tiny_model_dir, tiny_dat
         arts = {a.path for a in mlflow.MlflowClient().list_artifacts(run.info.run_id)}
         assert {"adapter", "resolved_config.json", "curves.csv"} <= arts
     assert mlflow.get_run(summary["runs"]["stage2"]).data.params["init_adapter"].endswith("stage1/adapter")
+
+    # One training run, named by the row, holds the two stage runs as children and spans them.
+    parent = mlflow.get_run(summary["training_run"])
+    kids = [mlflow.get_run(summary["runs"][n]) for n in ("stage1", "stage2")]
+    assert parent.info.run_name == "v4.2 / train" and parent.info.status == "FINISHED"
+    assert [k.info.run_name for k in kids] == ["v4.2 / stage1", "v4.2 / stage2"]
+    assert all(k.data.tags["mlflow.parentRunId"] == parent.info.run_id for k in kids)
+    assert parent.info.start_time <= kids[0].info.start_time and kids[1].info.end_time <= parent.info.end_time
+    assert parent.data.params["stage2.beta"] == "1.6" and parent.data.params["recipe"] == "two_stage"
+    assert "train.json" in {a.path for a in mlflow.MlflowClient().list_artifacts(parent.info.run_id)}
+    exp = mlflow.get_experiment(parent.info.experiment_id)
+    assert exp.tags["mlflow.experimentKind"] == "custom_model_development"
 
 
 class _Crash(TrainerCallback):
@@ -139,3 +152,20 @@ def test_the_same_seed_trains_the_same_adapter(tiny_model_dir, tiny_data, tracki
         torch.rand(7)  # move the global generator on between the runs
     assert weights[0] == weights[1]
     assert weights[0] != weights[2]
+
+
+def test_experiments_are_classic_ml_experiments(tracking):
+    """New experiments, and those of a store made without the tag, get MLflow's "Machine
+    learning" type, so that the UI opens them on the runs table; a type chosen by hand stays."""
+    from sketch2minsurf.training.tracking import CLASSIC_KIND, EXPERIMENT_KIND_TAG, ensure_experiment
+
+    mlflow = _mlflow(tracking)
+    ensure_experiment(tracking.uri, tracking.experiment, tracking.artifacts)
+    client = mlflow.MlflowClient(tracking.uri)
+    assert client.get_experiment_by_name(tracking.experiment).tags[EXPERIMENT_KIND_TAG] == CLASSIC_KIND
+    old = client.create_experiment("old")
+    chosen = client.create_experiment("chosen", tags={EXPERIMENT_KIND_TAG: "genai_development"})
+    for name in ("old", "chosen"):
+        ensure_experiment(tracking.uri, name, tracking.artifacts)
+    assert client.get_experiment(old).tags[EXPERIMENT_KIND_TAG] == CLASSIC_KIND
+    assert client.get_experiment(chosen).tags[EXPERIMENT_KIND_TAG] == "genai_development"

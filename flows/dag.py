@@ -51,6 +51,8 @@ class Stage:
     outs: tuple[str, ...]
     metrics: tuple[str, ...]
     upstream: tuple[str, ...]
+    cmd: str = ""  # as DVC resolved it (foreach keys and ${...} filled in)
+    persist: tuple[str, ...] = ()  # outputs DVC keeps in place before the command runs
 
     @property
     def group(self) -> str:
@@ -91,6 +93,8 @@ def read_stages(root: str | os.PathLike[str] = ".") -> list[Stage]:
                 name(s): (
                     tuple(o.def_path for o in s.outs),
                     tuple(o.def_path for o in s.outs if o.metric),
+                    " && ".join(s.cmd) if isinstance(s.cmd, list) else str(s.cmd),
+                    tuple(o.def_path for o in s.outs if o.persist),
                 )
                 for s in listed
             }
@@ -99,7 +103,8 @@ def read_stages(root: str | os.PathLike[str] = ".") -> list[Stage]:
         raise DagError(f"cannot read the DVC pipeline in {root}: {' '.join(str(e).split())} "
                        "(run from the repository root, or fix dvc.yaml)") from e
     order = _stable_toposort(order_in_file, upstream)
-    return [Stage(n, info[n][0], info[n][1], tuple(sorted(upstream[n], key=order.index))) for n in order]
+    return [Stage(n, info[n][0], info[n][1], tuple(sorted(upstream[n], key=order.index)), info[n][2], info[n][3])
+            for n in order]
 
 
 def _stable_toposort(names: Sequence[str], upstream: Mapping[str, set[str]]) -> list[str]:
@@ -218,6 +223,34 @@ def repro_outcome(stage: str, output: str) -> str:
     if f"Stage '{stage}' is cached" in output:
         return "restored"  # outputs checked out from DVC's run cache
     return "unchanged"
+
+
+#: The lines ``dvc repro`` and ``dvc commit`` print around a stage's own output: the stage
+#: banner, the lock file and the git/autostage/push hints. A stage's log shows what is left.
+_DVC_NOISE = re.compile(
+    r"^(Running stage '.*':|Stage '.*' didn't change, skipping|Stage '.*' is cached - skipping run, checking out outputs"
+    r"|Data and pipelines are up to date\.|(Generating|Updating) lock file '.*'|To track the changes with git, run:"
+    r"|git add .*|To enable auto staging, run:|dvc config core\.autostage true"
+    r"|Use `dvc push` to send your updates to remote storage\.)$"
+)
+
+
+def stage_output(stage: str, output: str) -> str:
+    """The stage's own lines of ``dvc repro``'s output: without DVC's banner, the command echo
+    that follows it, the lock-file lines and the hints after them."""
+    kept: list[str] = []
+    after_banner = False
+    for line in output.splitlines():
+        text = line.strip()
+        if text.startswith(f"Running stage '{stage}'"):
+            after_banner = True
+            continue
+        if after_banner and text.startswith("> "):
+            continue  # DVC echoes the stage's command (one line per command of a list)
+        after_banner = False
+        if text and not _DVC_NOISE.match(text):
+            kept.append(line.rstrip())
+    return "\n".join(kept)
 
 
 def is_lock_error(output: str) -> bool:

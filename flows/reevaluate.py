@@ -12,7 +12,7 @@ from __future__ import annotations
 from prefect import flow, get_run_logger
 
 from flows.dag import REPORT_STAGES, evaluation_stages, in_role, reevaluation_plan, resolve_rows
-from flows.steps import dvc_pull, dvc_push, finish, load_stages, overlay_params, publish, run_in_order, summarize
+from flows.steps import dvc_pull, dvc_push, finish, load_stages, overlay_params, publish, run_graph, summarize
 
 
 @flow(name="reevaluate", log_prints=True)
@@ -23,6 +23,7 @@ def reevaluate(
     pull: bool = False,
     push: bool = False,
     allow_unsafe_overlay: bool = False,
+    parallel: int = 1,
 ) -> dict[str, str]:
     """Re-run evaluation (and decoding of predictions) for ``rows``, then the report.
 
@@ -35,6 +36,8 @@ def reevaluate(
     pull, push : fetch cached outputs from / upload outputs to the configured DVC remote.
     allow_unsafe_overlay : let the overlay turn ``trust_remote_code`` on or put more than plain
         names into stage commands (refused otherwise: ``flows.dag.check_overlay``).
+    parallel : how many stage commands may run at once; independent stages (the datasets, the
+        rows' trainings and evaluations) then run beside each other (``flows.steps.run_graph``).
     """
     log = get_run_logger()
     # 1. Fail at once, before touching params.yaml, when there is nothing to re-evaluate; the
@@ -53,7 +56,7 @@ def reevaluate(
     # 3. Run, as in train-eval.
     if pull:
         dvc_pull(repo)
-    runs = run_in_order(repo, plan, force=force)
+    runs = run_graph(repo, plan, force=force, parallel=parallel)
     if push and all(r.outcome != "failed" for r in runs):
         dvc_push(repo)
     publish(repo, stages, summarize(repo, plan, runs), "reevaluate")

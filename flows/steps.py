@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import re
 import subprocess
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +33,7 @@ from flows.dag import (
     is_lock_error,
     read_stages,
     repro_outcome,
+    stage_output,
 )
 
 TAIL_LINES = 40  # lines of a stage's output kept in the log and in an error
@@ -56,7 +58,11 @@ class StageRun:
     seconds: float
 
 
-def _dvc(root: str, *args: str) -> subprocess.CompletedProcess[str]:
+def _dvc(root: str, *args: str, merged: bool = False) -> subprocess.CompletedProcess[str]:
+    """Run dvc; ``merged`` sends its stderr into stdout, so a stage's lines stay in the order printed."""
+    if merged:
+        return subprocess.run(dvc_command(*args), cwd=root, env=dvc_env(), stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True)
     return subprocess.run(dvc_command(*args), cwd=root, env=dvc_env(), capture_output=True, text=True)
 
 
@@ -112,6 +118,24 @@ def dvc_push(root: str) -> None:
         raise RuntimeError(f"dvc push failed: {_tail(res.stderr or res.stdout, 3)}")
 
 
+#: How many stage commands may run at once in this flow run (``run_graph``'s ``parallel``).
+_SLOTS = threading.BoundedSemaphore(1)
+
+
+def _fail(stage: str, code: int, out: str, what: str = "dvc exit") -> StageFailed:
+    """The stage's own one-line error (the stages print "error: ..."), which says more than DVC's."""
+    lines = [ln.strip() for ln in out.splitlines() if ln.strip()]
+    last = next((ln for ln in reversed(lines) if ln.lower().startswith("error:") and "failed to reproduce" not in ln),
+                None) or next((ln for ln in reversed(lines) if _EXC.match(ln)), lines[-1] if lines else "no output")
+    return StageFailed(f"stage {stage!r} failed ({what} {code}): {last.strip()} "
+                       f"- fix it and run again (dvc repro {stage} shows the full output)")
+
+
+def _log_ran(log: Any, stage: str, out: str) -> None:
+    own = _tail(_no_bars(stage_output(stage, out)), 12)
+    log.info("last lines of %s:\n%s", stage, own or "(the stage printed nothing)")
+
+
 @task(
     cache_policy=NO_CACHE,
     retries=2,
@@ -120,50 +144,103 @@ def dvc_push(root: str) -> None:
     task_run_name="dvc repro {stage}",
 )
 def repro_stage(root: str, stage: str, force: bool = False) -> StageRun:
-    """Run one DVC stage (``dvc repro -s``); DVC skips it when nothing it depends on changed."""
+    """Run one DVC stage (``dvc repro -s``); DVC skips it when nothing it depends on changed.
+
+    ``dvc repro`` holds the repository lock while the stage runs, so the flow's stage tasks take
+    turns (:data:`_SLOTS`); the retry is for a ``dvc`` started outside the flow."""
     log = get_run_logger()
     args = ["repro", "--single-item", stage] + (["--force"] if force else [])
-    t0 = time.perf_counter()
-    res = _dvc(root, *args)
-    secs = round(time.perf_counter() - t0, 2)
-    out = res.stdout + res.stderr
+    with _SLOTS:
+        t0 = time.perf_counter()
+        res = _dvc(root, *args, merged=True)
+        secs = round(time.perf_counter() - t0, 2)
+    out = res.stdout
     if res.returncode != 0:
         if is_lock_error(out):
             raise DvcLockBusy(f"dvc repro {stage}: another dvc process holds the repository lock (retried; "
                               "wait for it to finish, or remove .dvc/tmp/lock if no dvc is running)")
-        log.error("dvc repro %s failed after %.1f s:\n%s", stage, secs, _tail(out))
-        # The stage's own one-line error (the stages print "error: ...") says more than DVC's.
-        lines = [ln.strip() for ln in out.splitlines() if ln.strip()]
-        last = next((ln for ln in reversed(lines) if ln.lower().startswith("error:") and "failed to reproduce" not in ln),
-                    None) or next((ln for ln in reversed(lines) if _EXC.match(ln)), lines[-1] if lines else "no output")
-        raise StageFailed(f"stage {stage!r} failed (dvc exit {res.returncode}): {last.strip()} "
-                          f"- fix it and run again (dvc repro {stage} shows the full output)")
+        log.error("dvc repro %s failed after %.1f s:\n%s", stage, secs, _tail(stage_output(stage, out) or out))
+        raise _fail(stage, res.returncode, out)
     outcome = repro_outcome(stage, out)
     log.info("%s: %s in %.1f s", stage, outcome, secs)
     if outcome == "ran":
-        log.info("last lines of %s:\n%s", stage, _tail(_no_bars(out), 12))
+        _log_ran(log, stage, out)
     return StageRun(stage, outcome, secs)
 
 
-def run_in_order(root: str, plan: Sequence[Stage], force: set[str] = frozenset()) -> list[StageRun]:
-    """Run ``plan`` stage by stage; after a failure, the rest are recorded as skipped.
+@task(cache_policy=NO_CACHE, task_run_name="run {stage.name}")
+def run_stage_beside(root: str, stage: Stage, force: bool = False) -> StageRun:
+    """Run one stage beside others: ``dvc status`` decides, the command runs outside DVC's
+    repository lock, and ``dvc commit`` records it in dvc.lock and the cache.
 
-    One at a time on purpose: ``dvc repro`` holds the repository lock, and on two cores a stage
-    that fans out (renders) already uses both. Returns the runs; the failure, if any, is raised
-    by the caller after the summary is published.
+    This is DVC's own way to record a command run by hand; the lock is held only for the status
+    and the commit (``--wait-for-lock``: the stages running beside this one hold it briefly).
+    The outputs are removed first, as ``dvc repro`` removes them (``persist`` ones stay).
     """
-    runs: list[StageRun] = []
-    failed = False
-    for s in plan:
-        if failed:
-            runs.append(StageRun(s.name, "skipped", 0.0))
-            continue
-        state = repro_stage(root, s.name, force=s.name in force, return_state=True)
-        if state.is_completed():
-            runs.append(state.result())
+    import json
+    import shutil
+
+    log = get_run_logger()
+    t0 = time.perf_counter()
+    res = _dvc(root, "--wait-for-lock", "status", "--json", stage.name)
+    if res.returncode != 0:
+        raise _fail(stage.name, res.returncode, res.stdout + res.stderr)
+    changed = json.loads(res.stdout or "{}")
+    if not force and not changed:
+        log.info("%s: unchanged (dvc status)", stage.name)
+        return StageRun(stage.name, "unchanged", round(time.perf_counter() - t0, 2))
+    with _SLOTS:
+        for out in stage.outs:
+            path = Path(root) / out
+            if out in stage.persist or not path.exists():
+                continue
+            shutil.rmtree(path) if path.is_dir() and not path.is_symlink() else path.unlink()
+        log.info("%s: %s\n> %s", stage.name, "forced" if force else json.dumps(changed)[:300], stage.cmd)
+        ran = subprocess.run(stage.cmd, shell=True, cwd=root, env=dvc_env(), stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True)
+    if ran.returncode != 0:
+        log.error("%s failed after %.1f s:\n%s", stage.name, time.perf_counter() - t0, _tail(ran.stdout))
+        raise _fail(stage.name, ran.returncode, ran.stdout, "exit")
+    res = _dvc(root, "--wait-for-lock", "commit", "--force", stage.name)
+    if res.returncode != 0:
+        raise StageFailed(f"stage {stage.name!r} ran but dvc commit failed: {_tail(res.stderr or res.stdout, 3)}")
+    secs = round(time.perf_counter() - t0, 2)
+    log.info("%s: ran in %.1f s", stage.name, secs)
+    _log_ran(log, stage.name, ran.stdout)
+    return StageRun(stage.name, "ran", secs)
+
+
+def run_graph(root: str, plan: Sequence[Stage], force: set[str] = frozenset(), parallel: int = 1) -> list[StageRun]:
+    """Run ``plan`` as DVC's graph: each stage's task waits on the tasks of its own upstream
+    stages (so Prefect draws the DAG), and a stage whose upstream failed is recorded as skipped.
+
+    ``parallel`` is how many stage commands may run at once. With 1 every stage goes through
+    ``dvc repro``, which holds the repository lock while it runs; above 1 the stages run beside
+    each other through :func:`run_stage_beside`. Returns the runs in plan order; the failure,
+    if any, is raised by the caller after the summary is published.
+    """
+    global _SLOTS
+    if parallel < 1:
+        raise DagError(f"parallel = {parallel}: give at least 1 (stage commands at once)")
+    _SLOTS = threading.BoundedSemaphore(parallel)
+    futures: dict[str, Any] = {}
+    for s in plan:  # run order, so every upstream future exists before its stage is submitted
+        ups = [futures[u] for u in s.upstream if u in futures]
+        if parallel == 1:
+            futures[s.name] = repro_stage.submit(root, s.name, force=s.name in force, wait_for=ups)
         else:
+            futures[s.name] = run_stage_beside.submit(root, s, force=s.name in force, wait_for=ups)
+    runs: list[StageRun] = []
+    for s in plan:
+        fut = futures[s.name]
+        fut.wait()
+        state = fut.state
+        if state.is_completed():
+            runs.append(fut.result())
+        elif state.is_failed() or state.is_crashed():
             runs.append(StageRun(s.name, "failed", 0.0))
-            failed = True
+        else:  # NotReady: an upstream stage failed, so this one never started
+            runs.append(StageRun(s.name, "skipped", 0.0))
     return runs
 
 
@@ -246,7 +323,8 @@ __all__ = [
     "dvc_pull",
     "dvc_push",
     "repro_stage",
-    "run_in_order",
+    "run_graph",
+    "run_stage_beside",
     "summarize",
     "publish",
     "finish",

@@ -188,3 +188,23 @@ def test_repro_outcome_and_lock_errors():
     assert repro_outcome("renders", "Stage 'renders' is cached - skipping run, checking out outputs") == "restored"
     assert is_lock_error("ERROR: Unable to acquire lock. Most likely another DVC process is running")
     assert not is_lock_error("ERROR: failed to reproduce 'renders'")
+
+
+def test_stage_output_is_the_stages_own_lines():
+    """What `dvc repro` printed, as DVC 3 prints it, less DVC's banner, echo, lock and hints."""
+    from flows.dag import stage_output
+
+    out = ("Running stage 'train@v4_2':\n> python -m tasks.train --row v4_2\nloading the base model\n"
+           "> a line the stage itself prints\nwrote data/train/v4_2\nGenerating lock file 'dvc.lock'\n"
+           "Updating lock file 'dvc.lock'\n\nTo track the changes with git, run:\n\n\tgit add dvc.lock\n\n"
+           "To enable auto staging, run:\n\n\tdvc config core.autostage true\n"
+           "Use `dvc push` to send your updates to remote storage.\n")
+    assert stage_output("train@v4_2", out) == ("loading the base model\n> a line the stage itself prints\n"
+                                               "wrote data/train/v4_2")
+    assert stage_output("x", "Stage 'x' didn't change, skipping\nData and pipelines are up to date.\n") == ""
+
+
+def test_read_stages_gives_each_stage_its_resolved_command():
+    stages = {s.name: s for s in read_stages(ROOT)}
+    assert stages["dataset@v4"].cmd.startswith("python -m tasks.dataset --version v4 ")
+    assert "data/datasets/v4" in stages["dataset@v4"].cmd and "${" not in stages["dataset@v4"].cmd

@@ -2,7 +2,7 @@
 # nothing here repeats the DAG. Deploy from the repository root of the checkout the workers run in:
 #
 #   prefect work-pool create s2ms-process --type process
-#   prefect --no-prompt deploy --all          # or: --name default
+#   prefect --no-prompt deploy --name default   # --all adds the GPU nightly schedule
 #   prefect worker start --pool s2ms-process
 #   prefect deployment run train-eval/default
 #
@@ -11,7 +11,7 @@
 # directory, which is right for a worker on the same machine. A worker elsewhere (the GPU node)
 # deploys from its own checkout, or gets a git_clone pull step here (docs/orchestration.md).
 name: sketch2minsurf
-prefect-version: 3.4.0
+prefect-version: 3.9.8
 
 build: null
 push: null
@@ -20,11 +20,15 @@ deployments:
   # The whole pipeline: subjects, renders, datasets, and every later stage of dvc.yaml.
   - name: default
     entrypoint: flows/train_eval.py:train_eval
-    description: Run every DVC stage in order (dvc repro per stage) and publish the summary and ablation table.
+    description: >-
+      Run the DVC pipeline as its graph (dvc repro per stage, each after its own dependencies) and
+      publish the summary and ablation table. Not Ready until a worker polls pool s2ms-process:
+      scripts/prefect_local.sh worker, or prefect worker start --pool s2ms-process.
     tags: [sketch2minsurf, cpu]
     parameters:
       targets: null
       params_overlay: null
+      parallel: 1
     work_pool:
       name: s2ms-process
       job_variables: {}
@@ -34,7 +38,10 @@ deployments:
   # params.yaml. The pool's worker runs on that node: `prefect worker start --pool s2ms-gpu`.
   - name: gpu-nightly
     entrypoint: flows/reevaluate.py:reevaluate
-    description: Re-run evaluation, decoding of predictions and the report for the given rows on the GPU profile.
+    description: >-
+      Re-run evaluation, decoding of predictions and the report for the given rows on the GPU
+      profile. Not Ready until a worker on the GPU node polls pool s2ms-gpu:
+      prefect worker start --pool s2ms-gpu.
     tags: [sketch2minsurf, gpu]
     parameters:
       rows: [v4_2]

@@ -13,9 +13,10 @@ import re
 import subprocess
 import threading
 import time
-from dataclasses import dataclass
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import yaml
 from prefect import get_run_logger, task
@@ -122,6 +123,20 @@ def dvc_push(root: str) -> None:
 _SLOTS = threading.BoundedSemaphore(1)
 
 
+@contextmanager
+def _turn(log: Any, stage: str) -> Iterator[None]:
+    """Hold one of :data:`_SLOTS` while the stage's command runs; say so when it has to wait
+    (the task shows as running in the UI meanwhile)."""
+    slots = _SLOTS
+    if not slots.acquire(blocking=False):
+        log.info("%s: waiting for a running stage to finish (the flow's parallel setting)", stage)
+        slots.acquire()
+    try:
+        yield
+    finally:
+        slots.release()
+
+
 def _fail(stage: str, code: int, out: str, what: str = "dvc exit") -> StageFailed:
     """The stage's own one-line error (the stages print "error: ..."), which says more than DVC's."""
     lines = [ln.strip() for ln in out.splitlines() if ln.strip()]
@@ -150,7 +165,7 @@ def repro_stage(root: str, stage: str, force: bool = False) -> StageRun:
     turns (:data:`_SLOTS`); the retry is for a ``dvc`` started outside the flow."""
     log = get_run_logger()
     args = ["repro", "--single-item", stage] + (["--force"] if force else [])
-    with _SLOTS:
+    with _turn(log, stage):
         t0 = time.perf_counter()
         res = _dvc(root, *args, merged=True)
         secs = round(time.perf_counter() - t0, 2)
@@ -189,7 +204,7 @@ def run_stage_beside(root: str, stage: Stage, force: bool = False) -> StageRun:
     if not force and not changed:
         log.info("%s: unchanged (dvc status)", stage.name)
         return StageRun(stage.name, "unchanged", round(time.perf_counter() - t0, 2))
-    with _SLOTS:
+    with _turn(log, stage.name):
         for out in stage.outs:
             path = Path(root) / out
             if out in stage.persist or not path.exists():
@@ -236,7 +251,9 @@ def run_graph(root: str, plan: Sequence[Stage], force: set[str] = frozenset(), p
         fut.wait()
         state = fut.state
         if state.is_completed():
-            runs.append(fut.result())
+            # A copy: Prefect links a task's result object to its task, and the summary would
+            # then draw an edge from every stage, burying DVC's DAG in the run's graph.
+            runs.append(replace(fut.result()))
         elif state.is_failed() or state.is_crashed():
             runs.append(StageRun(s.name, "failed", 0.0))
         else:  # NotReady: an upstream stage failed, so this one never started

@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
 # A local Prefect server for the pipeline's deployments, on 127.0.0.1 only.
 #
-#   scripts/prefect_local.sh up        start the server, create the work pools, deploy prefect.yaml
+#   scripts/prefect_local.sh up [--gpu-nightly]
+#                                       start the server, create the work pool, deploy train-eval/default;
+#                                       --gpu-nightly also deploys reevaluate/gpu-nightly and its nightly
+#                                       schedule on pool s2ms-gpu (for a server whose GPU node runs a worker)
 #   scripts/prefect_local.sh run [ARGS] run train-eval/default now and a worker until it is done
 #                                       (ARGS go to `prefect deployment run`, e.g.
 #                                        --param params_overlay=tests/orchestration/params.tiny.yaml)
@@ -22,6 +25,8 @@ port=${S2MS_PREFECT_PORT:-4200}
 export PREFECT_API_URL="http://127.0.0.1:$port/api"
 export PREFECT_SERVER_API_HOST=127.0.0.1
 export PREFECT_SERVER_ANALYTICS_ENABLED=false
+# The UI without upgrade prompts, sign-up modals and marketing banners (a setting of the server).
+export PREFECT_SERVER_UI_SHOW_PROMOTIONAL_CONTENT=false
 PROCESS_POOL=s2ms-process
 GPU_POOL=s2ms-gpu
 mkdir -p "$PREFECT_HOME"
@@ -48,7 +53,24 @@ stop_pidfile() {  # stop the process group recorded in a PID file, then forget i
     rm -f "$f"
 }
 
+# A deployment is "Not Ready" in the UI until a worker polls its pool: the pool says so, and what to run.
+describe_pool() {
+    python - "$PREFECT_API_URL" "$1" "$2" <<'PY'
+import json, sys, urllib.request
+url, pool, how = sys.argv[1:]
+body = json.dumps({"description": f"Its deployments are Not Ready until a worker polls this pool: {how}"}).encode()
+req = urllib.request.Request(f"{url}/work_pools/{pool}", data=body, method="PATCH", headers={"Content-Type": "application/json"})
+urllib.request.urlopen(req, timeout=30)
+PY
+}
+
 up() {
+    local gpu=false
+    case "${1:-}" in
+        "") ;;
+        --gpu-nightly) gpu=true ;;
+        *) die "up: unknown option $1 (the only one is --gpu-nightly)" ;;
+    esac
     if running "$PREFECT_HOME/server.pid"; then
         echo "server already running at $PREFECT_API_URL (pid $(cat "$PREFECT_HOME/server.pid"))"
     else
@@ -62,16 +84,27 @@ up() {
         done
         healthy || die "the server did not answer within 150 s; see $PREFECT_HOME/server.log"
     fi
-    for pool in "$PROCESS_POOL" "$GPU_POOL"; do
+    local pools=("$PROCESS_POOL") which=(--name default)
+    $gpu && pools+=("$GPU_POOL") && which=(--all)
+    for pool in "${pools[@]}"; do
         prefect work-pool inspect "$pool" >/dev/null 2>&1 || prefect work-pool create "$pool" --type process >/dev/null
     done
-    prefect --no-prompt deploy --all >"$PREFECT_HOME/deploy.log" 2>&1 || { tail -20 "$PREFECT_HOME/deploy.log" >&2; die "prefect deploy failed; full log in $PREFECT_HOME/deploy.log"; }
-    echo "deployed train-eval/default (pool $PROCESS_POOL) and reevaluate/gpu-nightly (pool $GPU_POOL)"
-    echo "UI and API: ${PREFECT_API_URL%/api}; run: scripts/prefect_local.sh run; stop: scripts/prefect_local.sh down"
+    describe_pool "$PROCESS_POOL" "scripts/prefect_local.sh worker (or: prefect worker start --pool $PROCESS_POOL)"
+    $gpu && describe_pool "$GPU_POOL" "on the GPU node, prefect worker start --pool $GPU_POOL"
+    prefect --no-prompt deploy "${which[@]}" >"$PREFECT_HOME/deploy.log" 2>&1 || { tail -20 "$PREFECT_HOME/deploy.log" >&2; die "prefect deploy failed; full log in $PREFECT_HOME/deploy.log"; }
+    echo "deployed train-eval/default (pool $PROCESS_POOL)"
+    if $gpu; then
+        echo "deployed reevaluate/gpu-nightly (pool $GPU_POOL, nightly at 02:30 UTC): its runs wait until a worker on the GPU node runs: prefect worker start --pool $GPU_POOL"
+    else
+        echo "not deployed: reevaluate/gpu-nightly (a GPU schedule; on a server with a GPU worker: scripts/prefect_local.sh up --gpu-nightly)"
+    fi
+    echo "UI and API: ${PREFECT_API_URL%/api}"
+    echo "the deployment shows Not Ready until a worker polls $PROCESS_POOL: scripts/prefect_local.sh run starts one for a single run, scripts/prefect_local.sh worker keeps one running"
+    echo "stop: scripts/prefect_local.sh down"
 }
 
 case "${1:-}" in
-    up) up ;;
+    up) shift; up "$@" ;;
     run)
         shift
         running "$PREFECT_HOME/server.pid" || up
@@ -94,11 +127,11 @@ case "${1:-}" in
         echo "worker on $PROCESS_POOL started (pid $!, log: $PREFECT_HOME/worker.log)"
         ;;
     env)
-        echo "export PREFECT_HOME='$PREFECT_HOME' PREFECT_API_URL='$PREFECT_API_URL' PREFECT_SERVER_ANALYTICS_ENABLED=false"
+        echo "export PREFECT_HOME='$PREFECT_HOME' PREFECT_API_URL='$PREFECT_API_URL' PREFECT_SERVER_ANALYTICS_ENABLED=false PREFECT_SERVER_UI_SHOW_PROMOTIONAL_CONTENT=false"
         ;;
     down)
         stop_pidfile "$PREFECT_HOME/worker.pid"
         stop_pidfile "$PREFECT_HOME/server.pid"
         ;;
-    *) die "usage: scripts/prefect_local.sh up | run [prefect deployment run args] | worker | env | down" ;;
+    *) die "usage: scripts/prefect_local.sh up [--gpu-nightly] | run [prefect deployment run args] | worker | env | down" ;;
 esac

@@ -40,6 +40,8 @@ def test_train_eval_deployment_runs_the_pipeline(repo_copy: Path, tmp_path: Path
     # 1. Pool and deployment, from the copy's own prefect.yaml.
     run([prefect, "work-pool", "create", pool, "--type", "process"], cwd=repo, env=env)
     run([prefect, "--no-prompt", "deploy", "--name", "default"], cwd=repo, env=env)
+    (dep,) = api(url, "/deployments/filter", {"deployments": {"name": {"any_": ["default"]}}})
+    assert f"prefect worker start --pool {pool}" in dep["description"]  # why it is Not Ready, and the fix
     # 2. A flow run with the tiny params, picked up by a worker that exits when it is done.
     out = run([prefect, "deployment", "run", "train-eval/default", "--param", f"params_overlay={TINY_PARAMS}"],
               cwd=repo, env=env)
@@ -66,6 +68,15 @@ def test_train_eval_deployment_runs_the_pipeline(repo_copy: Path, tmp_path: Path
     assert "| subjects | ran |" in summary and "n_train: 4" in summary
     # 4. Every stage of dvc.yaml ran and wrote its outputs, on the tiny params.
     stages = read_stages(repo)
+    # The run's graph is DVC's: each stage's task waited on the tasks of its own upstream stages.
+    tasks = {t["name"]: t for t in api(url, "/task_runs/filter", {"flow_runs": {"id": {"any_": [run_id]}}, "limit": 200})}
+    for s in stages:
+        waited = {i["id"] for i in tasks[f"dvc repro {s.name}"]["task_inputs"].get("wait_for", [])}
+        assert waited == {tasks[f"dvc repro {u}"]["id"] for u in s.upstream}, s.name
+    # A stage's log ends with its own lines, not DVC's lock-file and git hints.
+    logs = [x["message"] for x in api(url, "/logs/filter", {"logs": {"flow_run_id": {"any_": [run_id]}}, "limit": 200})]
+    tails = [m for m in logs if m.startswith("last lines of ")]
+    assert tails and not any("git add dvc.lock" in m or "Updating lock file" in m for m in tails), tails[:3]
     for s in stages:
         assert f"| {s.name} | ran |" in summary
         for o in s.outs:
@@ -85,6 +96,14 @@ def test_train_eval_deployment_runs_the_pipeline(repo_copy: Path, tmp_path: Path
     client = client_for(params["train"]["tracking"]["uri"])
     runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
     assert runs and all(r.info.status == "FINISHED" for r in runs), [r.info for r in runs]
+    # Classic ML experiments (the UI opens them on the runs table); runs named by row and stage,
+    # the two-stage training's stages under its training run.
+    assert all(e.tags.get("mlflow.experimentKind") == "custom_model_development" for e in client.search_experiments()
+               if e.name != "Default")
+    by_name = {r.info.run_name: r for r in runs}
+    assert {"v4.2 / train", "v4.2 / stage1", "v4.2 / stage2", "v3.2 / single", "v4.2 / evaluate", "prior / baseline"} <= set(by_name)
+    parent = by_name["v4.2 / train"].info.run_id
+    assert all(by_name[f"v4.2 / {n}"].data.tags["mlflow.parentRunId"] == parent for n in ("stage1", "stage2"))
 
     def eval_rows() -> list[str]:
         c = client_for(params["evaluate"]["tracking"]["uri"])

@@ -104,6 +104,7 @@ stages:
         - tasks/pretrain.py
         - tasks/_cli.py
         - sketch2minsurf/__init__.py
+        - sketch2minsurf/frames.py
         - sketch2minsurf/io.py
         - sketch2minsurf/models
         - sketch2minsurf/progress.py

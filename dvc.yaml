@@ -25,6 +25,7 @@ stages:
       - sketch2minsurf/io.py
       - sketch2minsurf/render/__init__.py
       - sketch2minsurf/render/camera.py
+      - sketch2minsurf/render/freehand.py
       - sketch2minsurf/render/lines.py
       - sketch2minsurf/render/raster.py
       - sketch2minsurf/render/styles.py
@@ -53,6 +54,7 @@ stages:
       - sketch2minsurf/io.py
       - sketch2minsurf/render/__init__.py
       - sketch2minsurf/render/camera.py
+      - sketch2minsurf/render/freehand.py
       - sketch2minsurf/render/lines.py
       - sketch2minsurf/render/raster.py
       - sketch2minsurf/render/styles.py
@@ -246,6 +248,7 @@ stages:
         - sketch2minsurf/prompts.py
         - sketch2minsurf/render/__init__.py
         - sketch2minsurf/render/camera.py
+        - sketch2minsurf/render/freehand.py
         - sketch2minsurf/render/lines.py
         - sketch2minsurf/render/raster.py
         - sketch2minsurf/render/styles.py
@@ -309,6 +312,7 @@ stages:
         - sketch2minsurf/io.py
         - sketch2minsurf/render/__init__.py
         - sketch2minsurf/render/camera.py
+        - sketch2minsurf/render/freehand.py
         - sketch2minsurf/render/lines.py
         - sketch2minsurf/render/raster.py
         - sketch2minsurf/render/styles.py
@@ -393,6 +397,7 @@ stages:
       - report
       - evaluate.tracking
       - evaluate.test_sets
+      - evaluate.held_out
     outs:
       - reports:
           cache: false

@@ -31,7 +31,9 @@ renders:
   modes:
     train: [line, shaded, overlay]
     val: [line, shaded, overlay]
-    test: [line, shaded, overlay, sketch, sketch_overlay, scan]
+    # freehand: the held-out drawing style (sketch2minsurf/render/freehand.py), test only: the
+    # stage refuses it in train and val, so no model is trained on it.
+    test: [line, shaded, overlay, sketch, sketch_overlay, scan, freehand]
   camera:
     azimuth: [0.0, 360.0]
     elevation: [15.0, 60.0]
@@ -56,12 +58,32 @@ renders:
     scan_blur: [0.5, 1.1]
     scan_noise: 5.0
     scan_light: [0.78, 1.0]
+  freehand:
+    depth_jump_px: 14.0
+    fold_deg: 75.0
+    simplify_px: 1.2
+    min_outline: 12.0
+    stroke_len: [45.0, 160.0]
+    width: [1.6, 3.0]
+    retrace_prob: 0.55
+    retrace_offset: [0.7, 2.4]
+    jitter: 0.9
+    overshoot: [3.0, 14.0]
+    shadow_level: [0.15, 0.35]
+    hatch_spacing: [6.0, 10.0]
+    hatch_len: 55.0
+    stipple_prob: 0.3
+    paper: [232, 250]
+    grain: 4.0
 
 dataset:
   common:
     sheet_count: 16
     sheet_columns: 4
     sheet_thumb: 300
+    # The test files test_<set>.jsonl of every version, one per test treatment; freehand is the
+    # held-out style (evaluate.held_out), the other five the paper's test sets.
+    test_sets: [line, overlay, sketch, sketch_overlay, scan, freehand]
   # One section per version: dvc.yaml makes dataset@vN depend on dataset.versions.vN and on
   # its prompt's text only, so changing one version's prompt reruns that version alone.
   versions:
@@ -210,10 +232,14 @@ baselines:
   prior: {name: prior, label: "Most common training skeleton", method: prior, version: v4, tables: [ablation]}
 
 # Evaluation of every row (stages evaluate@<row> and baseline@<key>): the five test sets of the
-# row's version, the first `max_images` images of each (null: all 100), `samples` generations per
-# image with the row's temperature and top-p.
+# row's version and its held-out ones, the first `max_images` images of each (null: all 100),
+# `samples` generations per image with the row's temperature and top-p.
 evaluate:
   test_sets: [line, overlay, sketch, sketch_overlay, scan]
+  # Held-out test sets: scored and reported beside the test sets (count and score), but left
+  # out of the overall means, which stay the paper's five. freehand is drawn by a pipeline of
+  # its own that no training set uses (docs/descriptions.md).
+  held_out: [freehand]
   max_images: 6
   samples: 1
   batch_size: 30

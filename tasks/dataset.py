@@ -1,4 +1,4 @@
-"""DVC stage ``dataset@vN``: the ShareGPT records of one version, its five test sets and a card.
+"""DVC stage ``dataset@vN``: the ShareGPT records of one version, its test sets and a card.
 
 ``make_dataset(version, params, renders_dir, out_dir)`` reads the renders index and writes,
 under ``out_dir``:
@@ -6,8 +6,9 @@ under ``out_dir``:
 - ``train.jsonl``, ``val.jsonl``: one record per subject,
   ``{"messages": [{"role": "user", "content": "<image>...PROMPT"}, {"role": "assistant",
   "content": DESCRIPTION}], "images": [...], "id": ...}``, one ``<image>`` tag per image;
-- ``test_<treatment>.jsonl`` for the five treatments (``line``, ``overlay``, ``sketch``,
-  ``sketch_overlay``, ``scan``), all on the same test subjects;
+- ``test_<treatment>.jsonl`` for each test treatment of ``dataset.common.test_sets`` (by default
+  the five test sets ``line``, ``overlay``, ``sketch``, ``sketch_overlay``, ``scan`` and the
+  held-out drawing style ``freehand``), all on the same test subjects;
 - ``dataset_info.json`` naming each file for LLaMA-Factory (``s2ms_vN_train`` and so on);
 - ``contact_sheet.png`` (samples with their skeletons drawn over them) and ``card.json`` /
   ``card.md`` (counts, node-count, family and operator histograms).
@@ -30,7 +31,7 @@ import os
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 
 from sketch2minsurf.description import VERSIONS, describe
@@ -40,7 +41,10 @@ from sketch2minsurf.skeleton import SOLID, Skeleton
 from sketch2minsurf.settings import reject_unknown_keys
 from tasks._cli import run_stage
 
-TREATMENTS = ("line", "overlay", "sketch", "sketch_overlay", "scan")
+#: The test treatments when params name none: the five test sets, then the held-out style.
+TREATMENTS = ("line", "overlay", "sketch", "sketch_overlay", "scan", "freehand")
+#: Render modes a training record may never show: the held-out drawing style.
+HELD_OUT = ("freehand",)
 
 
 @dataclass(frozen=True)
@@ -63,7 +67,21 @@ class VersionParams:
         p = cls(d["prompt"], tuple(d["images"]), tuple(d.get("test_images", ("{treatment}",))))
         if not p.images or not p.test_images:
             raise ValueError(f"params dataset.versions.{version}: 'images' and 'test_images' must not be empty")
+        held = [m for m in p.images if m in HELD_OUT]
+        if held:
+            raise ValueError(f"params dataset.versions.{version}.images: {', '.join(held)} is the held-out drawing style, "
+                             "never trained on; it is a test treatment (dataset.common.test_sets)")
         return p
+
+
+def test_sets(common: Mapping[str, Any] | None) -> tuple[str, ...]:
+    """The test treatments of ``dataset.common.test_sets`` (:data:`TREATMENTS` when not given)."""
+    value = (common or {}).get("test_sets", TREATMENTS)
+    if isinstance(value, str) or not isinstance(value, (list, tuple)) or not value or \
+            any(not isinstance(v, str) or not v for v in value) or len(set(value)) != len(value):
+        raise ValueError(f"params dataset.common.test_sets = {value!r}: give a list of distinct render modes, "
+                         f"e.g. [{', '.join(TREATMENTS)}]")
+    return tuple(value)
 
 
 @dataclass(frozen=True)
@@ -76,6 +94,7 @@ class SheetParams:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "SheetParams":
+        d = {k: v for k, v in d.items() if k != "test_sets"}  # read by test_sets()
         reject_unknown_keys(cls, d, "params dataset.common: unknown key(s)")
         return cls(**d)
 
@@ -157,9 +176,10 @@ def contact_sheet(entries: list[dict[str, Any]], mode: str, renders: Path, sheet
 
 
 def make_dataset(
-    version: str, vparams: VersionParams, sheet: SheetParams, renders_dir: str | Path, out_dir: str | Path
+    version: str, vparams: VersionParams, sheet: SheetParams, renders_dir: str | Path, out_dir: str | Path,
+    treatments: Sequence[str] = TREATMENTS,
 ) -> dict[str, Any]:
-    """Write the version's records, test sets, dataset_info.json, contact sheet and card."""
+    """Write the version's records, one test set per treatment, dataset_info.json, contact sheet and card."""
     if version not in VERSIONS:
         raise ValueError(f"unknown version {version!r} (allowed: {', '.join(VERSIONS)})")
     renders, out = Path(renders_dir), Path(out_dir)
@@ -181,8 +201,8 @@ def make_dataset(
         recs = [_record(e, version, prompt, vparams.images, renders, out) for e in by_split[split]]
         _jsonl(out / f"{split}.jsonl", recs)
         files[split], counts[split] = f"{split}.jsonl", len(recs)
-    # 2. Five test sets on the same subjects, one treatment each.
-    for tr in TREATMENTS:
+    # 2. The test sets on the same subjects, one treatment each.
+    for tr in treatments:
         modes = tuple(m.replace("{treatment}", tr) for m in vparams.test_images)
         recs = [_record(e, version, prompt, modes, renders, out) for e in by_split["test"]]
         _jsonl(out / f"test_{tr}.jsonl", recs)
@@ -262,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"{a.params}: no dataset.versions.{a.version} section; add prompt and images for it")
         vp = VersionParams.from_dict(a.version, versions[a.version])
         sheet = SheetParams.from_dict(section.get("common") or {})
-        make_dataset(a.version, vp, sheet, a.renders, a.out)
+        make_dataset(a.version, vp, sheet, a.renders, a.out, test_sets(section.get("common")))
 
     return run_stage(body, out=a.out, clean_stale=True)
 

@@ -1,4 +1,4 @@
-"""DVC stage ``renders``: one camera and six images per subject, shared by every version.
+"""DVC stage ``renders``: one camera and its images per subject, shared by every version.
 
 ``make_renders(params, subjects_dir, out_dir)`` reads the subject splits, and for every subject
 (spread over ``params.workers`` processes, with a progress bar):
@@ -8,7 +8,8 @@
 2. decodes its surface (the decoder's build step, on a grid with ``decode_cells_per_radius``
    cells across the thinnest tube, and finer grids when the built surface fails the decoder's
    topology check: :data:`sketch2minsurf.render.RENDER_DECODE`);
-3. renders the split's modes and writes ``images/<split>/<id>_<mode>.png``.
+3. renders the split's modes and writes ``images/<split>/<id>_<mode>.png``; the held-out
+   ``freehand`` style (:mod:`sketch2minsurf.render.freehand`) is refused outside the test split.
 
 It writes ``index.jsonl`` (one line per rendered subject: id, split, family, hash, camera,
 camera-frame skeleton, image paths relative to ``out_dir`` and the SHA-256 of each PNG, so that
@@ -52,8 +53,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from sketch2minsurf.render import RENDER_DECODE
+from sketch2minsurf.render import ALL_MODES, HELD_OUT_MODES, RENDER_DECODE
 from sketch2minsurf.render.camera import CameraRanges
+from sketch2minsurf.render.freehand import FreehandStyle
 from sketch2minsurf.render.styles import MODES, RenderStyle
 from sketch2minsurf.skeleton import atomic_write_text
 from sketch2minsurf.settings import reject_unknown_keys
@@ -79,11 +81,13 @@ class RendersParams:
         default=0.02, metadata={"help": "the stage fails when more of a split than this fails"}
     )
     modes: Mapping[str, tuple[str, ...]] = field(
-        default_factory=lambda: {"train": ("line", "shaded", "overlay"), "val": ("line", "shaded", "overlay"), "test": MODES},
-        metadata={"help": "render modes per split"},
+        default_factory=lambda: {"train": ("line", "shaded", "overlay"), "val": ("line", "shaded", "overlay"),
+                                 "test": ALL_MODES},
+        metadata={"help": "render modes per split; the held-out modes (freehand) in test only"},
     )
     camera: CameraRanges = field(default_factory=CameraRanges)
     style: RenderStyle = field(default_factory=RenderStyle)
+    freehand: FreehandStyle = field(default_factory=FreehandStyle)
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "RendersParams":
@@ -91,6 +95,7 @@ class RendersParams:
         kw = dict(d)
         kw["camera"] = CameraRanges.from_dict(kw.get("camera") or {})
         kw["style"] = RenderStyle.from_dict(kw.get("style") or {})
+        kw["freehand"] = FreehandStyle.from_dict(kw.get("freehand") or {})
         if "decode_resolution" in kw:
             lo_hi = kw["decode_resolution"]
             if not (isinstance(lo_hi, (list, tuple)) and len(lo_hi) == 2 and 8 <= lo_hi[0] <= lo_hi[1]):
@@ -101,9 +106,14 @@ class RendersParams:
             for split, ms in (kw["modes"] or {}).items():
                 if split not in SPLITS:
                     raise ValueError(f"params renders.modes: unknown split {split!r} (allowed: {', '.join(SPLITS)})")
-                bad = [m for m in ms if m not in MODES]
+                bad = [m for m in ms if m not in ALL_MODES]
                 if bad:
-                    raise ValueError(f"params renders.modes.{split}: unknown mode(s) {bad} (allowed: {', '.join(MODES)})")
+                    raise ValueError(f"params renders.modes.{split}: unknown mode(s) {bad} (allowed: {', '.join(ALL_MODES)})")
+                held = [m for m in ms if m in HELD_OUT_MODES]
+                if held and split != "test":
+                    # The held-out style measures drawings no model was trained on.
+                    raise ValueError(f"params renders.modes.{split}: {', '.join(held)} is the held-out style, for the "
+                                     f"test split only; remove it from {split} (allowed there: {', '.join(MODES)})")
                 modes[split] = tuple(ms)
             kw["modes"] = modes
         p = cls(**kw)
@@ -171,7 +181,8 @@ def render_subject(job: dict[str, Any]) -> dict[str, Any]:
         cam, sk = sample_camera(world, rng, CameraRanges.from_dict(p["camera"]))
         mesh, res, tries = render_decode(sk, decode_config(p))
         style = RenderStyle.from_dict(p["style"])
-        images = render_mesh(mesh, job["modes"], seed=int(rng.integers(2**31)), style=style)
+        hand = FreehandStyle.from_dict(p.get("freehand") or {})
+        images = render_mesh(mesh, job["modes"], seed=int(rng.integers(2**31)), style=style, freehand=hand)
         paths, digests = {}, {}
         for mode, img in images.items():
             rel = f"images/{subj['split']}/{subj['id']}_{mode}.png"

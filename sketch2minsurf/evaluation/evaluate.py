@@ -10,7 +10,8 @@ same way (docs/evaluation-contract.md):
    and scored against the camera-frame ground truth of the renders index
    (:func:`sketch2minsurf.scoring.score_sample` moves the truth into the prediction's frame);
 2. ``predictions.jsonl`` gets one line per (test set, image, sample); ``metrics.json`` the mean
-   of every metric per test set and overall (the mean of the set means), the parse-failure rate
+   of every metric per test set and overall (the mean of the set means; held-out sets,
+   ``evaluate.held_out``, are scored per set but left out of the overall), the parse-failure rate
    (share of predictions with no valid skeleton), ``score_std`` (spread of the set means) and,
    with several samples, ``score_sample_std`` (mean over images of the spread over samples);
 3. one MLflow run per row with the contract's tags, params and metrics replaces the row's
@@ -91,10 +92,12 @@ def score_predictions(row: str, test_set: str, records: Sequence, results: Seque
     return lines
 
 
-def summarise(lines: Sequence[Mapping[str, Any]], test_sets: Sequence[str], samples: int) -> dict[str, Any]:
-    """``metrics.json``: per test set means and counts, overall means of the set means, the spreads."""
+def summarise(lines: Sequence[Mapping[str, Any]], test_sets: Sequence[str], samples: int,
+              held_out: Sequence[str] = ()) -> dict[str, Any]:
+    """``metrics.json``: per test set means and counts, overall means of the set means, the spreads.
+    The ``held_out`` sets get their means and counts too but stay out of the overall ones."""
     per_set: dict[str, Any] = {}
-    for name in test_sets:
+    for name in (*test_sets, *held_out):
         mine = [ln for ln in lines if ln["test_set"] == name]
         if not mine:
             raise ValueError(f"no predictions for test set {name!r}")
@@ -108,7 +111,8 @@ def summarise(lines: Sequence[Mapping[str, Any]], test_sets: Sequence[str], samp
     if samples > 1:
         by_image: dict[tuple[str, str], list[float]] = {}
         for ln in lines:
-            by_image.setdefault((ln["test_set"], ln["id"]), []).append(ln["metrics"]["score"])
+            if ln["test_set"] in test_sets:
+                by_image.setdefault((ln["test_set"], ln["id"]), []).append(ln["metrics"]["score"])
         overall["score_sample_std"] = float(np.mean([np.std(v) for v in by_image.values()]))
     return {"overall": overall, "test_sets": per_set}
 
@@ -135,7 +139,7 @@ def _finish(key: str, name: str, params: EvaluateParams, out_dir: Path, lines, t
     """Steps 2-3 of the module docstring: files, the MLflow run, ``run.json``."""
     from .tracking import log_row_run
 
-    metrics = summarise(lines, params.test_sets, samples)
+    metrics = summarise(lines, params.test_sets, samples, params.held_out)
     pred, met = write_results(out_dir, lines, metrics)
     logged = log_row_run(params.tracking, key, name, tags, run_params, mlflow_metrics(metrics), [pred, met])
     run = {"row": key, "name": name, "mlflow_run_id": logged["run_id"], "experiment": logged["experiment"],
@@ -180,7 +184,8 @@ def evaluate_row(key: str, row: RowParams, params: EvaluateParams, train_dir: st
                          f"set rows.{key}.version to {info.version} or point training at a {row.version} training")
     card = _check_dataset(dataset_dir, row.version)
     spec = get_version(row.version)
-    sets = test_records(dataset_dir, load_ground_truth(renders_dir), params.test_sets, params.max_images, renders_dir)
+    sets = test_records(dataset_dir, load_ground_truth(renders_dir), (*params.test_sets, *params.held_out), params.max_images,
+                        renders_dir)
     n = _images_per_set(sets)
     torch.set_num_threads(params.num_threads)
     model, proc = model if model is not None else load_model(info.base_model, info.adapter)
@@ -262,7 +267,7 @@ def evaluate_baseline(key: str, baseline: BaselineParams, params: EvaluateParams
     t0 = time.time()
     _check_dataset(dataset_dir, baseline.version)
     gt = load_ground_truth(renders_dir)
-    sets = test_records(dataset_dir, gt, params.test_sets, params.max_images, renders_dir)
+    sets = test_records(dataset_dir, gt, (*params.test_sets, *params.held_out), params.max_images, renders_dir)
     n = _images_per_set(sets)
     if baseline.method == "classical":
         predict = classical_predictor(baseline.version)

@@ -1,6 +1,6 @@
 """Typed, frozen evaluation settings read from ``params.yaml`` (``evaluate``, ``rows``, ``baselines``).
 
-``evaluate`` says how every row is scored (test sets, images per set, samples per image, the
+``evaluate`` says how every row is scored (test sets, held-out sets, images per set, samples per image, the
 generation budget, the MLflow store); a ``rows`` entry names the training a table row evaluates
 and how it samples; a ``baselines`` entry names a method that learns nothing. An unknown key or a
 bad value is one line naming the allowed ones (a ``ValueError``, exit 2 in the stage CLIs).
@@ -56,6 +56,9 @@ class EvaluateParams:
 
     test_sets: tuple[str, ...] = field(default=("line", "overlay", "sketch", "sketch_overlay", "scan"),
                                        metadata={"help": "test files test_<name>.jsonl of the version, in table order"})
+    held_out: tuple[str, ...] = field(default=(), metadata={
+        "help": "held-out test files test_<name>.jsonl (drawing styles no training saw): scored and reported, "
+                "left out of the overall means"})
     max_images: int | None = field(default=6, metadata={"help": "first N images of each test set (null: all)"})
     samples: int = field(default=1, metadata={"help": "generations per image (the sampling spread needs > 1)"})
     batch_size: int = field(default=30, metadata={"help": "images per generate() call (left-padded)"})
@@ -69,6 +72,10 @@ class EvaluateParams:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "test_sets", _text_list("evaluate.test_sets", self.test_sets))
+        object.__setattr__(self, "held_out", _text_list("evaluate.held_out", self.held_out, allow_empty=True))
+        both = sorted(set(self.test_sets) & set(self.held_out))
+        if both:
+            raise ValueError(f"params evaluate.held_out: {both} also in evaluate.test_sets; a set is held out or not")
         _int("evaluate.max_images", self.max_images, 1, allow_none=True)
         for k in ("samples", "batch_size", "max_new_tokens", "num_threads"):
             _int(f"evaluate.{k}", getattr(self, k), 1)

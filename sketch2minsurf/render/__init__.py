@@ -1,4 +1,5 @@
-"""Rendering subjects: cameras, the camera frame, and the six image styles (docs/frames.md).
+"""Rendering subjects: cameras, the camera frame, the six image styles (docs/frames.md) and the
+held-out ``freehand`` style of the test subjects.
 
 The recipe for one subject:
 
@@ -10,6 +11,9 @@ The recipe for one subject:
 3. :class:`~sketch2minsurf.render.raster.Rasterizer` draws it once with VTK, off screen, giving
    shading and depth; :mod:`~sketch2minsurf.render.lines` finds the visible silhouettes,
    boundaries and creases; :mod:`~sketch2minsurf.render.styles` composes every mode from those.
+   The held-out ``freehand`` style (:mod:`~sketch2minsurf.render.freehand`, RGB) shares only the
+   camera and the depth image: it finds its own outlines in the image and draws them with a
+   hand of its own, so no training image comes from its pipeline.
 
 A node at camera-frame (x, y) lands on pixel column (x + 1) / 2 x 749, row (1 - y) / 2 x 749 of
 a 750 x 750 image, in every mode except ``scan`` (whose sheet is rotated a little on purpose).
@@ -28,10 +32,17 @@ from ..decoder.config import DecodeConfig
 from ..io import atomic_write_bytes
 from ..skeleton import Skeleton
 from .camera import Camera, CameraRanges, fit_to_view, sample_camera, view_rotation
+from .freehand import HELD_OUT_MODES, FreehandStyle
 from .styles import MODES, RenderStyle
+
+#: Every mode the renderer draws: the six styles of :mod:`.styles`, then the held-out ones.
+ALL_MODES: tuple[str, ...] = MODES + HELD_OUT_MODES
 
 __all__ = [
     "MODES",
+    "ALL_MODES",
+    "HELD_OUT_MODES",
+    "FreehandStyle",
     "Camera",
     "CameraRanges",
     "RenderStyle",
@@ -50,20 +61,36 @@ __all__ = [
 
 
 def render_mesh(
-    mesh: Any, modes: Sequence[str] = MODES, seed: int = 0, style: RenderStyle = RenderStyle()
+    mesh: Any, modes: Sequence[str] = MODES, seed: int = 0, style: RenderStyle = RenderStyle(),
+    freehand: FreehandStyle = FreehandStyle(),
 ) -> dict[str, np.ndarray]:
-    """Images of a camera-frame ``trimesh.Trimesh`` in ``modes``: ``{mode: (size, size) uint8}``."""
-    from .lines import visible_strokes
+    """Images of a camera-frame ``trimesh.Trimesh`` in ``modes``: ``{mode: (size, size) uint8}``,
+    ``(size, size, 3)`` RGB for the held-out ``freehand``."""
     from .raster import get_rasterizer
-    from .styles import compose
 
+    bad = [m for m in modes if m not in ALL_MODES]
+    if bad:
+        raise ValueError(f"unknown render mode(s) {bad}; allowed: {', '.join(ALL_MODES)}")
     v = np.asarray(mesh.vertices, dtype=np.float64)
     f = np.asarray(mesh.faces, dtype=np.int64)
     n = np.asarray(mesh.vertex_normals, dtype=np.float64)
     buf = get_rasterizer(style.size).draw(v, f, n)
-    strokes = visible_strokes(v, f, n, buf.depth, style.depth_eps, style.crease_deg)
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5EED]))
-    return compose(tuple(modes), buf.gray, buf.mask, strokes, rng, style)
+    out: dict[str, np.ndarray] = {}
+    drawn = tuple(m for m in modes if m in MODES)
+    if drawn:
+        from .lines import visible_strokes
+        from .styles import compose
+
+        strokes = visible_strokes(v, f, n, buf.depth, style.depth_eps, style.crease_deg)
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5EED]))
+        out.update(compose(drawn, buf.gray, buf.mask, strokes, rng, style))
+    if "freehand" in modes:
+        from .freehand import draw_freehand
+
+        # A stream of its own: the other modes' images stay the same with or without it.
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0xF4EE]))
+        out["freehand"] = draw_freehand(buf.depth, buf.mask, rng, freehand)
+    return {m: out[m] for m in modes}
 
 
 #: How the renderer decodes a surface for a picture: the decoder's build step on a coarser grid
@@ -130,13 +157,15 @@ def decode_for_render(skeleton: Skeleton, resolution: int | None = None, remesh:
 def render_skeleton(
     skeleton: Skeleton, modes: Sequence[str] = MODES, seed: int = 0,
     style: RenderStyle = RenderStyle(), resolution: int | None = None, remesh: bool | None = None,
+    freehand: FreehandStyle = FreehandStyle(),
 ) -> dict[str, np.ndarray]:
     """Decode a camera-frame skeleton and render it with the camera-frame camera."""
-    return render_mesh(decode_for_render(skeleton, resolution, remesh), modes, seed, style)
+    return render_mesh(decode_for_render(skeleton, resolution, remesh), modes, seed, style, freehand)
 
 
 def png_bytes(image: np.ndarray) -> bytes:
-    """An 8-bit grayscale PNG, written with fixed settings so the same pixels give the same bytes.
+    """An 8-bit grayscale PNG (an RGB one for an ``(h, w, 3)`` image), written with fixed settings
+    so the same pixels give the same bytes.
 
     Compression level 1: the noisy ``scan`` images barely compress at any level, and level 6
     costs half again as much time for files a quarter smaller. zlib's run-length strategy
@@ -145,8 +174,11 @@ def png_bytes(image: np.ndarray) -> bytes:
     """
     from PIL import Image
 
+    a = np.asarray(image, dtype=np.uint8)
+    if not (a.ndim == 2 or (a.ndim == 3 and a.shape[2] == 3)):
+        raise ValueError(f"png_bytes: an image must be (h, w) gray or (h, w, 3) RGB, got shape {a.shape}")
     buf = io.BytesIO()
-    Image.fromarray(np.asarray(image, dtype=np.uint8), mode="L").save(
+    Image.fromarray(a, mode="L" if a.ndim == 2 else "RGB").save(
         buf, format="PNG", optimize=False, compress_level=1, compress_type=3
     )
     return buf.getvalue()

@@ -13,7 +13,7 @@ from typing import Optional
 
 import typer
 
-from .styles import MODES
+from . import ALL_MODES as MODES
 
 __all__ = ["render_command"]
 
@@ -25,12 +25,12 @@ def _fail(message: str) -> None:
 
 def render_command(
     skeleton: Path = typer.Argument(..., help="skeleton JSON in the camera frame (x, y in [-1, 1] span the image)"),
-    out: Path = typer.Option(..., "-o", "--out", help="PNG file to write (750 x 750 grayscale)"),
+    out: Path = typer.Option(..., "-o", "--out", help="PNG file to write (750 x 750 grayscale; RGB for freehand)"),
     mode: str = typer.Option("overlay", "--mode", help=f"one of: {', '.join(MODES)}"),
     seed: int = typer.Option(0, "--seed", help="seed of the hand-drawn and scan styles"),
     resolution: Optional[int] = typer.Option(None, "--resolution", help="decoder grid cells along the longest side"),
 ) -> None:
-    """Render the decoded surface of SKELETON to a PNG in one of the six modes."""
+    """Render the decoded surface of SKELETON to a PNG in one of the six modes or the held-out freehand."""
     from ..skeleton import Skeleton, SkeletonError
 
     if mode not in MODES:

@@ -1,7 +1,8 @@
 """The report, start to end: settings from params, runs from MLflow, tables, files.
 
 1. :func:`report_settings` finds the store and experiment (``evaluate.tracking`` of params.yaml,
-   or given), the test-set order (``evaluate.test_sets``) and the tables (``report.tables``).
+   or given), the test-set order (``evaluate.test_sets``), the held-out sets reported after the
+   overall score (``evaluate.held_out``) and the tables (``report.tables``).
 2. :func:`build_report` reads the runs (:func:`.store.read_rows`), builds the tables and renders
    them; with ``out_dir`` it writes ``ablation.md/.tex/.png``, ``architectures.md/.tex/.png`` and
    ``report.json`` (every file atomically) and returns the Markdown that the CLI prints.
@@ -37,6 +38,7 @@ class ReportSettings:
     experiment: str
     tables: tuple[str, ...] = TABLES
     test_sets: tuple[str, ...] = ()
+    held_out: tuple[str, ...] = ()
 
 
 def _choices(values: Sequence[str], allowed: Sequence[str], what: str) -> tuple[str, ...]:
@@ -80,6 +82,7 @@ def report_settings(params_path: str | Path | None = "params.yaml", tracking_uri
         tracking_uri=tracking_uri, experiment=experiment,
         tables=_choices(list(tables), TABLES, "report.tables"),
         test_sets=tuple(str(s) for s in evaluate.get("test_sets") or ()),
+        held_out=tuple(str(s) for s in evaluate.get("held_out") or ()),
     )
 
 
@@ -100,7 +103,10 @@ def build_report(settings: ReportSettings, out_dir: str | Path | None = None,
     """
     formats = _choices(list(formats), FORMATS, "formats")
     store: StoreRead = read_rows(settings.tracking_uri, settings.experiment)
-    test_sets = ordered_test_sets(store.rows, settings.test_sets)
+    seen = ordered_test_sets(store.rows, settings.test_sets)
+    # Held-out sets get columns of their own after Overall, not a place among the test sets.
+    test_sets = [s for s in seen if s not in settings.held_out]
+    held_out = [s for s in settings.held_out if s in seen]
     builders = {"ablation": ablation_table, "architecture": architecture_table}
     tables, empty = {}, []
     for name in settings.tables:
@@ -117,7 +123,7 @@ def build_report(settings: ReportSettings, out_dir: str | Path | None = None,
 
     docs: dict[str, str] = {}
     for name, t in tables.items():
-        detail = test_set_table(t, store.rows, test_sets)
+        detail = test_set_table(t, store.rows, test_sets, held_out)
         docs[name] = (f"# {_TITLES[name]}\n\n"
                       f"_From MLflow experiment `{settings.experiment}`: {len(t.rows)} rows, one active run each._\n\n"
                       + markdown_table(t, heading=None) + "\n" + markdown_table(detail))
@@ -131,7 +137,7 @@ def build_report(settings: ReportSettings, out_dir: str | Path | None = None,
             if "md" in formats:
                 files.append(str(atomic_write_text(stem.with_suffix(".md"), docs[name])))
             if "tex" in formats:
-                detail = test_set_table(t, store.rows, test_sets)
+                detail = test_set_table(t, store.rows, test_sets, held_out)
                 tex = (f"% Built by `s2ms table` from MLflow experiment {settings.experiment}; "
                        "needs \\usepackage{booktabs,graphicx}.\n"
                        + latex_table(t, _TITLES[name] + ". " + " ".join(t.notes), f"tab:s2ms_{name}") + "\n"
@@ -143,6 +149,7 @@ def build_report(settings: ReportSettings, out_dir: str | Path | None = None,
                 files.append(str(atomic_write_bytes(stem.with_suffix(".png"), png)))
         report = {
             "experiment": settings.experiment, "tracking_uri": settings.tracking_uri, "test_sets": test_sets,
+            "held_out": held_out,
             "tables": {name: t.row_keys for name, t in tables.items()}, "empty_tables": empty,
             "rows": [r.to_dict() for r in store.rows], "skipped_runs": store.skipped,
         }

@@ -159,18 +159,27 @@ def ordered_test_sets(rows: Iterable[EvalRow], preferred: Sequence[str] = ()) ->
     return [s for s in preferred if s in seen] + sorted(seen - set(preferred))
 
 
-def test_set_table(base: Table, rows: Sequence[EvalRow], test_sets: Sequence[str]) -> Table:
-    """Score per test set for the rows of ``base`` (same order and grouping), with the overall score."""
+def test_set_table(base: Table, rows: Sequence[EvalRow], test_sets: Sequence[str],
+                   held_out: Sequence[str] = ()) -> Table:
+    """Score per test set for the rows of ``base`` (same order and grouping), with the overall score;
+    then, per ``held_out`` set (a drawing style no training saw), its score and node-count accuracy."""
     by_key = {r.key: r for r in rows}
     sel = [by_key[k] for k in base.row_keys]
+    held = [(f"{m}.{h}", f"{h} {label} (held out)") for h in held_out
+            for m, label in (("score", "score"), ("node_num_acc", "NodeNum Acc"))]
     cols = [Column("setting", base.columns[0].header, "text", align="l"),
             *[Column(f"score.{s}", s, best="max") for s in test_sets], Column("score", "Overall", best="max"),
-            Column("score_std", "±std", kind="spread")]
+            Column("score_std", "±std", kind="spread"), *[Column(k, h, best="max") for k, h in held]]
+    notes = ["Mean score of each test set's images; Overall is the mean over the test sets."]
+    if held_out:
+        notes.append(f"Held out ({', '.join(held_out)}): drawings of the same test subjects by a pipeline no "
+                     "training set uses; not part of Overall.")
     return Table(
         name=f"{base.name}_test_sets", title="Evaluation Score per test set", columns=cols,
         rows=[[base.rows[i][0] if base.name == "ablation" else f"{base.rows[i][0]} ({r.name})",
-               *[r.metric(f"score.{s}") for s in test_sets], r.metric("score"), r.metric("score_std")]
+               *[r.metric(f"score.{s}") for s in test_sets], r.metric("score"), r.metric("score_std"),
+               *[r.metric(k) for k, _ in held]]
               for i, r in enumerate(sel)],
         row_keys=list(base.row_keys), groups=list(base.groups), bold_scope=base.bold_scope,
-        notes=["Mean score of each test set's images; Overall is the mean over the test sets."],
+        notes=notes,
     )

@@ -424,7 +424,7 @@ def draw_freehand(depth: np.ndarray, mask: np.ndarray, rng: np.random.Generator,
     warm = (1.0, rng.uniform(0.975, 0.995), rng.uniform(0.92, 0.975))
     coarse = rng.standard_normal((h // 20 + 2, w // 20 + 2)).astype(np.float32)
     mottle = np.asarray(Image.fromarray(coarse, mode="F").resize((w, h), Image.Resampling.BILINEAR), np.float32)
-    value = np.float32(tone) + np.float32(3.0) * mottle + np.float32(style.grain * 0.5) * tooth
+    value = np.float32(tone) + np.float32(2.0) * mottle + np.float32(style.grain * 0.5) * tooth
     paper = Image.merge("RGB", [Image.fromarray(np.clip(np.rint(value * np.float32(f)), 0, 255).astype(np.uint8))
                                 for f in warm])
     alpha = Image.fromarray(np.clip(np.rint(a * 255), 0, 255).astype(np.uint8))

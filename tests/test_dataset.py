@@ -127,6 +127,38 @@ def test_dataset_stage_is_deterministic(built):
         assert (again / f.name).read_bytes() == f.read_bytes(), f.name
 
 
+def test_dataset_stage_writes_the_held_out_set_in_the_tiny_profile(built, tmp_path):
+    """The dataset stage's command on params.yaml with the tests' tiny profile merged in: one
+    test_<set>.jsonl per dataset.common.test_sets, the held-out freehand set among them, on the
+    same subjects as the other test sets, in RGB, and never in a training record."""
+    from PIL import Image
+
+    from flows.dag import merge_params
+    from tasks.dataset import main
+
+    profile = yaml.safe_load((ROOT / "tests" / "orchestration" / "params.tiny.yaml").read_text())
+    merged = merge_params(yaml.safe_load((ROOT / "params.yaml").read_text()), profile)
+    # The fixture's renders are the profile's data stages (the same counts).
+    assert {k: merged["subjects"][k] for k in TINY} == TINY
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(merged, sort_keys=False))
+    out = tmp_path / "v4"
+    assert main(["--version", "v4", "--params", str(tmp_path / "params.yaml"), "--renders", str(built / "renders"),
+                 "--out", str(out)]) == 0
+    assert "freehand" in merged["dataset"]["common"]["test_sets"]
+    for t in merged["dataset"]["common"]["test_sets"]:
+        assert (out / f"test_{t}.jsonl").is_file(), t
+    held = _records(out / "test_freehand.jsonl")
+    assert [r["id"] for r in held] == [r["id"] for r in _records(out / "test_line.jsonl")]
+    assert len(held) == TINY["n_test"]
+    for r in held:
+        assert r["images"][0].endswith("_freehand.png")
+        with Image.open(out / r["images"][0]) as im:
+            assert im.mode == "RGB" and im.size == (750, 750)
+    assert "s2ms_v4_test_freehand" in json.loads((out / "dataset_info.json").read_text())
+    for split in ("train", "val"):
+        assert not any("freehand" in im for r in _records(out / f"{split}.jsonl") for im in r["images"])
+
+
 def test_v3_pairs_each_image_with_its_shading(built):
     for f in _files(built / "datasets" / "v3"):
         for r in _records(f):
@@ -220,6 +252,7 @@ def test_dvc_repro_tiny_then_noop(tmp_path):
     for stage in ("subjects", "renders", "dataset@v1", "dataset@v4"):
         assert f"Running stage '{stage}'" in out
     assert len(_records(work / "data" / "datasets" / "v2" / "test_scan.jsonl")) == TINY["n_test"]
+    assert len(_records(work / "data" / "datasets" / "v4" / "test_freehand.jsonl")) == TINY["n_test"]
     again = run("repro")
     assert "Running stage" not in again
     # Rewording TextSimple (v1's prompt) leaves v2, v3 and v4 up to date.

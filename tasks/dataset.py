@@ -74,27 +74,26 @@ class VersionParams:
         return p
 
 
-def test_sets(common: Mapping[str, Any] | None) -> tuple[str, ...]:
-    """The test treatments of ``dataset.common.test_sets`` (:data:`TREATMENTS` when not given)."""
-    value = (common or {}).get("test_sets", TREATMENTS)
-    if isinstance(value, str) or not isinstance(value, (list, tuple)) or not value or \
-            any(not isinstance(v, str) or not v for v in value) or len(set(value)) != len(value):
-        raise ValueError(f"params dataset.common.test_sets = {value!r}: give a list of distinct render modes, "
-                         f"e.g. [{', '.join(TREATMENTS)}]")
-    return tuple(value)
-
-
 @dataclass(frozen=True)
 class SheetParams:
-    """``params.yaml`` section ``dataset.common``: the contact sheet's size."""
+    """``params.yaml`` section ``dataset.common``: the contact sheet's size and the test treatments
+    every version writes a ``test_<set>.jsonl`` for."""
 
     sheet_count: int = 16
     sheet_columns: int = 4
     sheet_thumb: int = 300
+    test_sets: tuple[str, ...] = field(default=TREATMENTS, metadata={"help": "render modes of the test files, in order"})
+
+    def __post_init__(self) -> None:
+        v = self.test_sets
+        if isinstance(v, str) or not isinstance(v, (list, tuple)) or not v or \
+                any(not isinstance(m, str) or not m for m in v) or len(set(v)) != len(v):
+            raise ValueError(f"params dataset.common.test_sets = {v!r}: give a list of distinct render modes, "
+                             f"e.g. [{', '.join(TREATMENTS)}]")
+        object.__setattr__(self, "test_sets", tuple(v))
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "SheetParams":
-        d = {k: v for k, v in d.items() if k != "test_sets"}  # read by test_sets()
         reject_unknown_keys(cls, d, "params dataset.common: unknown key(s)")
         return cls(**d)
 
@@ -177,9 +176,10 @@ def contact_sheet(entries: list[dict[str, Any]], mode: str, renders: Path, sheet
 
 def make_dataset(
     version: str, vparams: VersionParams, sheet: SheetParams, renders_dir: str | Path, out_dir: str | Path,
-    treatments: Sequence[str] = TREATMENTS,
+    treatments: Sequence[str] | None = None,
 ) -> dict[str, Any]:
-    """Write the version's records, one test set per treatment, dataset_info.json, contact sheet and card."""
+    """Write the version's records, one test set per treatment (by default ``sheet.test_sets``),
+    dataset_info.json, contact sheet and card."""
     if version not in VERSIONS:
         raise ValueError(f"unknown version {version!r} (allowed: {', '.join(VERSIONS)})")
     renders, out = Path(renders_dir), Path(out_dir)
@@ -202,7 +202,7 @@ def make_dataset(
         _jsonl(out / f"{split}.jsonl", recs)
         files[split], counts[split] = f"{split}.jsonl", len(recs)
     # 2. The test sets on the same subjects, one treatment each.
-    for tr in treatments:
+    for tr in (sheet.test_sets if treatments is None else treatments):
         modes = tuple(m.replace("{treatment}", tr) for m in vparams.test_images)
         recs = [_record(e, version, prompt, modes, renders, out) for e in by_split["test"]]
         _jsonl(out / f"test_{tr}.jsonl", recs)
@@ -282,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"{a.params}: no dataset.versions.{a.version} section; add prompt and images for it")
         vp = VersionParams.from_dict(a.version, versions[a.version])
         sheet = SheetParams.from_dict(section.get("common") or {})
-        make_dataset(a.version, vp, sheet, a.renders, a.out, test_sets(section.get("common")))
+        make_dataset(a.version, vp, sheet, a.renders, a.out)
 
     return run_stage(body, out=a.out, clean_stale=True)
 

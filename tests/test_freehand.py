@@ -151,7 +151,8 @@ def test_held_out_sets_are_scored_but_stay_out_of_the_overall():
     assert got["test_sets"]["freehand"]["score"] == pytest.approx(0.1) and got["test_sets"]["freehand"]["count"] == 3
     with pytest.raises(ValueError, match="held out or not"):
         EvaluateParams.from_dict({"test_sets": ["line", "freehand"], "held_out": ["freehand"]})
-    assert EvaluateParams.from_dict({}).held_out == ()
+    assert EvaluateParams.from_dict({}).held_out == ("freehand",)
+    assert EvaluateParams.from_dict({"held_out": []}).held_out == ()
 
 
 def test_report_puts_held_out_columns_after_overall():

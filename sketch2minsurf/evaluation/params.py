@@ -56,7 +56,7 @@ class EvaluateParams:
 
     test_sets: tuple[str, ...] = field(default=("line", "overlay", "sketch", "sketch_overlay", "scan"),
                                        metadata={"help": "test files test_<name>.jsonl of the version, in table order"})
-    held_out: tuple[str, ...] = field(default=(), metadata={
+    held_out: tuple[str, ...] = field(default=("freehand",), metadata={
         "help": "held-out test files test_<name>.jsonl (drawing styles no training saw): scored and reported, "
                 "left out of the overall means"})
     max_images: int | None = field(default=6, metadata={"help": "first N images of each test set (null: all)"})

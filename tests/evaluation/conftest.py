@@ -95,7 +95,8 @@ def write_params(path: Path, store: Path, experiment: str = "eval-test", **evalu
     """A params file with two rows, two baselines and ``evaluate`` (overrides) on the store ``store``."""
     import yaml
 
-    ev = {"test_sets": list(TEST_SETS), "max_images": 2, "samples": 1, "batch_size": 4, "max_new_tokens": 6,
+    # No held-out set: the fixtures' datasets hold the five test sets only.
+    ev = {"test_sets": list(TEST_SETS), "held_out": [], "max_images": 2, "samples": 1, "batch_size": 4, "max_new_tokens": 6,
           "seed": 0, "num_threads": 1,
           "tracking": {"uri": f"sqlite:///{store}/mlflow.db", "artifacts": str(store / "artifacts"), "experiment": experiment}}
     ev.update(evaluate)

@@ -61,7 +61,7 @@ def pipeline(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("pipeline")
     uri = f"sqlite:///{root}/mlflow.db"
-    params = EvaluateParams.from_dict({"test_sets": list(TEST_SETS), "tracking": {
+    params = EvaluateParams.from_dict({"test_sets": list(TEST_SETS), "held_out": [], "tracking": {
         "uri": uri, "artifacts": str(root / "artifacts"), "experiment": EXPERIMENT}})
     for key in all_keys():
         _evaluate(root, params, key, zlib.crc32(key.encode()))

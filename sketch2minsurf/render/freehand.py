@@ -72,7 +72,7 @@ class FreehandStyle:
     hatch_len: float = field(default=55.0, metadata={"help": "longest single hatch stroke"})
     stipple_prob: float = field(default=0.3, metadata={"help": "chance that a drawer stipples instead of hatching"})
     paper: tuple[int, int] = field(default=(232, 250), metadata={"help": "paper lightness range"})
-    grain: float = field(default=4.0, metadata={"help": "paper grain, levels"})
+    grain: float = field(default=4.0, metadata={"help": "paper mottle, levels"})
 
     def __post_init__(self) -> None:
         for name in ("stroke_len", "width", "retrace_offset", "overshoot", "shadow_level", "hatch_spacing", "paper"):
@@ -174,12 +174,23 @@ def outlines(depth: np.ndarray, mask: np.ndarray, style: FreehandStyle = Freehan
         region = labels[r0:r1, c0:c1] == k
         if region.sum() < 30:
             continue
-        own = maximum_filter(np.where(region, d[r0:r1, c0:c1], -np.inf), size=5)
+        own_d = np.where(region, d[r0:r1, c0:c1], -np.inf)
+        hh, ww = region.shape
+        # Traced at full resolution: a trace on the patch's 2 x 2 coverage costs half as much
+        # but loses thin patches (a sixth of the outline length on a cells subject).
         for cont in find_contours(region.astype(np.float32), 0.5):
-            rr = np.clip(np.rint(cont[:, 0]).astype(int), 0, r1 - r0 - 1)
-            cc = np.clip(np.rint(cont[:, 1]).astype(int), 0, c1 - c0 - 1)
+            if len(cont) < 4:  # a speck: shorter than any outline kept
+                continue
+            # The patch's depth at a contour point: the nearest of its pixels in the same 5 x 5
+            # window as ``nearest`` (a smaller one would miss the patch's own nearer pixels where
+            # it turns away steeply, and drop the patch's own outline as hidden).
+            rr = np.clip(np.rint(cont[:, 0]).astype(int), 0, hh - 1)
+            cc = np.clip(np.rint(cont[:, 1]).astype(int), 0, ww - 1)
+            rows = [np.clip(rr + dr, 0, hh - 1) for dr in range(-2, 3)]
+            cols = [np.clip(cc + dc, 0, ww - 1) for dc in range(-2, 3)]
+            own = np.max([own_d[r_, c_] for r_ in rows for c_ in cols], axis=0)
             # Drop the stretches that lie just behind a nearer patch: that patch draws the edge.
-            hidden = nearest[rr + r0, cc + c0] > own[rr, cc] + jump
+            hidden = nearest[rr + r0, cc + c0] > own + jump
             pts = cont[:, ::-1] + (c0, r0)
             closed = np.allclose(pts[0], pts[-1])
             runs = _runs(~hidden)
@@ -193,9 +204,9 @@ def outlines(depth: np.ndarray, mask: np.ndarray, style: FreehandStyle = Freehan
     for p in out:
         if len(p) < 3 or np.linalg.norm(np.diff(p, axis=0), axis=1).sum() < style.min_outline:
             continue
-        # Every third point of the traced outline is plenty for a tolerance above a pixel, and
-        # a third of the work for the simplification.
-        sub = np.concatenate([p[:-1:3], p[-1:]])
+        # Every other point of the traced outline (2 pixels apart) is plenty for a tolerance
+        # above a pixel, and half the work for the simplification.
+        sub = np.concatenate([p[:-1:2], p[-1:]])
         simplified.append(approximate_polygon(sub, tolerance=style.simplify_px))
     return simplified
 
@@ -424,7 +435,9 @@ def draw_freehand(depth: np.ndarray, mask: np.ndarray, rng: np.random.Generator,
     warm = (1.0, rng.uniform(0.975, 0.995), rng.uniform(0.92, 0.975))
     coarse = rng.standard_normal((h // 20 + 2, w // 20 + 2)).astype(np.float32)
     mottle = np.asarray(Image.fromarray(coarse, mode="F").resize((w, h), Image.Resampling.BILINEAR), np.float32)
-    value = np.float32(tone) + np.float32(2.0) * mottle + np.float32(style.grain * 0.5) * tooth
+    # The tooth shows in the ink only: per-pixel noise in the paper would triple the PNG's size
+    # and encoding time for a texture the paper's mottle already gives.
+    value = np.float32(tone) + np.float32(style.grain * 0.5) * mottle
     paper = Image.merge("RGB", [Image.fromarray(np.clip(np.rint(value * np.float32(f)), 0, 255).astype(np.uint8))
                                 for f in warm])
     alpha = Image.fromarray(np.clip(np.rint(a * 255), 0, 255).astype(np.uint8))

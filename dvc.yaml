@@ -26,6 +26,7 @@ stages:
       - sketch2minsurf/progress.py
       - sketch2minsurf/render/__init__.py
       - sketch2minsurf/render/camera.py
+      - sketch2minsurf/render/freehand.py
       - sketch2minsurf/render/lines.py
       - sketch2minsurf/render/raster.py
       - sketch2minsurf/render/styles.py
@@ -55,6 +56,7 @@ stages:
       - sketch2minsurf/progress.py
       - sketch2minsurf/render/__init__.py
       - sketch2minsurf/render/camera.py
+      - sketch2minsurf/render/freehand.py
       - sketch2minsurf/render/lines.py
       - sketch2minsurf/render/raster.py
       - sketch2minsurf/render/styles.py
@@ -254,6 +256,7 @@ stages:
         - sketch2minsurf/prompts.py
         - sketch2minsurf/render/__init__.py
         - sketch2minsurf/render/camera.py
+        - sketch2minsurf/render/freehand.py
         - sketch2minsurf/render/lines.py
         - sketch2minsurf/render/raster.py
         - sketch2minsurf/render/styles.py
@@ -318,6 +321,7 @@ stages:
         - sketch2minsurf/progress.py
         - sketch2minsurf/render/__init__.py
         - sketch2minsurf/render/camera.py
+        - sketch2minsurf/render/freehand.py
         - sketch2minsurf/render/lines.py
         - sketch2minsurf/render/raster.py
         - sketch2minsurf/render/styles.py
@@ -403,6 +407,7 @@ stages:
       - report
       - evaluate.tracking
       - evaluate.test_sets
+      - evaluate.held_out
     outs:
       - reports:
           cache: false

@@ -1,4 +1,4 @@
-"""DVC stage ``dataset@vN``: the ShareGPT records of one version, its five test sets and a card.
+"""DVC stage ``dataset@vN``: the ShareGPT records of one version, its test sets and a card.
 
 ``make_dataset(version, params, renders_dir, out_dir)`` reads the renders index and writes,
 under ``out_dir``:
@@ -6,8 +6,9 @@ under ``out_dir``:
 - ``train.jsonl``, ``val.jsonl``: one record per subject,
   ``{"messages": [{"role": "user", "content": "<image>...PROMPT"}, {"role": "assistant",
   "content": DESCRIPTION}], "images": [...], "id": ...}``, one ``<image>`` tag per image;
-- ``test_<treatment>.jsonl`` for the five treatments (``line``, ``overlay``, ``sketch``,
-  ``sketch_overlay``, ``scan``), all on the same test subjects;
+- ``test_<treatment>.jsonl`` for each test treatment of ``dataset.common.test_sets`` (by default
+  the five test sets ``line``, ``overlay``, ``sketch``, ``sketch_overlay``, ``scan`` and the
+  held-out drawing style ``freehand``), all on the same test subjects;
 - ``dataset_info.json`` naming each file for LLaMA-Factory (``s2ms_vN_train`` and so on);
 - ``contact_sheet.png`` (samples with their skeletons drawn over them) and ``card.json`` /
   ``card.md`` (counts, node-count, family and operator histograms).
@@ -30,7 +31,7 @@ import os
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 
 from sketch2minsurf.description import VERSIONS, describe
@@ -41,7 +42,10 @@ from sketch2minsurf.skeleton import SOLID, Skeleton
 from sketch2minsurf.settings import reject_unknown_keys
 from tasks._cli import run_stage
 
-TREATMENTS = ("line", "overlay", "sketch", "sketch_overlay", "scan")
+#: The test treatments when params name none: the five test sets, then the held-out style.
+TREATMENTS = ("line", "overlay", "sketch", "sketch_overlay", "scan", "freehand")
+#: Render modes a training record may never show: the held-out drawing style.
+HELD_OUT = ("freehand",)
 
 
 @dataclass(frozen=True)
@@ -64,16 +68,30 @@ class VersionParams:
         p = cls(d["prompt"], tuple(d["images"]), tuple(d.get("test_images", ("{treatment}",))))
         if not p.images or not p.test_images:
             raise ValueError(f"params dataset.versions.{version}: 'images' and 'test_images' must not be empty")
+        held = [m for m in p.images if m in HELD_OUT]
+        if held:
+            raise ValueError(f"params dataset.versions.{version}.images: {', '.join(held)} is the held-out drawing style, "
+                             "never trained on; it is a test treatment (dataset.common.test_sets)")
         return p
 
 
 @dataclass(frozen=True)
 class SheetParams:
-    """``params.yaml`` section ``dataset.common``: the contact sheet's size."""
+    """``params.yaml`` section ``dataset.common``: the contact sheet's size and the test treatments
+    every version writes a ``test_<set>.jsonl`` for."""
 
     sheet_count: int = 16
     sheet_columns: int = 4
     sheet_thumb: int = 300
+    test_sets: tuple[str, ...] = field(default=TREATMENTS, metadata={"help": "render modes of the test files, in order"})
+
+    def __post_init__(self) -> None:
+        v = self.test_sets
+        if isinstance(v, str) or not isinstance(v, (list, tuple)) or not v or \
+                any(not isinstance(m, str) or not m for m in v) or len(set(v)) != len(v):
+            raise ValueError(f"params dataset.common.test_sets = {v!r}: give a list of distinct render modes, "
+                             f"e.g. [{', '.join(TREATMENTS)}]")
+        object.__setattr__(self, "test_sets", tuple(v))
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "SheetParams":
@@ -234,9 +252,10 @@ def contact_sheet(entries: list[dict[str, Any]], mode: str, renders: Path, sheet
 
 def make_dataset(
     version: str, vparams: VersionParams, sheet: SheetParams, renders_dir: str | Path, out_dir: str | Path,
-    progress: bool = True,
+    treatments: Sequence[str] | None = None, progress: bool = True,
 ) -> dict[str, Any]:
-    """Write the version's records, test sets, dataset_info.json, contact sheet and card."""
+    """Write the version's records, one test set per treatment (by default ``sheet.test_sets``),
+    dataset_info.json, contact sheet and card."""
     from sketch2minsurf.progress import progress as progress_bar
 
     if version not in VERSIONS:
@@ -255,16 +274,17 @@ def make_dataset(
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, str] = {}
     counts: dict[str, int] = {}
-    bar = progress_bar(total=2 + len(TREATMENTS) + 1, desc=f"dataset {version}", unit="file", disable=not progress)
+    treatments = tuple(sheet.test_sets if treatments is None else treatments)
+    bar = progress_bar(total=2 + len(treatments) + 1, desc=f"dataset {version}", unit="file", disable=not progress)
     # 1. Train and validation records.
     for split in ("train", "val"):
         recs = [_record(e, version, prompt, vparams.images, renders, out) for e in by_split[split]]
         _jsonl(out / f"{split}.jsonl", recs)
         files[split], counts[split] = f"{split}.jsonl", len(recs)
         bar.update()
-    # 2. Five test sets on the same subjects, one treatment each.
+    # 2. The test sets on the same subjects, one treatment each.
     test_sets: dict[str, list[str]] = {}
-    for tr in TREATMENTS:
+    for tr in treatments:
         modes = tuple(m.replace("{treatment}", tr) for m in vparams.test_images)
         test_sets[tr] = list(modes)
         recs = [_record(e, version, prompt, modes, renders, out) for e in by_split["test"]]
@@ -352,9 +372,9 @@ def main(argv: list[str] | None = None) -> int:
         vp = VersionParams.from_dict(a.version, versions[a.version])
         sheet = SheetParams.from_dict(section.get("common") or {})
         card = make_dataset(a.version, vp, sheet, a.renders, a.out)
-        c = card["counts"]
-        return (f"made {a.out}: {c['train']} train and {c['val']} val records, {len(TREATMENTS)} test sets of "
-                f"{c[f'test_{TREATMENTS[0]}']} records ({', '.join(TREATMENTS)}), contact_sheet.png, card.md")
+        c, sets = card["counts"], sheet.test_sets
+        return (f"made {a.out}: {c['train']} train and {c['val']} val records, {len(sets)} test sets of "
+                f"{c[f'test_{sets[0]}']} records ({', '.join(sets)}), contact_sheet.png, card.md")
 
     return run_stage(body, out=a.out, clean_stale=True,
                      start=f"dataset {a.version}: building the {a.version} records, test sets and card from {a.renders} "

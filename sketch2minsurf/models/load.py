@@ -4,12 +4,14 @@ The model goes through ``AutoModelForImageTextToText`` (Qwen2-VL, Qwen2.5-VL, Qw
 Idefics3 and the other image-text-to-text families), weights from safetensors only (a folder
 with only pickled ``.bin`` weights is refused: unpickling runs code), nothing fetched from a hub
 (``local_files_only``), and ``trust_remote_code`` off unless the caller turns it on. The
-processor is ``AutoProcessor``, except for folders written by :func:`~.tiny.save_tiny`, whose
-``s2ms_model.json`` names the processor class to use: only a processor class of this package or
-one that ``transformers`` exports by that name is taken (:func:`processor_class`), so a model
-folder cannot make the loader import code of its choosing, whatever ``trust_remote_code`` says.
-A LoRA adapter must hold ``adapter_model.safetensors`` (:func:`check_adapter`): peft would
-otherwise fall back to a pickled ``adapter_model.bin``.
+processor is the folder's stock one (:func:`~.hub.load_processor`: ``AutoProcessor``, or the
+stock Qwen class without its video side where torchvision is missing or the folder's
+``s2ms_model.json`` asks for coordinate channels). A folder written before the folders became
+hub-shaped names its processor class in ``s2ms_model.json``: only a processor class of this
+package or one that ``transformers`` exports by that name is taken (:func:`processor_class`), so
+a model folder cannot make the loader import code of its choosing, whatever
+``trust_remote_code`` says. A LoRA adapter must hold ``adapter_model.safetensors``
+(:func:`check_adapter`): peft would otherwise fall back to a pickled ``adapter_model.bin``.
 """
 
 from __future__ import annotations
@@ -66,16 +68,25 @@ def check_adapter(path: str | Path) -> Path:
     return p
 
 
+def _resolve_link(p: Path) -> Path:
+    """The folder a ``base_models`` entry with ``path:`` links to (the stage links, not copies)."""
+    link = p / "s2ms_link.json"
+    if link.is_file() and not (p / "config.json").is_file():
+        try:
+            return Path(json.loads(link.read_text())["path"])
+        except (json.JSONDecodeError, KeyError, TypeError) as e:
+            raise ValueError(f"{link}: no 'path' ({type(e).__name__}); rebuild it (dvc repro base_model)") from e
+    return p
+
+
 def load_vlm(path: str | Path, *, dtype: str = "auto", device: str | None = None, trust_remote_code: bool = False,
              attn_implementation: str | None = None):
     """``(model, processor)`` from the local folder ``path``."""
-    from transformers import AutoModelForImageTextToText, AutoProcessor
+    from transformers import AutoModelForImageTextToText
 
-    p = Path(path)
-    link = p / "s2ms_link.json"
-    if link.is_file() and not (p / "config.json").is_file():
-        # A base_models entry with `path:` (a real VLM on a GPU node): the stage links, not copies.
-        p = Path(json.loads(link.read_text())["path"])
+    from .hub import load_processor, read_model_info
+
+    p = _resolve_link(Path(path))
     if not (p / "config.json").is_file():
         raise ValueError(f"{p}: not a model folder (no config.json); give a local Hugging Face VLM folder or build the tiny one (dvc repro base_model)")
     if not any(p.glob("*.safetensors")):
@@ -86,24 +97,11 @@ def load_vlm(path: str | Path, *, dtype: str = "auto", device: str | None = None
     if device and device.startswith("cuda"):
         kwargs["device_map"] = device
     model = AutoModelForImageTextToText.from_pretrained(p, **kwargs)
-    info = p / "s2ms_model.json"
-    if info.is_file():
-        try:
-            name = json.loads(info.read_text())["processor_class"]
-        except (json.JSONDecodeError, KeyError, TypeError) as e:
-            raise ValueError(f"{info}: no processor_class ({type(e).__name__}); rebuild the model folder") from e
-        processor = processor_class(name, info).from_pretrained(p, local_files_only=True)
+    info = read_model_info(p)
+    if "processor_class" in info:  # a folder written before they were hub-shaped
+        processor = processor_class(info["processor_class"], p / "s2ms_model.json").from_pretrained(p, local_files_only=True)
     else:
-        try:
-            processor = AutoProcessor.from_pretrained(p, local_files_only=True, trust_remote_code=trust_remote_code)
-        except (ImportError, ValueError, OSError) as e:
-            # Without torchvision the stock Qwen2-VL / Qwen2.5-VL processors cannot build their video
-            # side; the video-less subclass reads the same files.
-            if json.loads((p / "config.json").read_text()).get("model_type") not in ("qwen2_vl", "qwen2_5_vl"):
-                raise ValueError(f"{p}: the processor did not load ({e}); install what it names or check the folder") from e
-            from .processor import S2MSVLProcessor
-
-            processor = S2MSVLProcessor.from_pretrained(p, local_files_only=True)
+        processor = load_processor(p, model.config.model_type, trust_remote_code=trust_remote_code)
     if device and not device.startswith("cuda"):
         model.to(device)
     return model, processor

@@ -3,7 +3,8 @@
 ``Qwen2VLProcessor`` insists on a video processor, and the one transformers ships needs
 torchvision, which cannot be installed next to this project's torch. The subclass below takes
 an image processor and a tokenizer only; ``AutoProcessor`` would then load the tokenizer alone,
-so a saved tiny model records this class's name and is loaded with it (see ``load.py``).
+so the loader builds such a class for the folder's stock processor (``hub.videoless``); the
+saved folder names the stock class (``hub.save_processor``).
 
 ``coordinate_channels`` (off unless asked for; the tiny model turns it on) replaces an image's
 colour by its luminance in the red channel and the pixel's horizontal and vertical position
@@ -22,7 +23,7 @@ from functools import lru_cache
 from transformers import Qwen2VLProcessor
 from transformers.processing_utils import ProcessorMixin
 
-__all__ = ["S2MSVLProcessor", "with_coordinates"]
+__all__ = ["S2MSVLProcessor", "with_coordinates", "as_coordinate_images"]
 
 
 @lru_cache(maxsize=8)
@@ -42,6 +43,15 @@ def with_coordinates(image):
     lum = np.asarray(image.convert("L"))
     gx, gy = _ramps(lum.shape[1], lum.shape[0])
     return Image.fromarray(np.stack([lum, gx, gy], axis=-1), mode="RGB")
+
+
+def as_coordinate_images(images) -> list:
+    """Every image of ``images`` (PIL images or arrays, one or a list) through :func:`with_coordinates`."""
+    from PIL import Image
+    from transformers.image_utils import make_flat_list_of_images
+
+    return [with_coordinates(im if isinstance(im, Image.Image) else Image.fromarray(_as_uint8_hwc(im)))
+            for im in make_flat_list_of_images(images)]
 
 
 def _as_uint8_hwc(array):
@@ -69,9 +79,5 @@ class S2MSVLProcessor(Qwen2VLProcessor):
 
     def __call__(self, images=None, text=None, **kwargs):
         if self.coordinate_channels and images is not None:
-            from PIL import Image
-            from transformers.image_utils import make_flat_list_of_images
-
-            images = [with_coordinates(im if isinstance(im, Image.Image) else Image.fromarray(_as_uint8_hwc(im)))
-                      for im in make_flat_list_of_images(images)]
+            images = as_coordinate_images(images)
         return super().__call__(images=images, text=text, **kwargs)

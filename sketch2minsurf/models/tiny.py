@@ -20,8 +20,9 @@ their vision towers know only relative positions),
 LLaVA and FastVLM through the stock ``LlavaProcessor``; the image is resized to ``image_size`` square
 (``image_size`` a multiple of 28, or of the ResNet's stride for ``fast_vlm``), so a picture is
 ``token_grid(cfg) ** 2`` tokens (``image_size / 28`` on a side, ``image_size / stride`` for ``fast_vlm``). :func:`save_tiny` writes a folder that :func:`load_vlm`
-reads like any local Hugging Face model folder, plus ``s2ms_model.json`` naming the processor
-class (``AutoProcessor`` cannot find a video-less processor by itself).
+reads like any local Hugging Face model folder and plain ``transformers`` loads like a hub
+checkpoint (stock processor files, :mod:`~sketch2minsurf.models.hub`), plus ``s2ms_model.json``
+with how it was made and whether it reads coordinate channels.
 """
 
 from __future__ import annotations
@@ -229,10 +230,18 @@ def save_tiny(model, processor, out_dir: str | Path, info: Mapping[str, Any]) ->
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     model.save_pretrained(out, safe_serialization=True)
-    processor.save_pretrained(out)
+    _save_hub_files(model, processor, out, info)
+
+
+def _save_hub_files(model, processor, out: Path, info: Mapping[str, Any]) -> None:
+    """The processor as the family's stock one (``hub.save_processor``) and ``s2ms_model.json``
+    with what no stock file holds (``coordinate_channels``, how the model was made)."""
     from sketch2minsurf.skeleton import atomic_write_text
 
-    meta = {"processor_class": f"{type(processor).__module__}.{type(processor).__name__}", **dict(info)}
+    from .hub import save_processor
+
+    save_processor(processor, out, model.config.model_type)
+    meta = {"coordinate_channels": bool(getattr(processor, "coordinate_channels", False)), **dict(info)}
     atomic_write_text(out / MODEL_INFO, json.dumps(meta, indent=2, default=str) + "\n")
 
 

@@ -111,6 +111,7 @@ def run_stage(name: str, stage: StageParams, params: TrainParams, *, base_model:
     """Train one stage into ``out_dir`` (see the module docstring); returns its ``run.json``."""
     import torch
 
+    from sketch2minsurf.models.hub import save_processor
     from sketch2minsurf.models.load import load_vlm
 
     from .data import S2MSCollator, S2MSDataset
@@ -173,7 +174,8 @@ def run_stage(name: str, stage: StageParams, params: TrainParams, *, base_model:
             trainer.accelerator.wait_for_everyone()  # rank 0 writes the adapter the next stage reads
             return info
         model.save_pretrained(str(out / "adapter"), safe_serialization=True)
-        processor.save_pretrained(str(out / "adapter"))
+        # The stock processor files, so tools without this package read the adapter folder too.
+        save_processor(processor, out / "adapter", model.base_model.model.config.model_type)
         curves = out / "curves.csv"
         keys = sorted({k for h in callback.history for k in h})
         atomic_write_text(curves, ",".join(keys) + "\n" + "".join(",".join(str(h.get(k, "")) for k in keys) + "\n" for h in callback.history))

@@ -38,7 +38,8 @@ def test_build_save_load_same_logits(arch, tiny_data, tmp_path):
     save_tiny(model, proc, tmp_path / "m", {"kind": "test"})
     assert list((tmp_path / "m").glob("*.safetensors"))
     loaded, proc2 = load_vlm(tmp_path / "m", dtype="float32")
-    assert type(proc2).__name__ == ("LlavaProcessor" if arch in ("llava", "fast_vlm") else "S2MSVLProcessor")
+    stock = {"qwen2_vl": "Qwen2VLProcessor", "qwen2_5_vl": "Qwen2_5_VLProcessor"}
+    assert type(proc2).__name__ == ("LlavaProcessor" if arch in ("llava", "fast_vlm") else f"Videoless{stock[arch]}")
     assert loaded.config.model_type == arch
     batch = S2MSCollator(proc2, 512)(recs[:2])
     batch.pop("labels"), batch.pop("s2ms_gt")
@@ -125,9 +126,10 @@ def test_fast_vlm_is_a_resnet_tower_with_a_qwen2_language_model(tmp_path):
     assert not any(m.training for m in norms) and all(m.training for n, m in lora.named_modules() if n.endswith("lora_A"))
 
 
-def test_saved_info_names_processor(tiny_model_dir):
+def test_saved_files_name_the_stock_processor(tiny_model_dir):
     info = json.loads((tiny_model_dir / "s2ms_model.json").read_text())
-    assert info["processor_class"].endswith("S2MSVLProcessor")
+    assert "processor_class" not in info and info["coordinate_channels"] is False
+    assert json.loads((tiny_model_dir / "processor_config.json").read_text())["processor_class"] == "Qwen2VLProcessor"
 
 
 def test_plain_hf_folder_loads_through_auto_classes(tiny_model_dir, tmp_path):

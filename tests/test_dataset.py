@@ -229,3 +229,42 @@ def test_dvc_repro_tiny_then_noop(tmp_path):
     assert "dataset@v1" in status
     assert not any(f"dataset@{v}" in status for v in ("v2", "v3", "v4"))
     assert "renders" not in status and "subjects:" not in status
+
+
+def _llamafactory_python() -> Path | None:
+    """The Python of an environment with LLaMA-Factory: $S2MS_LLAMAFACTORY_PYTHON, or .lf-venv
+    (scripts/llamafactory_env.sh builds it; LLaMA-Factory pins transformers <= 5.6)."""
+    env = os.environ.get("S2MS_LLAMAFACTORY_PYTHON")
+    py = Path(env) if env else ROOT / ".lf-venv" / "bin" / "python"
+    return py if py.exists() else None
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(_llamafactory_python() is None, reason="no LLaMA-Factory environment: it pins transformers <= 5.6, "
+                    "so it lives in .lf-venv (scripts/llamafactory_env.sh) or at $S2MS_LLAMAFACTORY_PYTHON; the "
+                    "records are still checked against its documented ShareGPT format above")
+def test_llamafactory_reads_every_version_with_its_own_converter(built):
+    """LLaMA-Factory's dataset_info parser, reader and ShareGPT converter on every version:
+    every entry, every record, every image resolved with media_dir the version folder."""
+    folders = [built / "datasets" / v for v in VERSIONS]
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    res = subprocess.run([str(_llamafactory_python()), str(ROOT / "scripts" / "llamafactory_check.py"), *map(str, folders)],
+                         cwd=built, env=env, capture_output=True, text=True, timeout=900)
+    assert res.returncode == 0, res.stderr[-3000:]
+    report = json.loads(res.stdout.strip().splitlines()[-1])["folders"]
+    for v, folder in zip(VERSIONS, folders):
+        got = report[str(folder.resolve())]
+        want = {f: _records(folder / f"{f}.jsonl") for f in ["train", "val"] + [f"test_{t}" for t in TREATMENTS]}
+        assert got["entries"] == len(want) == len(json.loads((folder / "dataset_info.json").read_text()))
+        assert got["records"] == sum(map(len, want.values()))
+        assert got["images"] == sum(len(r["images"]) for rs in want.values() for r in rs)
+    assert report[str(folders[2].resolve())]["images"] > report[str(folders[2].resolve())]["records"]  # v3: two per record
+    # Bad input is named: a record whose image is gone fails the check with the entry and record.
+    bad = built / "datasets" / "bad_v1"  # beside the others, so the relative image paths resolve
+    shutil.copytree(folders[0], bad)
+    recs = _records(bad / "train.jsonl")
+    recs[0]["images"] = ["missing.png"]
+    (bad / "train.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    res = subprocess.run([str(_llamafactory_python()), str(ROOT / "scripts" / "llamafactory_check.py"), str(bad)],
+                         cwd=built, env=env, capture_output=True, text=True, timeout=600)
+    assert res.returncode != 0 and "missing.png did not resolve" in res.stderr, res.stderr[-2000:]

@@ -242,7 +242,23 @@ def _card_md(card: Mapping[str, Any]) -> str:
             f"- edges: {_hist(card[f'{split}_edges'])}",
             "",
         ]
-    return "\n".join(lines)
+    return "\n".join(lines + _llamafactory_md(card))
+
+
+def _llamafactory_md(card: Mapping[str, Any]) -> list[str]:
+    """How to train on this folder with LLaMA-Factory (docs/models.md has the whole config)."""
+    v = card["version"]
+    n_images = len(card["images"])
+    return [
+        "## Training on it with LLaMA-Factory",
+        f"- `dataset_dir` and `media_dir`: this folder (images resolve against `media_dir`, also when the entry is copied elsewhere); "
+        f"`dataset: s2ms_{v}_train`",
+        "- `template`: the model family's (`qwen2_vl` for Qwen2-VL and Qwen2.5-VL, `qwen3_vl`, `llava`)",
+        f"- `cutoff_len`: 4096 or more ({n_images} image(s) of 729 tokens at 750 px plus the prompt; at the default 2048 "
+        f"{'records are cut and training fails' if n_images > 1 else 'long prompts come close'})",
+        "- `image_max_pixels`: 589824 (768 x 768, the default) keeps the 750-px renders as they are",
+        "",
+    ]
 
 
 def main(argv: list[str] | None = None) -> int:

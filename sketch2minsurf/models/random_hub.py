@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["FAMILIES", "SHAPES", "build", "QWEN2_VL_TEMPLATE", "QWEN3_VL_TEMPLATE", "LLAVA_TEMPLATE"]
+__all__ = ["FAMILIES", "SHAPES", "build", "build_model", "QWEN2_VL_TEMPLATE", "QWEN3_VL_TEMPLATE", "LLAVA_TEMPLATE"]
 
 FAMILIES = ("qwen2_vl", "qwen2_5_vl", "qwen3_vl", "llava")
 #: Qwen2-VL sizes: ``tiny`` for CPU tests, and the language and vision shapes of the published
@@ -83,13 +83,23 @@ def _text(tok, hidden: int = 32, layers: int = 2, heads: int = 2, kv: int = 1, i
 
 def build(family: str, tok, out: Path, seed: int = 0, shape: str = "tiny", image_side: int | None = None,
           dtype: str = "float32", device: str | None = None) -> Path:
-    """Write a random ``family`` model with ``tok`` into ``out``; returns ``out``. ``shape`` (a key
-    of :data:`SHAPES`, Qwen2-VL only beyond ``tiny``), ``image_side`` (pixels on a side after
+    """Write a random ``family`` model with ``tok`` into ``out`` (:func:`build_model`); returns ``out``."""
+    from .hub import save_processor
+
+    model, proc = build_model(family, tok, seed=seed, shape=shape, image_side=image_side, dtype=dtype, device=device)
+    out.mkdir(parents=True, exist_ok=True)
+    model.save_pretrained(out, safe_serialization=True)
+    save_processor(proc, out, model.config.model_type)
+    return out
+
+
+def build_model(family: str, tok, seed: int = 0, shape: str = "tiny", image_side: int | None = None,
+                dtype: str = "float32", device: str | None = None):
+    """``(model, processor)``: a random ``family`` model with ``tok``. ``shape`` (a key of
+    :data:`SHAPES`, Qwen2-VL only beyond ``tiny``), ``image_side`` (pixels on a side after
     resizing; the family's tiny default otherwise), ``dtype`` and ``device`` of the weights."""
     import torch
     import transformers as tf
-
-    from .hub import save_processor
 
     torch.manual_seed(seed)
     ids = {t: tok.convert_tokens_to_ids(t) for t in ("<|image_pad|>", "<|video_pad|>", "<|vision_start|>", "<|vision_end|>")}
@@ -109,10 +119,7 @@ def build(family: str, tok, out: Path, seed: int = 0, shape: str = "tiny", image
     tok.chat_template = proc.chat_template  # one template in the folder, the family's
     model.generation_config.eos_token_id = tok.eos_token_id
     model.generation_config.pad_token_id = tok.pad_token_id
-    out.mkdir(parents=True, exist_ok=True)
-    model.save_pretrained(out, safe_serialization=True)
-    save_processor(proc, out, model.config.model_type)
-    return out
+    return model, proc
 
 
 def _model_and_processor(family: str, tok, tf, qwen: dict, px: int, shape: dict, image_side: int | None):

@@ -89,3 +89,72 @@ def test_hub_shaped_real_families_train_and_evaluate_through_dvc(tmp_path: Path)
         # Two images of each of the five test sets, one sample each, scored against the truth.
         assert len(preds) == 5 * 2, (key, len(preds))
         assert metrics and eval_runs[key].info.status == "FINISHED", key
+
+
+def nightly_overlay(folder: Path) -> dict:
+    """params.gpu.yaml with its base model's `path:` on ``folder`` and the tiny sizes: what the
+    `reevaluate/gpu-nightly` deployment merges, shrunk to a CPU (float32, one thread)."""
+    from flows.dag import merge_params
+
+    gpu = yaml.safe_load((ROOT / "params.gpu.yaml").read_text())
+    tiny = yaml.safe_load((ROOT / TINY_PARAMS).read_text())
+    over = merge_params(gpu, {k: v for k, v in tiny.items() if k not in ("base_models", "train_rows", "rows", "replace_sections")})
+    over["base_models"] = {"vlm": {"path": str(folder)}}
+    over["train_rows"] = {"v3_2": {"base_model": "vlm", "version": "v4", "recipe": "single", "single": {"steps": 1}},
+                          "v4_2": {"base_model": "vlm", "version": "v4", "recipe": "two_stage", "stage1": {"beta": 0.5, "steps": 1},
+                                   "stage2": {"beta": 1.6, "steps": 1}}}
+    over["rows"] = tiny["rows"]
+    over["replace_sections"] = ["base_models", "train_rows", "rows", "baselines"]
+    over["train"]["lora"] = gpu["train"]["lora"]  # the profile's adapter (rank 64, all linear layers), not the tiny one
+    over["train"].update(dtype="float32", gradient_checkpointing=False, num_threads=1, batch_size=2, grad_accum=1, save_steps=2)
+    over["evaluate"].update(max_images=2, samples=1, batch_size=2, max_new_tokens=64, num_threads=1)
+    return over
+
+
+@pytest.mark.slow
+def test_gpu_nightly_deployment_reevaluates_on_a_path_base_model(repo_copy: Path, tmp_path: Path, prefect_env: dict[str, str]):
+    """`reevaluate/gpu-nightly` from prefect.yaml, on the GPU profile whose base model is a
+    hub-shaped folder given by `path:`, at tiny size: the deployment a GPU node would run."""
+    import subprocess
+
+    from sketch2minsurf.models.tokenizer import train_tokenizer
+    from sketch2minsurf.prompts import get_prompt
+    from sketch2minsurf.training.data import load_records
+
+    from .conftest import BIN, api, stop
+
+    repo, env = repo_copy, prefect_env
+    ds, _ = make_tiny_dataset(tmp_path / "tok_data")
+    texts = [r.target for r in load_records(ds / "train.jsonl")] + [get_prompt("TextDetailed")]
+    folder = build("qwen2_vl", train_tokenizer(texts, 320), tmp_path / "hub" / "qwen2_vl")
+    (repo / "params.nightly.yaml").write_text(yaml.safe_dump(nightly_overlay(folder), sort_keys=False))
+    spec = yaml.safe_load((repo / "prefect.yaml").read_text())
+    pool = next(d for d in spec["deployments"] if d["name"] == "gpu-nightly")["work_pool"]["name"]
+    prefect = str(BIN / "prefect")
+    run([prefect, "work-pool", "create", pool, "--type", "process"], cwd=repo, env=env)
+    run([prefect, "--no-prompt", "deploy", "--name", "gpu-nightly"], cwd=repo, env=env)
+    out = run([prefect, "deployment", "run", "reevaluate/gpu-nightly", "--param", "params_overlay=params.nightly.yaml",
+               "--param", 'rows=["v4.2"]'], cwd=repo, env=env)
+    import re
+
+    run_id = re.search(r"UUID: ([0-9a-f-]{36})", out).group(1)
+    log = tmp_path / "worker.log"
+    with open(log, "w") as f:
+        worker = subprocess.Popen([prefect, "worker", "start", "--pool", pool, "--run-once"], cwd=repo, env=env,
+                                  stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        worker.wait(timeout=2400)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"worker still running after 2400 s:\n{log.read_text()[-4000:]}")
+    finally:
+        stop(worker)
+    fr = api(env["PREFECT_API_URL"], f"/flow_runs/{run_id}")
+    assert fr["state_type"] == "COMPLETED", log.read_text()[-4000:]
+    params = yaml.safe_load((repo / "params.yaml").read_text())
+    assert params["base_models"] == {"vlm": {"path": str(folder)}} and params["train"]["lora"]["rank"] == 64
+    link = json.loads((repo / "data" / "models" / "vlm" / "s2ms_link.json").read_text())
+    assert Path(link["path"]) == folder.resolve()
+    train = json.loads((repo / "data" / "train" / "v4_2" / "train.json").read_text())
+    assert train["base_model"] == "data/models/vlm" and set(train["runs"]) == {"stage1", "stage2"}
+    assert json.loads((repo / "data" / "eval" / "v4_2" / "metrics.json").read_text())
+    assert (repo / "reports" / "ablation.md").is_file()

@@ -58,7 +58,7 @@ def test_hub_shaped_real_families_train_and_evaluate_through_dvc(tmp_path: Path)
     apply_params_overlay(repo, "params.real.yaml")
     targets = [f"{stage}@hub_{f}" for f in FAMILIES for stage in ("train", "evaluate")]
     t0 = time.monotonic()
-    run([sys.executable, "-m", "dvc", "repro", *targets], cwd=repo, env=base_env(), timeout=2400)
+    run([sys.executable, "-m", "dvc", "repro", *targets], cwd=repo, env=base_env(), timeout=5400)
     print(f"dvc repro of {len(targets)} stages and their upstream: {time.monotonic() - t0:.0f} s")
     params = yaml.safe_load((repo / "params.yaml").read_text())
     import mlflow

@@ -108,7 +108,12 @@ stages:
         - sketch2minsurf/__init__.py
         - sketch2minsurf/frames.py
         - sketch2minsurf/io.py
-        - sketch2minsurf/models
+        - sketch2minsurf/models/__init__.py
+        - sketch2minsurf/models/hub.py
+        - sketch2minsurf/models/load.py
+        - sketch2minsurf/models/processor.py
+        - sketch2minsurf/models/tiny.py
+        - sketch2minsurf/models/tokenizer.py
         - sketch2minsurf/progress.py
         - sketch2minsurf/prompts.py
         - sketch2minsurf/settings.py
@@ -143,7 +148,12 @@ stages:
         - sketch2minsurf/frames.py
         - sketch2minsurf/io.py
         - sketch2minsurf/metrics.py
-        - sketch2minsurf/models
+        - sketch2minsurf/models/__init__.py
+        - sketch2minsurf/models/hub.py
+        - sketch2minsurf/models/load.py
+        - sketch2minsurf/models/processor.py
+        - sketch2minsurf/models/tiny.py
+        - sketch2minsurf/models/tokenizer.py
         - sketch2minsurf/progress.py
         - sketch2minsurf/prompts.py
         - sketch2minsurf/scoring.py
@@ -190,7 +200,12 @@ stages:
         - sketch2minsurf/grammar.py
         - sketch2minsurf/io.py
         - sketch2minsurf/metrics.py
-        - sketch2minsurf/models
+        - sketch2minsurf/models/__init__.py
+        - sketch2minsurf/models/hub.py
+        - sketch2minsurf/models/load.py
+        - sketch2minsurf/models/processor.py
+        - sketch2minsurf/models/tiny.py
+        - sketch2minsurf/models/tokenizer.py
         - sketch2minsurf/progress.py
         - sketch2minsurf/prompts.py
         - sketch2minsurf/scoring.py
@@ -251,7 +266,12 @@ stages:
         - sketch2minsurf/grammar.py
         - sketch2minsurf/io.py
         - sketch2minsurf/metrics.py
-        - sketch2minsurf/models
+        - sketch2minsurf/models/__init__.py
+        - sketch2minsurf/models/hub.py
+        - sketch2minsurf/models/load.py
+        - sketch2minsurf/models/processor.py
+        - sketch2minsurf/models/tiny.py
+        - sketch2minsurf/models/tokenizer.py
         - sketch2minsurf/progress.py
         - sketch2minsurf/prompts.py
         - sketch2minsurf/render/__init__.py

@@ -16,7 +16,7 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
     log=.venv/install.log
     echo "setting up .venv (torch 2.13.0 CPU wheel, then the project and its extras; log: $log)" >&2
     if ! { .venv/bin/python -m pip install "torch==2.13.0" \
-           && .venv/bin/python -m pip install -e ".[geometry,ml,dev,data,pipeline]"; } >"$log" 2>&1; then
+           && .venv/bin/python -m pip install -e ".[geometry,ml,dev,data,pipeline,studio]"; } >"$log" 2>&1; then
         tail -n 25 "$log" >&2
         echo "error: installing the project failed; the full log is in $log" >&2
         exit 1
@@ -33,5 +33,27 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1'; then
             >.venv/apt.log 2>&1 || echo "warning: apt-get could not install $egl_pkgs (see .venv/apt.log); rendering will fail" >&2
     else
         echo "warning: libEGL not found; rendering needs it: apt-get install -y $egl_pkgs" >&2
+    fi
+fi
+# The studio's page: three.js from the npm registry, pinned by package-lock.json (npm ci
+# installs exactly the locked versions); the studio serves it itself, so no CDN is needed.
+web=sketch2minsurf/studio/web
+if [ ! -d "$web/node_modules/three" ]; then
+    if command -v npm >/dev/null 2>&1; then
+        echo "installing three.js for the studio's page (npm ci in $web)" >&2
+        (cd "$web" && npm ci --no-audit --no-fund >../../../.venv/npm.log 2>&1) \
+            || echo "warning: npm ci failed (see .venv/npm.log); the studio's 3-D view will not load" >&2
+    else
+        echo "warning: npm not found; the studio's 3-D view needs it: apt-get install -y npm, then rerun" >&2
+    fi
+fi
+# The studio's browser test drives Debian's chromium through Playwright (no downloaded browser).
+if ! command -v chromium >/dev/null 2>&1; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+        echo "installing chromium for the studio's browser test" >&2
+        { apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium; } \
+            >>.venv/apt.log 2>&1 || echo "warning: apt-get could not install chromium (see .venv/apt.log); the browser test will be skipped" >&2
+    else
+        echo "warning: chromium not found; the studio's browser test is skipped without it: apt-get install -y chromium" >&2
     fi
 fi

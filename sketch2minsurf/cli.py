@@ -180,12 +180,14 @@ def _register_heavy_commands() -> None:
     from .evaluation.cli import learning_check_command, predict_command
     from .render.cli import render_command
     from .report.cli import table_command
+    from .studio.cli import studio_command
 
     app.command("decode")(decode_command)
     app.command("render")(render_command)
     app.command("learning-check")(learning_check_command)
     app.command("predict")(predict_command)
     app.command("table")(table_command)
+    app.command("studio")(studio_command)
 
 
 _register_heavy_commands()

@@ -21,7 +21,8 @@ from typing import List, Optional
 
 import typer
 
-__all__ = ["predict_command", "learning_check_command", "write_prediction", "MAX_IMAGE_PIXELS"]
+__all__ = ["predict_command", "learning_check_command", "write_prediction", "check_image", "resolve_adapter",
+           "MAX_IMAGE_PIXELS"]
 
 #: Largest sketch read (pixels), checked from the header before any pixel is decoded; the
 #: datasets' images are 750 x 750.
@@ -33,7 +34,7 @@ def _fail(message: str) -> None:
     raise typer.Exit(2)
 
 
-def _adapter(path: Optional[Path]) -> tuple[Optional[Path], Optional[str]]:
+def resolve_adapter(path: Optional[Path]) -> tuple[Optional[Path], Optional[str]]:
     """``(adapter folder, prompt override)``: an adapter folder, or what a training folder's ``train.json`` names."""
     if path is None:
         return None, None
@@ -60,6 +61,34 @@ def _check_out_dir(out: Path) -> None:
         raise ValueError(f"{out}: {parent} is not a folder; -o takes an output folder")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise ValueError(f"{out}: {parent} is not writable; give a writable output folder")
+
+
+def check_image(im: Path) -> None:
+    """``ValueError`` (one line) unless ``im`` is a readable image of at most
+    :data:`MAX_IMAGE_PIXELS`; the size comes from the header, so a decompression bomb is
+    refused before any pixel is decoded."""
+    import warnings
+
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with warnings.catch_warnings():
+            # Pillow only warns between its limit and twice it; the size check below refuses
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            with Image.open(im) as f:  # reads the header only
+                w, h = f.size
+                if w * h <= MAX_IMAGE_PIXELS:
+                    f.verify()
+            if w * h <= MAX_IMAGE_PIXELS:
+                with Image.open(im) as f:  # verify() checks the chunks; load() decodes the pixels
+                    f.load()
+    except Image.DecompressionBombError as e:
+        raise ValueError(f"{im}: image too large ({e}); give a sketch of at most 4096 x 4096 pixels") from e
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
+        raise ValueError(f"{im}: not a readable image ({e})") from e
+    if w * h > MAX_IMAGE_PIXELS:
+        raise ValueError(f"{im}: image too large ({w} x {h} pixels; at most {MAX_IMAGE_PIXELS:,}, "
+                         "e.g. 4096 x 4096); give a smaller sketch")
 
 
 def write_prediction(text: str, version: str, out: Optional[Path], decode: bool = False, repair: bool = True) -> dict:
@@ -138,32 +167,11 @@ def predict_command(
         for im in images:
             if not im.is_file():
                 raise ValueError(f"{im}: no such image file")
-        from PIL import Image, UnidentifiedImageError
-
-        import warnings
-
         for im in images:
-            try:
-                with warnings.catch_warnings():
-                    # Pillow only warns between its limit and twice it; the size check below refuses
-                    warnings.simplefilter("ignore", Image.DecompressionBombWarning)
-                    with Image.open(im) as f:  # reads the header only
-                        w, h = f.size
-                        if w * h <= MAX_IMAGE_PIXELS:
-                            f.verify()
-                    if w * h <= MAX_IMAGE_PIXELS:
-                        with Image.open(im) as f:  # verify() checks the chunks; load() decodes the pixels
-                            f.load()
-            except Image.DecompressionBombError as e:
-                raise ValueError(f"{im}: image too large ({e}); give a sketch of at most 4096 x 4096 pixels") from e
-            except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
-                raise ValueError(f"{im}: not a readable image ({e})") from e
-            if w * h > MAX_IMAGE_PIXELS:
-                raise ValueError(f"{im}: image too large ({w} x {h} pixels; at most {MAX_IMAGE_PIXELS:,}, "
-                                 "e.g. 4096 x 4096); give a smaller sketch")
+            check_image(im)
         if temperature < 0 or not 0 < top_p <= 1 or max_new_tokens < 1:
             raise ValueError("--temperature >= 0, --top-p in (0, 1] and --max-new-tokens >= 1 needed")
-        adapter_dir, trained_prompt = _adapter(adapter)
+        adapter_dir, trained_prompt = resolve_adapter(adapter)
         prompt_text = get_prompt(prompt or trained_prompt or spec.prompt)
 
         from sketch2minsurf.models.load import load_model

@@ -21,6 +21,7 @@ const studio = {
   lastFiles: null,
   lastReport: null,
   model: null,
+  shown: { surface: 0, shell: 0 },  // triangles of the meshes in the 3-D view
 };
 window.studio = studio;
 
@@ -79,6 +80,7 @@ function newSkeleton(sk) {
   setSkeleton(sk);
   surfaceGroup.clear();
   shellGroup.clear();
+  studio.shown = { surface: 0, shell: 0 };
   $('report').replaceChildren();
   $('downloads').replaceChildren();
   studio.lastFiles = null;
@@ -423,6 +425,12 @@ function loadMesh(url, material) {
   });
 }
 
+function triangles(group) {
+  let n = 0;
+  group.traverse((o) => { if (o.isMesh) n += (o.geometry.index ? o.geometry.index.count : o.geometry.attributes.position.count) / 3; });
+  return n;
+}
+
 function showReport(report) {
   const yes = (v) => (v ? '<span class="good">yes</span>' : '<span class="bad">no</span>');
   const num = (v, d = 4) => (v == null ? '-' : Number(v).toPrecision(d));
@@ -497,6 +505,7 @@ async function decode() {
     const [surface, shell] = await Promise.all([loadMesh(res.files['surface.glb'], surfaceMaterial), loadMesh(res.files['solid.glb'], shellMaterial)]);
     surfaceGroup.clear(); surfaceGroup.add(surface);
     shellGroup.clear(); shellGroup.add(shell);
+    studio.shown = { surface: triangles(surface), shell: triangles(shell) };
     renderer.render(scene, camera);
     studio.timings.decode = performance.now() - t0;
     studio.lastFiles = res.files;

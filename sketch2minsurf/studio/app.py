@@ -134,16 +134,18 @@ def _number(obj: dict, key: str, default: Any) -> Any:
 
 
 def _written(later: dict[str, asyncio.Future], rid: str, future: asyncio.Future) -> None:
-    """Forget a finished download task, unless it failed: a GET of its files then says why."""
-    if future.cancelled() or future.exception() is None:
-        later.pop(rid, None)
+    """Forget a finished task writing a folder's download files (a failed one is tried again by
+    the next GET)."""
+    later.pop(rid, None)
+    if not future.cancelled():
+        future.exception()  # retrieved: the GETs waiting on it answered with it
 
 
 def create_app(settings: StudioSettings) -> FastAPI:
     outputs = Outputs(settings.out_dir, settings.keep_last, settings.keep_seconds)
     predictor = Predictor(settings.model, settings.adapter, settings.version, settings.max_new_tokens, settings.max_nodes)
     state: dict[str, Any] = {}
-    later: dict[str, asyncio.Future] = {}  # request id -> the task writing its download formats
+    later: dict[str, asyncio.Future] = {}  # request id -> the task writing its download formats now
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -250,20 +252,29 @@ def create_app(settings: StudioSettings) -> FastAPI:
             return error(500, e)
         except ValueError as e:  # DecodeError, SkeletonError, RepairError: what the decoder refuses
             return error(422, e)
-        # The other formats are written next; a GET of one of them waits for it (files()).
-        later[rid] = asyncio.ensure_future(state["pool"].downloads(str(folder)))
-        later[rid].add_done_callback(lambda f, rid=rid: _written(later, rid, f))
+        # The other formats are written when one of them is first asked for (files()): a designer
+        # decodes many times and downloads once, and the Rhino file alone costs more than a decode.
         files = {n: outputs.url(rid, n) for n in FILES if n in LATER_FILES or (folder / n).is_file()}
         return {**res, "files": files}
 
     @app.get("/files/{path:path}")
     async def files(path: str):
         rid, _, name = path.partition("/")
-        if rid in later and name in LATER_FILES:
+        if name in LATER_FILES:
             try:
-                await asyncio.shield(later[rid])
-            except Exception as e:  # the decode's own files are still there; say why these are not
-                return error(500, f"the download files were not written: {e}")
+                outputs.resolve(f"{rid}/report.json")  # a decode's folder, checked like any file URL
+            except PathRefused as e:
+                return error(400, e)
+            except FileNotFoundError as e:
+                return error(404, e)
+            if not (outputs.root / rid / name).exists():
+                if rid not in later:
+                    later[rid] = asyncio.ensure_future(state["pool"].downloads(str(outputs.root / rid)))
+                    later[rid].add_done_callback(lambda f, rid=rid: _written(later, rid, f))
+                try:
+                    await asyncio.shield(later[rid])
+                except Exception as e:  # the decode's own files are still there; say why these are not
+                    return error(500, f"the download files were not written: {e}")
         try:
             real = outputs.resolve(path)
         except PathRefused as e:

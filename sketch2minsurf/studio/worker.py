@@ -1,11 +1,11 @@
-"""What a decoder process does for one ``POST /api/decode``: the decoder's own calls, nothing more.
+"""What a decoder process does for the studio: the decoder's own calls, nothing more.
 
 The functions run in a worker of the studio's process pool (:mod:`.decodes`), so the event loop
 never waits on a decode; their arguments and results are plain JSON-able values. A decode writes
-what the page shows first (:func:`decode_to_folder`: the PLY and GLB meshes, the report, the
-skeleton) and answers; the other download formats follow in a second task
-(:func:`write_downloads`), because the Rhino file alone takes longer to write than a 16-node
-decode takes to compute.
+what the page shows (:func:`decode_to_folder`: the PLY and GLB meshes, the report, the skeleton)
+and answers; the other download formats are written by a second task (:func:`write_downloads`)
+when the first of them is downloaded, because the Rhino file alone takes longer to write than a
+16-node decode takes to compute, and a designer decodes many times for each download.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ __all__ = ["warm_up", "decode_to_folder", "write_downloads", "SHOWN_FORMATS", "L
 
 #: Written with the decode (the page loads the GLB meshes) ...
 SHOWN_FORMATS = ("glb",)
-#: ... and by :func:`write_downloads` right after it.
+#: ... and by :func:`write_downloads` when one of them is first asked for.
 LATER_FORMATS = ("obj", "stl", "3dm")
 #: Every file of a decode's folder, in the order the page lists the downloads.
 FILES = ("surface.3dm", "surface.glb", "surface.obj", "surface.stl", "surface.ply",

@@ -158,6 +158,8 @@ def test_bodies_over_the_limit_are_413_and_the_server_keeps_serving(server):
         "/files/%2Fetc%2Fpasswd",
         "/files/..%5C..%5Cetc%5Cpasswd",
         "/files/0123456789abcdef0123456789abcdef/../../x",
+        "/files/0123456789abcdef0123456789abcdef/surface.3dm",
+        "/files/..%2Fsurface.3dm",
     ],
 )
 def test_file_urls_cannot_escape_the_output_folder(server, path):

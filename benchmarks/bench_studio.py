@@ -13,6 +13,8 @@ waits for the model, and drives the page in headless Debian chromium (Playwright
 * **16-node decode round trip**: the Decode button's request to the surface and shell shown in
   the 3-D view (the page's own ``performance.now()`` around it) for the decoder's 16-node
   benchmark skeleton ``grid16``; the first decode of the session is reported apart (warm-up);
+  the decoder's own ``report["seconds"]`` is printed beside it, so the studio's share (HTTP, the
+  pool, writing the files, loading and drawing the GLB meshes) shows even on a busy machine;
 * **predict round trip**: a test sketch handed to the page's file input to the predicted skeleton
   drawn (upload, generation under the grammar, parsing), one different sketch per repeat.
 
@@ -72,6 +74,18 @@ def start_server(args, out: Path) -> tuple[subprocess.Popen, str]:
     raise SystemExit("error: the studio did not come up with its model within 120 s of polls")
 
 
+def save_screenshot(pg, path: Path) -> None:
+    """The page as a small PNG for the README (fewer colours keep the file small)."""
+    from PIL import Image
+
+    raw = path.with_suffix(".full.png")
+    pg.screenshot(path=str(raw))
+    img = Image.open(raw).convert("RGB")
+    img = img.resize((1100, round(img.height * 1100 / img.width)), Image.LANCZOS)
+    img.quantize(colors=64, method=Image.Quantize.MEDIANCUT).save(path, optimize=True)
+    raw.unlink()
+
+
 def summary(xs: list[float]) -> str:
     if not xs:
         return "-"
@@ -85,11 +99,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--images", type=Path, help="folder of test sketches (default: the studio's own default)")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--json", type=Path, help="also write the raw figures here")
+    ap.add_argument("--screenshot", type=Path,
+                    help="at the end, decode the last prediction and save the page here (PNG, 1100 pixels wide, 64 colours)")
     args = ap.parse_args(argv)
     from playwright.sync_api import sync_playwright
 
     load_before = os.getloadavg()
-    res: dict[str, list[float]] = {"interactive": [], "decode_first": [], "decode": [], "predict": []}
+    res: dict[str, list[float]] = {"interactive": [], "decode_first": [], "decode": [], "decoder_seconds": [], "predict": []}
     with tempfile.TemporaryDirectory(prefix="s2ms-bench-studio-") as tmp:
         proc, url = start_server(args, Path(tmp))
         try:
@@ -115,6 +131,8 @@ def main(argv: list[str] | None = None) -> int:
                     if pg.evaluate("window.studio.decodes") < k + 1:
                         raise SystemExit(f"error: decode failed: {pg.text_content('#status')}")
                     res["decode_first" if k == 0 else "decode"].append(pg.evaluate("window.studio.timings.decode") / 1000)
+                    if k:
+                        res["decoder_seconds"].append(pg.evaluate("window.studio.lastReport.seconds"))
                 if health["model_state"] == "ready" and overlays:
                     for k in range(args.repeats):
                         name = overlays[k % len(overlays)]
@@ -128,6 +146,12 @@ def main(argv: list[str] | None = None) -> int:
                         if not t:
                             raise SystemExit(f"error: predict failed: {pg.text_content('#status')}")
                         res["predict"].append(t / 1000)
+                if args.screenshot:
+                    n = pg.evaluate("window.studio.decodes")
+                    pg.click("#decode")
+                    pg.wait_for_function(f"window.studio.decodes > {n} || document.getElementById('status').className === 'error'",
+                                         timeout=300_000)
+                    save_screenshot(pg, args.screenshot)
                 browser.close()
         finally:
             proc.terminate()
@@ -138,6 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     print("| what | measured | target |\n|---|---|---|")
     print(f"| page interactive | {summary(res['interactive'])} | < 2 s |")
     print(f"| 16-node decode round trip (request to surface shown) | {summary(res['decode'])}; first of the session {summary(res['decode_first'])} | <= 1.5 s |")
+    over = [a - b for a, b in zip(res["decode"], res["decoder_seconds"])]
+    print(f"| of which the decoder itself (report seconds) | {summary(res['decoder_seconds'])}; the rest (HTTP, pool, files, GLB load, drawing) {summary(over)} | |")
     print(f"| predict round trip (upload to skeleton drawn) | {summary(res['predict'])} | <= 2 s |")
     if args.json:
         args.json.write_text(json.dumps({"health": health, "load": [load_before, load_after], **res}, indent=2) + "\n")

@@ -508,6 +508,12 @@ async function decode() {
     studio.shown = { surface: triangles(surface), shell: triangles(shell) };
     renderer.render(scene, camera);
     studio.timings.decode = performance.now() - t0;
+    const fixes = (res.report.repair || []).length;
+    if (fixes) {
+      // The surface is that of the repaired skeleton: show that one (Undo returns to the one sent).
+      setSkeleton(res.skeleton, { keepSelection: true });
+      frameSkeleton();
+    }
     studio.lastFiles = res.files;
     studio.lastReport = res.report;
     studio.decodes += 1;
@@ -515,7 +521,7 @@ async function decode() {
     showDownloads(res.files);
     $('stale').hidden = true;
     $('elapsed').textContent = `decoded in ${(studio.timings.decode / 1000).toFixed(2)} s`;
-    say(res.report.repair && res.report.repair.length ? `decoded, with ${res.report.repair.length} repair(s) (see the report)` : 'decoded');
+    say(fixes ? `decoded the repaired skeleton: ${fixes} change(s), listed in the report; Undo returns to yours` : 'decoded');
   } catch (e) {
     $('elapsed').textContent = '';
     say(e.message, true);

@@ -169,6 +169,11 @@ def create_app(settings: StudioSettings) -> FastAPI:
         parts = [f"{'.'.join(str(x) for x in e.get('loc', ())[1:]) or 'body'}: {e.get('msg')}" for e in exc.errors()]
         return error(400, "; ".join(parts) or "bad request")
 
+    @app.exception_handler(Exception)
+    async def crashed(request: Request, exc: Exception):
+        # a bug, not bad input: still one line for the page, and the server goes on
+        return error(500, f"internal error ({type(exc).__name__}: {exc}); please report it")
+
     @app.get("/api/health")
     async def health():
         return {"status": "ok", "model": predictor.name, "model_state": predictor.state,

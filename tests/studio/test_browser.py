@@ -1,7 +1,7 @@
 """The studio's page in a real browser: headless Debian chromium driven by Playwright.
 
 One walk through the page's own controls: open an example skeleton, decode it, move a node with
-the inspector (undo and redo it), decode again, download the Rhino file and read it back with
+the inspector and drag it with the mouse on the 3-D view's arrows (undo and redo each), decode again, download the Rhino file and read it back with
 rhino3dm, add, retype and delete an edge, save the skeleton JSON, and keep a screenshot
 (``out/test-artifacts/studio.png``, or ``$S2MS_TEST_ARTIFACTS``).
 """
@@ -102,6 +102,27 @@ def test_the_page_edits_decodes_and_downloads(page, tmp_path):
     pg.click("#redo")
     assert pg.evaluate("window.studio.skeleton.nodes[0].x") == pytest.approx(x0 - 0.1)
 
+    # drag the selected node's X arrow (TransformControls) with the mouse: x grows, y and z stay
+    pg.select_option("#node-select", "0")
+    before = pg.evaluate("window.studio.skeleton.nodes[0]")
+    for off in (0.2, 0.15, 0.25):  # a point on the arrow's shaft, beside the node
+        sx, sy = pg.evaluate(f"window.studio.project({before['x']} + {off}, {before['y']}, {before['z']})")
+        pg.mouse.move(sx, sy)
+        pg.mouse.down()
+        pg.mouse.move(sx + 30, sy, steps=4)
+        pg.mouse.move(sx + 60, sy, steps=4)
+        pg.mouse.up()
+        after = pg.evaluate("window.studio.skeleton.nodes[0]")
+        if after["x"] != before["x"]:
+            break
+    assert after["x"] > before["x"] + 0.02, (before, after)
+    assert (after["y"], after["z"]) == (before["y"], before["z"])
+    pg.click("#undo")  # one drag is one undo step
+    assert pg.evaluate("window.studio.skeleton.nodes[0]") == before
+    pg.click("#redo")
+    dragged = pg.evaluate("window.studio.skeleton.nodes[0]")
+    assert dragged == after
+
     pg.click("#decode")
     wait_decoded(pg, 2)
     assert not pg.is_visible("#stale")
@@ -117,7 +138,7 @@ def test_the_page_edits_decodes_and_downloads(page, tmp_path):
     assert meshes and meshes[0].Faces.Count > 0
     # the Rhino file holds the moved skeleton
     sk = json.loads(model.Strings["sketch2minsurf.skeleton"])
-    assert sk["nodes"][0]["x"] == pytest.approx(x0 - 0.1)
+    assert sk["nodes"][0]["x"] == pytest.approx(dragged["x"]) and dragged["x"] != pytest.approx(x0)
 
     shot = artifacts_dir() / "studio.png"
     pg.screenshot(path=str(shot))

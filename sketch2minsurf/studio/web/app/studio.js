@@ -389,6 +389,13 @@ renderer.domElement.addEventListener('pointerup', (ev) => {
   else if (!transform.axis) select(null, null);
 });
 
+// Page pixels of a camera-frame point in the 3-D view (for tests that drag with the mouse).
+studio.project = (x, y, z) => {
+  const v = new THREE.Vector3(x, y, z).project(camera);
+  const r = renderer.domElement.getBoundingClientRect();
+  return [r.left + ((v.x + 1) / 2) * r.width, r.top + ((1 - v.y) / 2) * r.height];
+};
+
 function frameSkeleton() {
   const sk = studio.skeleton;
   if (!sk.nodes.length) return;

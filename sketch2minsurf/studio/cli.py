@@ -4,11 +4,17 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import NoReturn, Optional
 
 import typer
 
 __all__ = ["studio_command"]
+
+
+def fail(message: str) -> NoReturn:
+    """One ``error:`` line on stderr and exit status 2 (docs/cli.md)."""
+    typer.echo(f"error: {' '.join(str(message).split())}", err=True)
+    raise typer.Exit(2)
 
 
 def studio_command(
@@ -26,7 +32,6 @@ def studio_command(
     """The designer's studio: sketch to skeleton to surface in the browser (README, for designers)."""
     import tempfile
 
-    from ..cli import fail
     from ..description import VERSIONS
     from .settings import StudioSettings, default_model
 

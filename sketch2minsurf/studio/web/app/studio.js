@@ -76,8 +76,9 @@ function normalise(sk) {
 }
 
 // A skeleton from elsewhere (an example, a file, the model): the old surface is not its surface.
-function newSkeleton(sk) {
+function newSkeleton(sk, example = '') {
   setSkeleton(sk);
+  $('example').value = example;
   surfaceGroup.clear();
   shellGroup.clear();
   studio.shown = { surface: 0, shell: 0 };
@@ -624,7 +625,7 @@ function wire() {
   $('predict').addEventListener('click', predict);
   $('example').addEventListener('change', (ev) => {
     const ex = examples.find((e) => e.name === ev.target.value);
-    if (ex) { newSkeleton(ex.skeleton); say(`example ${ex.name}`); }
+    if (ex) { newSkeleton(ex.skeleton, ex.name); say(`example ${ex.name}`); }
   });
   $('load').addEventListener('click', () => $('load-file').click());
   $('load-file').addEventListener('change', (ev) => { if (ev.target.files[0]) loadJson(ev.target.files[0]); ev.target.value = ''; });

@@ -58,8 +58,9 @@ def page(tmp_path):
         pg = ctx.new_page()
         errors: list[str] = []
         pg.on("pageerror", lambda e: errors.append(str(e)))
-        pg.goto(url)
-        pg.wait_for_function("window.studio && window.studio.ready", timeout=60_000)
+        # generous: on a shared two-core machine at load 20 the first load alone passed 30 s
+        pg.goto(url, timeout=180_000)
+        pg.wait_for_function("window.studio && window.studio.ready", timeout=180_000)
         yield pg, errors
         browser.close()
 

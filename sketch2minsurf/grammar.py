@@ -333,6 +333,12 @@ class TokenGrammar:
                 node = node[0].setdefault(ch, ({}, []))
             node[1].append(tid)
         self._longest = max((len(t) for t in self.vocab if t), default=1)
+        # How far a matrix template must reach: one past the longest run of matrix characters a
+        # token starts with. A token is allowed inside the matrix only if its characters up to
+        # the matrix's end are matrix characters, so no token can need a longer window (a
+        # vocabulary can hold a whole prompt as one token, and templates that long cost
+        # most of a step).
+        self._matrix_reach = max((len(t) - len(t.lstrip("012,[]")) for t in self.vocab if t), default=0) + 1
         # Most numbers one token can touch: numbers are separated by ',' or closed by ']', so a
         # token with k of them touches at most k + 1 numbers (one more for the array after).
         # Only tokens made of the characters that can follow the matrix count.
@@ -377,7 +383,7 @@ class TokenGrammar:
             out = self.eos_ids
         else:
             found: list[int] = []
-            window = g.matrix_window(state, self._longest)
+            window = g.matrix_window(state, self._matrix_reach)
             if window is None:
                 self._walk(self._root, state, found)
             else:

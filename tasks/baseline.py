@@ -28,11 +28,13 @@ def score_baseline(data: Mapping[str, Any], key: str, dataset_dir: str | Path, r
     """The evaluation half of the stage (no surfaces)."""
     from sketch2minsurf.evaluation.evaluate import evaluate_baseline
     from sketch2minsurf.evaluation.params import BASELINE_ORDER, EvaluateParams, load_baseline, row_order
+    from sketch2minsurf.evaluation.provenance import provenance_tags
 
     bp = load_baseline(data.get("baselines"), key)
     params = EvaluateParams.from_dict(data["evaluate"])
     return evaluate_baseline(key, bp, params, dataset_dir, renders_dir, out_dir,
-                             order=row_order(data["baselines"], key, BASELINE_ORDER), progress=progress)
+                             order=row_order(data["baselines"], key, BASELINE_ORDER), progress=progress,
+                             provenance=provenance_tags(data, key))
 
 
 def decode_surfaces(data: Mapping[str, Any], key: str, eval_dir: str | Path, dataset_dir: str | Path,

@@ -26,11 +26,12 @@ def evaluate(data: Mapping[str, Any], row: str, train_dir: str | Path, dataset_d
              out_dir: str | Path, progress: bool = True) -> dict[str, Any]:
     from sketch2minsurf.evaluation.evaluate import evaluate_row
     from sketch2minsurf.evaluation.params import EvaluateParams, load_row, row_order
+    from sketch2minsurf.evaluation.provenance import provenance_tags
 
     rp = load_row(data.get("rows"), row)
     params = EvaluateParams.from_dict(data["evaluate"])
     return evaluate_row(row, rp, params, train_dir, dataset_dir, renders_dir, out_dir,
-                        order=row_order(data["rows"], row), progress=progress)
+                        order=row_order(data["rows"], row), progress=progress, provenance=provenance_tags(data, row))
 
 
 def main(argv: list[str] | None = None) -> int:

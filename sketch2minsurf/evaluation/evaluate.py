@@ -160,11 +160,12 @@ def _arch(base_model: Path) -> str:
 
 def evaluate_row(key: str, row: RowParams, params: EvaluateParams, train_dir: str | Path, dataset_dir: str | Path,
                  renders_dir: str | Path, out_dir: str | Path, *, order: str = "000", progress: bool = True,
-                 model=None) -> dict[str, Any]:
+                 model=None, provenance: Mapping[str, str] | None = None) -> dict[str, Any]:
     """The ``evaluate@<key>`` stage: generate, parse, score, write, log (module docstring).
 
     ``model`` may be a loaded ``(model, processor)`` pair (tests, benchmarks); by default the
-    training folder's base model and adapter are loaded.
+    training folder's base model and adapter are loaded. ``provenance`` (tags of
+    :func:`~sketch2minsurf.evaluation.provenance.provenance_tags`) is added to the run's tags.
     """
     import torch
 
@@ -197,7 +198,7 @@ def evaluate_row(key: str, row: RowParams, params: EvaluateParams, train_dir: st
 
     tags = {"s2ms.name": row.name, "s2ms.label": row.label, "s2ms.method": "model", "s2ms.tables": ",".join(row.tables),
             "s2ms.order": order, "s2ms.arch": row.arch or _arch(info.base_model), "s2ms.recipe": info.recipe,
-            "s2ms.training_runs": ",".join(info.runs.values())}
+            "s2ms.training_runs": ",".join(info.runs.values()), **dict(provenance or {})}
     run_params = {
         "version": row.version, "training": row.training, "recipe": info.recipe, "steps": info.steps,
         "beta_stage1": info.beta("stage1"), "beta_stage2": info.beta("stage2"), "temperature": row.temperature,
@@ -249,8 +250,8 @@ def prior_predictor(version: str, train_skeletons: Sequence) -> Callable[[Any], 
 
 
 def evaluate_baseline(key: str, baseline: BaselineParams, params: EvaluateParams, dataset_dir: str | Path,
-                      renders_dir: str | Path, out_dir: str | Path, *, order: str = "900", progress: bool = True
-                      ) -> dict[str, Any]:
+                      renders_dir: str | Path, out_dir: str | Path, *, order: str = "900", progress: bool = True,
+                      provenance: Mapping[str, str] | None = None) -> dict[str, Any]:
     """The ``baseline@<key>`` stage's evaluation: the same files and run as :func:`evaluate_row`.
 
     A baseline predicts a skeleton directly (``text`` is null) and once per image (``samples`` 1).
@@ -275,7 +276,7 @@ def evaluate_baseline(key: str, baseline: BaselineParams, params: EvaluateParams
         lines += score_predictions(key, name, recs, preds)
     tags = {"s2ms.name": baseline.name, "s2ms.label": baseline.label, "s2ms.method": baseline.method,
             "s2ms.tables": ",".join(baseline.tables), "s2ms.order": order, "s2ms.arch": "none", "s2ms.recipe": "none",
-            "s2ms.training_runs": ""}
+            "s2ms.training_runs": "", **dict(provenance or {})}
     run_params = {"version": baseline.version, "training": "none", "recipe": "none", "steps": 0, "beta_stage1": 0.0,
                   "beta_stage2": 0.0, "temperature": "none", "top_p": "none", "samples": 1, "images_per_set": n,
                   "constrained": "none",

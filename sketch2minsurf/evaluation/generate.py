@@ -33,7 +33,8 @@ from typing import Any, Sequence
 from sketch2minsurf.models.load import load_model
 
 # load_model: the models' own loader, re-exported
-__all__ = ["TrainingInfo", "load_training", "load_model", "generate_texts", "GrammarLogitsProcessor", "token_grammar"]
+__all__ = ["TrainingInfo", "load_training", "load_model", "generate_texts", "GrammarLogitsProcessor", "SeededSampler", "uniforms_for",
+           "token_grammar"]
 
 
 @dataclass(frozen=True)
@@ -127,7 +128,9 @@ class GrammarLogitsProcessor:
     It follows every row of the batch through the grammar (the prompt is the width of the first
     call's ``input_ids``; each later call adds one token per row) and sets the logits of every
     other token to ``-inf``. A row whose description is whole may only end; once it has ended,
-    ``generate`` pads it and its logits are left alone. Masks are cached per allowed set.
+    ``generate`` pads it whatever is chosen, so its row is masked to the end-of-sequence ids
+    (which keeps the allowed sets of a step small for :class:`SeededSampler`). Masks are cached
+    per allowed set; a step's rows are masked with one ``index_select`` of the cached rows.
     """
 
     def __init__(self, grammar, batch_size: int):
@@ -135,45 +138,106 @@ class GrammarLogitsProcessor:
         self.states = [grammar.initial] * batch_size
         self.live = [True] * batch_size
         self._seen: int | None = None
-        self._masks: dict[tuple[int, ...], Any] = {}
+        self._slot: dict[tuple[int, ...], int] = {}  # allowed set -> row of self._table
+        self._rows: list[Any] = []
+        self._table = None
+        self._end = None  # the slot of the end-of-sequence set
 
-    def _mask(self, ids: tuple[int, ...], width: int, device):
-        m = self._masks.get(ids)
-        if m is None:
+    def _index(self, ids: tuple[int, ...], width: int, device) -> int:
+        k = self._slot.get(ids)
+        if k is None:
             import torch
 
-            m = torch.ones(width, dtype=torch.bool, device=device)
-            m[[i for i in ids if i < width]] = False  # True: masked out
-            self._masks[ids] = m
-        return m
+            row = torch.full((width,), float("-inf"), device=device)
+            row[[i for i in ids if i < width]] = 0.0
+            k = self._slot[ids] = len(self._rows)
+            self._rows.append(row)
+            self._table = None
+        return k
 
     def __call__(self, input_ids, scores):
         import torch
 
         width = input_ids.shape[1]
+        g = self.grammar
         if self._seen is not None:
             last = input_ids[:, -1].tolist()
+            accepting, feed = g.grammar.accepting, g.feed
             for b, tok in enumerate(last):
                 if not self.live[b]:
                     continue
-                if self.grammar.grammar.accepting(self.states[b]):
+                if accepting(self.states[b]):
                     self.live[b] = False  # the token was an end of sequence
                     continue
-                nxt = self.grammar.feed(self.states[b], tok)
+                nxt = feed(self.states[b], tok)
                 if nxt is None:
                     raise RuntimeError(f"constrained decoding: token {tok} left the grammar (row {b}); "
                                        "another logits processor must have changed the mask")
                 self.states[b] = nxt
         self._seen = width
-        rows = [b for b in range(len(self.states)) if self.live[b]]
-        if not rows:
-            return scores
         vocab = scores.shape[-1]
-        mask = torch.stack([self._mask(self.grammar.allowed(self.states[b]), vocab, scores.device) for b in rows])
-        index = torch.tensor(rows, device=scores.device)
-        scores = scores.clone()
-        scores[index] = scores[index].masked_fill(mask, float("-inf"))
-        return scores
+        if self._end is None:
+            self._end = self._index(tuple(g.eos_ids), vocab, scores.device)
+        slots = [self._index(g.allowed(s), vocab, scores.device) if live else self._end
+                 for s, live in zip(self.states, self.live)]
+        if self._table is None:
+            self._table = torch.stack(self._rows)
+        # An additive mask: 0 where allowed, -inf elsewhere (one gather, no per-row clone).
+        return scores + self._table.index_select(0, torch.tensor(slots, device=scores.device)).to(scores.dtype)
+
+
+class SeededSampler:
+    """Temperature and top-p sampling as the last logits processor of a greedy ``generate``.
+
+    Row ``b`` draws its ``t``-th token with ``uniforms[b, t]`` (inverse transform sampling over
+    the tokens top-p keeps, the same distribution as transformers' temperature and top-p
+    warpers with ``torch.multinomial``), and the returned scores are ``-inf`` but for the drawn
+    token, so greedy decoding picks it. One random stream per row, drawn from
+    ``(seed, record, sample)``, makes a sample's text independent of the batch it was in, and
+    the allowed sets of constrained decoding are small, so the draw sorts only the ``k`` largest
+    probabilities (``k`` the widest allowed set of the step) instead of the whole vocabulary.
+    """
+
+    def __init__(self, uniforms, temperature: float, top_p: float):
+        import torch
+
+        if temperature <= 0 or not 0 < top_p <= 1:
+            raise ValueError(f"SeededSampler needs temperature > 0 and 0 < top_p <= 1 (got {temperature}, {top_p})")
+        self.u = torch.as_tensor(uniforms, dtype=torch.float64)
+        self.temperature = float(temperature)
+        self.top_p = float(top_p)
+        self.step = 0
+
+    def __call__(self, input_ids, scores):
+        import torch
+
+        if self.step >= self.u.shape[1]:
+            raise RuntimeError(f"SeededSampler: step {self.step} beyond the {self.u.shape[1]} uniforms drawn (max_new_tokens)")
+        u = self.u[:, self.step].to(scores.device)
+        self.step += 1
+        logits = scores.float() / self.temperature
+        k = int(torch.isfinite(logits).sum(-1).max())
+        probs = torch.softmax(logits, dim=-1)
+        top, idx = torch.topk(probs, max(k, 1), dim=-1) if k < probs.shape[-1] else torch.sort(probs, dim=-1, descending=True)
+        top = top.double()
+        cum = top.cumsum(-1)
+        # top-p keeps a token while the mass of the more probable ones is below top_p (always the first)
+        kept = torch.where(cum - top < self.top_p, top, torch.zeros_like(top))
+        ck = kept.cumsum(-1)
+        target = (u * ck[:, -1]).unsqueeze(-1)
+        j = torch.searchsorted(ck, target, right=True).clamp_(max=k - 1 if k > 0 else 0)
+        j = torch.minimum(j, (kept > 0).sum(-1, keepdim=True) - 1)
+        token = idx.gather(1, j)
+        out = torch.full_like(scores, float("-inf"))
+        return out.scatter_(1, token, 0.0)
+
+
+def uniforms_for(jobs: Sequence[tuple[int, int]], steps: int, seed: int):
+    """``(len(jobs), steps)`` uniforms in [0, 1): job ``(record, sample)``'s stream depends on
+    ``(seed, record, sample)`` alone (numpy's PCG64 seeded with the three)."""
+    import numpy as np
+
+    return np.stack([np.random.default_rng([seed, i, k]).random(steps) for i, k in jobs]) if jobs else np.zeros((0, steps))
 
 
 def token_grammar(proc, version: str, limits=None):
@@ -190,49 +254,118 @@ def token_grammar(proc, version: str, limits=None):
     return cache[key]
 
 
+def _image_encoder(model):
+    """The model's vision side as ``generate`` calls it before the prefill, when the model takes
+    pre-encoded images (``mm_encoder_outputs``: LLaVA, FastVLM); else ``None`` (Qwen2-VL's
+    M-RoPE positions come from the pixels' grid, so its processor's pixels go in as they are)."""
+    import inspect
+
+    supports = getattr(model, "_supports_mm_encoder_outputs", None)
+    fn = getattr(model.base_model, "get_image_features", None)
+    if supports is None or fn is None or not supports() or "image_grid_thw" in inspect.signature(fn).parameters:
+        return None
+    return fn
+
+
+def _encode_images(model, proc, encoder, paths: Sequence[str], chunk: int):
+    """The features of every distinct image (one ``(tokens, hidden)`` tensor each), each image
+    decoded, resized and encoded once, ``chunk`` images per vision forward; and whether the model
+    wants a batch's features as a list (LLaVA) or stacked (FastVLM)."""
+    from PIL import Image
+
+    feats: list = []
+    as_list = False
+    for s in range(0, len(paths), chunk):
+        pics = [Image.open(p).convert("RGB") for p in paths[s:s + chunk]]
+        pixels = proc.image_processor(images=pics, return_tensors="pt")["pixel_values"]
+        pooled = encoder(pixel_values=pixels.to(model.device, model.dtype), return_dict=True).pooler_output
+        as_list = isinstance(pooled, (list, tuple))
+        feats.extend(pooled)
+    return feats, as_list
+
+
 def generate_texts(model, proc, records: Sequence, *, batch_size: int = 16, max_new_tokens: int = 1024,
                    temperature: float = 0.0, top_p: float = 1.0, samples: int = 1, seed: int | None = 0,
                    progress: bool = True, desc: str = "generate", grammar=None) -> list[list[str]]:
     """``samples`` generated descriptions per record: ``out[i][k]`` is sample ``k`` of ``records[i]``.
 
-    ``temperature`` 0 is greedy decoding (then every sample is the same text); ``seed`` seeds
-    torch before the first batch (``None`` leaves the generator as it is). ``grammar`` (from
+    ``temperature`` 0 is greedy decoding (then every sample is the same text); otherwise
+    :class:`SeededSampler` draws sample ``k`` of record ``i`` from the stream of
+    ``(seed, i, k)``, so a text does not depend on the batch size or on the other records
+    (``seed`` ``None`` takes the stream's seed from torch's generator). ``grammar`` (from
     :func:`token_grammar`) constrains every text to the description grammar.
+
+    Models that take pre-encoded images (:func:`_image_encoder`) get every distinct image
+    encoded once, whatever ``samples`` is, and every record of a prompt template shares one
+    tokenized prompt; the others go through their processor batch by batch.
     """
     import torch
-    from PIL import Image
     from tqdm import tqdm
+    from transformers import LogitsProcessorList
 
     from sketch2minsurf.training.data import conversation
 
     if batch_size < 1 or samples < 1 or max_new_tokens < 1:
         raise ValueError(f"batch_size, samples and max_new_tokens must be >= 1 (got {batch_size}, {samples}, {max_new_tokens})")
-    if seed is not None:
-        torch.manual_seed(seed)
     sample = temperature > 0
-    kw: dict[str, Any] = dict(do_sample=True, temperature=float(temperature), top_p=float(top_p)) if sample else dict(do_sample=False)
+    if sample and seed is None:
+        seed = int(torch.randint(0, 2**62, ()).item())
     jobs = [(i, k) for i in range(len(records)) for k in range(samples)]
     out: list[list[str]] = [[""] * samples for _ in records]
     templates: dict[tuple[int, str], str] = {}
+
+    def template(r) -> str:
+        key = (len(r.images), r.prompt)
+        if key not in templates:
+            templates[key] = proc.apply_chat_template(conversation(*key), tokenize=False, add_generation_prompt=True)
+        return templates[key]
+
+    encoder = _image_encoder(model)
     with _Padding(proc.tokenizer) as pad_id, torch.no_grad(), tqdm(total=len(jobs), desc=desc, disable=not progress, unit="sample") as bar:
+        if encoder is not None:
+            paths = list(dict.fromkeys(str(p) for r in records for p in r.images))
+            where = {p: n for n, p in enumerate(paths)}
+            feats, as_list = _encode_images(model, proc, encoder, paths, max(batch_size, 1))
+            prompt_ids: dict[str, list[int]] = {}
+            for r in records:
+                t = template(r)
+                if t not in prompt_ids:
+                    from PIL import Image
+
+                    enc = proc(text=[t], images=[Image.open(p).convert("RGB") for p in r.images], return_tensors="pt")
+                    prompt_ids[t] = enc["input_ids"][0].tolist()
         for start in range(0, len(jobs), batch_size):
             batch = jobs[start:start + batch_size]
-            texts, images = [], []
-            for i, _ in batch:
-                r = records[i]
-                key = (len(r.images), r.prompt)
-                if key not in templates:
-                    templates[key] = proc.apply_chat_template(conversation(*key), tokenize=False, add_generation_prompt=True)
-                texts.append(templates[key])
-                images.extend(Image.open(p).convert("RGB") for p in r.images)
-            enc = proc(text=texts, images=images, padding=True, return_tensors="pt").to(model.device)
-            if grammar is not None:
-                from transformers import LogitsProcessorList
+            kw: dict[str, Any] = dict(do_sample=False, max_new_tokens=max_new_tokens, pad_token_id=pad_id)
+            if encoder is not None:
+                from transformers.modeling_outputs import BaseModelOutputWithPooling
 
-                kw["logits_processor"] = LogitsProcessorList([GrammarLogitsProcessor(grammar, len(batch))])
+                rows = [prompt_ids[template(records[i])] for i, _ in batch]
+                width = max(map(len, rows))
+                ids = torch.full((len(rows), width), pad_id, dtype=torch.long)
+                mask = torch.zeros((len(rows), width), dtype=torch.long)
+                for b, row in enumerate(rows):
+                    ids[b, width - len(row):] = torch.tensor(row)
+                    mask[b, width - len(row):] = 1
+                mine = [feats[where[str(p)]] for i, _ in batch for p in records[i].images]
+                enc = {"input_ids": ids.to(model.device), "attention_mask": mask.to(model.device),
+                       "mm_encoder_outputs": {"image": BaseModelOutputWithPooling(pooler_output=mine if as_list else torch.stack(mine))}}
+            else:
+                from PIL import Image
+
+                texts = [template(records[i]) for i, _ in batch]
+                images = [Image.open(p).convert("RGB") for i, _ in batch for p in records[i].images]
+                enc = proc(text=texts, images=images, padding=True, return_tensors="pt").to(model.device)
+            processors = []
+            if grammar is not None:
+                processors.append(GrammarLogitsProcessor(grammar, len(batch)))
                 kw["eos_token_id"] = list(grammar.eos_ids)
-            ids = model.generate(**enc, max_new_tokens=max_new_tokens, pad_token_id=pad_id, **kw)
-            new = ids[:, enc["input_ids"].shape[1]:]
+            if sample:
+                processors.append(SeededSampler(uniforms_for(batch, max_new_tokens, seed), temperature, top_p))
+            if processors:
+                kw["logits_processor"] = LogitsProcessorList(processors)
+            result = model.generate(**enc, **kw)
+            new = result[:, enc["input_ids"].shape[1]:]
             for (i, k), row in zip(batch, proc.tokenizer.batch_decode(new, skip_special_tokens=True)):
                 out[i][k] = row
             bar.update(len(batch))

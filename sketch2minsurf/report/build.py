@@ -37,6 +37,9 @@ class ReportSettings:
     experiment: str
     tables: tuple[str, ...] = TABLES
     test_sets: tuple[str, ...] = ()
+    # {row key: params hash} of the params file, in its order (.state.expected_rows); None: no
+    # params file, every active run is read
+    expected: dict[str, str] | None = None
 
 
 def _choices(values: Sequence[str], allowed: Sequence[str], what: str) -> tuple[str, ...]:
@@ -76,10 +79,13 @@ def report_settings(params_path: str | Path | None = "params.yaml", tracking_uri
         experiment = str(tracking["experiment"])
     if tables is None:
         tables = (data.get("report") or {}).get("tables") or list(TABLES)
+    from .state import expected_rows
+
     return ReportSettings(
         tracking_uri=tracking_uri, experiment=experiment,
         tables=_choices(list(tables), TABLES, "report.tables"),
         test_sets=tuple(str(s) for s in evaluate.get("test_sets") or ()),
+        expected=expected_rows(data) if data.get("rows") or data.get("baselines") else None,
     )
 
 
@@ -99,12 +105,17 @@ def build_report(settings: ReportSettings, out_dir: str | Path | None = None,
     row for any selected table, raises ValueError naming the experiment and the fix.
     """
     formats = _choices(list(formats), FORMATS, "formats")
+    from .state import StateSelection, current_rows
+
     store: StoreRead = read_rows(settings.tracking_uri, settings.experiment)
-    test_sets = ordered_test_sets(store.rows, settings.test_sets)
+    selection = (current_rows(store.rows, settings.expected) if settings.expected is not None
+                 else StateSelection(list(store.rows)))
+    rows = selection.rows
+    test_sets = ordered_test_sets(rows, settings.test_sets)
     builders = {"ablation": ablation_table, "architecture": architecture_table}
     tables, empty = {}, []
     for name in settings.tables:
-        t = builders[name](store.rows)
+        t = builders[name](rows)
         if t.rows:
             tables[name] = t
         else:
@@ -112,15 +123,18 @@ def build_report(settings: ReportSettings, out_dir: str | Path | None = None,
     if not tables:
         raise ValueError(
             f"MLflow experiment {settings.experiment!r} at {settings.tracking_uri} has {len(store.rows)} evaluation "
-            f"run(s) but none tagged for the {' or '.join(settings.tables)} table (tag s2ms.tables); "
+            f"run(s) but none of the current params tagged for the {' or '.join(settings.tables)} table (tag s2ms.tables; "
+            f"{len(selection.stale)} stale, {len(selection.unknown)} of rows params does not name); "
             "run `dvc repro` (or the evaluate stages) first")
 
     docs: dict[str, str] = {}
+    left_out = _left_out_markdown(selection)
     for name, t in tables.items():
-        detail = test_set_table(t, store.rows, test_sets)
+        detail = test_set_table(t, rows, test_sets)
         docs[name] = (f"# {_TITLES[name]}\n\n"
-                      f"_From MLflow experiment `{settings.experiment}`: {len(t.rows)} rows, one active run each._\n\n"
-                      + markdown_table(t, heading=None) + "\n" + markdown_table(detail))
+                      f"_From MLflow experiment `{settings.experiment}`: {len(t.rows)} rows, one active run each, "
+                      f"all made by the current params._\n\n"
+                      + left_out + markdown_table(t, heading=None) + "\n" + markdown_table(detail))
     markdown = "\n".join(docs.values())
 
     files: list[str] = []
@@ -131,7 +145,7 @@ def build_report(settings: ReportSettings, out_dir: str | Path | None = None,
             if "md" in formats:
                 files.append(str(atomic_write_text(stem.with_suffix(".md"), docs[name])))
             if "tex" in formats:
-                detail = test_set_table(t, store.rows, test_sets)
+                detail = test_set_table(t, rows, test_sets)
                 tex = (f"% Built by `s2ms table` from MLflow experiment {settings.experiment}; "
                        "needs \\usepackage{booktabs,graphicx}.\n"
                        + latex_table(t, _TITLES[name] + ". " + " ".join(t.notes), f"tab:s2ms_{name}") + "\n"
@@ -144,10 +158,18 @@ def build_report(settings: ReportSettings, out_dir: str | Path | None = None,
         report = {
             "experiment": settings.experiment, "tracking_uri": settings.tracking_uri, "test_sets": test_sets,
             "tables": {name: t.row_keys for name, t in tables.items()}, "empty_tables": empty,
-            "rows": [r.to_dict() for r in store.rows], "skipped_runs": store.skipped,
+            "rows": [r.to_dict() for r in rows], "skipped_runs": store.skipped,
+            "stale_rows": selection.stale, "missing_rows": selection.missing, "unknown_runs": selection.unknown,
         }
         files.append(str(atomic_write_text(out / "report.json", json.dumps(report, indent=2) + "\n")))
-    return {"markdown": markdown, "tables": tables, "store": store, "files": files, "empty": empty}
+    return {"markdown": markdown, "tables": tables, "store": store, "files": files, "empty": empty,
+            "selection": selection}
+
+
+def _left_out_markdown(selection) -> str:
+    """A list of the rows the tables leave out (stale runs, rows with no run), or nothing."""
+    notes = selection.notes()
+    return ("**Left out of this table:**\n\n" + "".join(f"- {n}\n" for n in notes) + "\n") if notes else ""
 
 
 def report_notes(result: dict[str, Any]) -> list[str]:
@@ -155,6 +177,8 @@ def report_notes(result: dict[str, Any]) -> list[str]:
     tables with no rows."""
     store: StoreRead = result["store"]
     notes = [f"note: skipped run {s['run_id']}: {s['reason']}" for s in store.skipped]
+    if result.get("selection") is not None:
+        notes += [f"note: {n}" for n in result["selection"].notes()]
     notes += [f"note: row {r.key} has {len(r.superseded)} older active run(s) ({', '.join(r.superseded)}); "
               f"read the newest, {r.run_id}" for r in store.rows if r.superseded]
     notes += [f"note: no evaluation run is tagged for the {name} table; not built" for name in result["empty"]]

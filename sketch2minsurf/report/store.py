@@ -18,6 +18,7 @@ from typing import Any
 __all__ = ["EvalRow", "StoreRead", "read_rows", "resolve_tracking_uri", "EVAL_KIND"]
 
 EVAL_KIND = "evaluation"
+_PROVENANCE = ("s2ms.params_hash", "s2ms.git_commit", "s2ms.dvc_exp")
 _HOW = "run `dvc repro` (or the evaluate and baseline stages) first"
 
 
@@ -39,6 +40,7 @@ class EvalRow:
     params: dict[str, str] = field(default_factory=dict)
     metrics: dict[str, float] = field(default_factory=dict)
     superseded: tuple[str, ...] = ()  # older active runs of the same row, not read
+    provenance: dict[str, str] = field(default_factory=dict)  # s2ms.params_hash, s2ms.git_commit, s2ms.dvc_exp
 
     @property
     def trained(self) -> bool:
@@ -65,7 +67,8 @@ class EvalRow:
             "row": self.key, "name": self.name, "label": self.label, "method": self.method,
             "tables": list(self.tables), "order": self.order, "arch": self.arch, "recipe": self.recipe,
             "run_id": self.run_id, "status": self.status, "start_time": self.start_time,
-            "superseded": list(self.superseded), "params": dict(sorted(self.params.items())),
+            "superseded": list(self.superseded), "provenance": dict(sorted(self.provenance.items())),
+            "params": dict(sorted(self.params.items())),
             "metrics": dict(sorted(self.metrics.items())),
         }
 
@@ -132,6 +135,7 @@ def _row(run, superseded: tuple[str, ...]) -> EvalRow:
         run_id=run.info.run_id, status=run.info.status, start_time=int(run.info.start_time or 0),
         params=dict(run.data.params), metrics={k: float(v) for k, v in run.data.metrics.items()},
         superseded=superseded,
+        provenance={k: v for k, v in tags.items() if k in _PROVENANCE},
     )
 
 

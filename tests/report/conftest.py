@@ -102,6 +102,8 @@ class EvalStore:
 
 def contract_tags(key: str) -> tuple[dict[str, str], dict[str, Any]]:
     """Tags and params of row (or baseline) ``key`` of the project's params.yaml, per the contract."""
+    from sketch2minsurf.evaluation.provenance import provenance_tags
+
     p = params()
     rows, baselines = p["rows"], p["baselines"]
     if key in rows:
@@ -127,6 +129,7 @@ def contract_tags(key: str) -> tuple[dict[str, str], dict[str, Any]]:
         "s2ms.kind": "evaluation", "s2ms.row": key, "s2ms.name": row["name"], "s2ms.label": row["label"],
         "s2ms.method": method, "s2ms.tables": ",".join(row["tables"]), "s2ms.order": order, "s2ms.arch": arch,
         "s2ms.recipe": recipe, "s2ms.training_runs": "",
+        **provenance_tags(p, key),
     }
     run_params = {"version": row["version"], "training": training, "recipe": recipe, "steps": steps,
                   "beta_stage1": b1, "beta_stage2": b2, "temperature": temperature, "top_p": top_p, "samples": 1,

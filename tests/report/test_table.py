@@ -234,3 +234,40 @@ def test_broken_params_file_is_one_line(tmp_path):
     bad.write_text("evaluate: {tracking: [\n")
     err = one_line_error(runner.invoke(app, ["table", "--params", str(bad)]))
     assert "not valid YAML at line" in err and str(bad) in err
+
+
+def test_only_runs_of_the_current_params_make_the_table(store, tmp_path):
+    """One table, one state: a run made by other params (a quick profile's row) is stale and left
+    out, a row without a run and a run of a row params.yaml does not name are both named, and
+    the rows follow params.yaml whatever order the runs were logged in."""
+    import yaml
+
+    from sketch2minsurf.evaluation.provenance import PARAMS_HASH
+
+    name = "s2ms-eval-state"
+    store.log_row(name, "v4_2", seed=1)
+    store.log_row(name, "v1_0", seed=2)
+    stale, _ = store.log_row(name, "v3_2", seed=3, overrides={PARAMS_HASH: "0123456789abcdef"})
+    gone, _ = store.log_row(name, "v1_0", overrides={"s2ms.row": "v9_9", PARAMS_HASH: "x"})
+    out = tmp_path / "reports"
+    r = table(store, name, "--out", out)
+    assert r.exit_code == 0, r.stderr
+    _, cells, _ = parse_markdown(r.stdout, "Model setting")
+    assert [c[0] for c in cells] == [_label("v1_0"), _label("v4_2")]  # params order, not logging order
+    md = (out / "ablation.md").read_text()
+    assert f"row v3_2: run {stale} is stale" in md and "the params give" in md
+    assert f"run {gone} of row v9_9: params.yaml has no such row" in md
+    assert "row v1_1: no evaluation run of the current params" in md
+    report = json.loads((out / "report.json").read_text())
+    assert [s["row"] for s in report["stale_rows"]] == ["v3_2"] and "v1_1" in report["missing_rows"]
+    assert [r["row"] for r in report["rows"]] == ["v1_0", "v4_2"]
+    # The same runs read against another state of the params: a changed row's run is stale too.
+    changed = yaml.safe_load(PARAMS.read_text())
+    changed["rows"]["v4_2"]["temperature"] = 0.5
+    other = tmp_path / "params.yaml"
+    other.write_text(yaml.safe_dump(changed, sort_keys=False))
+    r = runner.invoke(app, ["table", "--params", str(other), "--tracking-uri", store.uri, "--experiment", name])
+    assert r.exit_code == 0, r.stderr
+    _, cells, _ = parse_markdown(r.stdout, "Model setting")
+    assert [c[0] for c in cells] == [_label("v1_0")]
+    assert "row v4_2" in r.stderr and "stale" in r.stderr

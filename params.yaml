@@ -211,12 +211,13 @@ baselines:
 
 # Evaluation of every row (stages evaluate@<row> and baseline@<key>): the five test sets of the
 # row's version, the first `max_images` images of each (null: all 100), `samples` generations per
-# image with the row's temperature and top-p.
+# image with the row's temperature and top-p. A whole test set is one batch: each image is
+# encoded once, and rows that have ended leave the batch between rounds of generation.
 evaluate:
   test_sets: [line, overlay, sketch, sketch_overlay, scan]
-  max_images: 6
+  max_images: null
   samples: 1
-  batch_size: 30
+  batch_size: 100
   # The longest training description is 209 tokens of the tiny model's tokenizer (v3/v4).
   max_new_tokens: 320
   seed: 0

@@ -143,6 +143,11 @@ class GrammarLogitsProcessor:
         self._table = None
         self._end = None  # the slot of the end-of-sequence set
 
+    def select(self, rows) -> None:
+        """Keep only batch rows ``rows`` (in that order): the others have ended and left the batch."""
+        self.states = [self.states[i] for i in rows]
+        self.live = [self.live[i] for i in rows]
+
     def _index(self, ids: tuple[int, ...], width: int, device) -> int:
         k = self._slot.get(ids)
         if k is None:
@@ -207,6 +212,12 @@ class SeededSampler:
         self.temperature = float(temperature)
         self.top_p = float(top_p)
         self.step = 0
+
+    def select(self, rows) -> None:
+        """Keep only batch rows ``rows`` (their streams go on at the same step)."""
+        import torch
+
+        self.u = self.u.index_select(0, torch.as_tensor(list(rows), dtype=torch.long))
 
     def __call__(self, input_ids, scores):
         import torch
@@ -336,7 +347,7 @@ def generate_texts(model, proc, records: Sequence, *, batch_size: int = 16, max_
                     prompt_ids[t] = enc["input_ids"][0].tolist()
         for start in range(0, len(jobs), batch_size):
             batch = jobs[start:start + batch_size]
-            kw: dict[str, Any] = dict(do_sample=False, max_new_tokens=max_new_tokens, pad_token_id=pad_id)
+            kw: dict[str, Any] = dict(do_sample=False, pad_token_id=pad_id)
             if encoder is not None:
                 from transformers.modeling_outputs import BaseModelOutputWithPooling
 
@@ -364,9 +375,62 @@ def generate_texts(model, proc, records: Sequence, *, batch_size: int = 16, max_
                 processors.append(SeededSampler(uniforms_for(batch, max_new_tokens, seed), temperature, top_p))
             if processors:
                 kw["logits_processor"] = LogitsProcessorList(processors)
-            result = model.generate(**enc, **kw)
-            new = result[:, enc["input_ids"].shape[1]:]
+            # Plain-position models continue in rounds without the rows that have ended; Qwen's
+            # M-RoPE offsets are kept per batch row inside the model, so its batch stays whole.
+            step = ROUND_TOKENS if encoder is not None else max_new_tokens
+            new = _generate_in_rounds(model, enc, kw, processors, max_new_tokens, step, _eos_ids(model, kw))
             for (i, k), row in zip(batch, proc.tokenizer.batch_decode(new, skip_special_tokens=True)):
                 out[i][k] = row
             bar.update(len(batch))
     return out
+
+
+#: New tokens per ``generate`` call before the rows that have ended leave the batch.
+ROUND_TOKENS = 24
+
+
+def _eos_ids(model, kw) -> list[int]:
+    eos = kw.get("eos_token_id", model.generation_config.eos_token_id)
+    return [] if eos is None else [int(e) for e in (eos if isinstance(eos, (list, tuple)) else [eos])]
+
+
+def _generate_in_rounds(model, enc, kw, processors, max_new_tokens: int, step: int, eos: Sequence[int]) -> list[list[int]]:
+    """The new tokens of every row of ``enc``: ``generate`` called for ``step`` tokens at a time,
+    each call continuing from the last one's KV cache with only the rows that have not ended.
+
+    A batch of descriptions ends at its longest one (a 16-node matrix is ten times a 3-node
+    one's), and ``generate`` keeps computing every ended row until then; here each round drops
+    them from the cache, the attention mask and the logits processors (``select``), so the
+    steps after the short descriptions cost only the long ones. The texts are those of one
+    ``generate`` call: a row's positions and cache do not depend on the rows beside it.
+    """
+    import torch
+
+    ids, mask = enc["input_ids"], enc["attention_mask"]
+    extra = {k: v for k, v in enc.items() if k not in ("input_ids", "attention_mask")}
+    rows = list(range(ids.shape[0]))
+    tokens: list[list[int]] = [[] for _ in rows]
+    eos_t = torch.tensor(list(eos) or [-1], device=ids.device)
+    cache, done = None, 0
+    while rows and done < max_new_tokens:
+        n = min(step, max_new_tokens - done)
+        res = model.generate(input_ids=ids, attention_mask=mask, cache=cache, max_new_tokens=n,
+                             return_dict_in_generate=True, **extra, **kw)
+        new = res.sequences[:, ids.shape[1]:]
+        done += n
+        for j, r in enumerate(rows):
+            tokens[r].extend(new[j].tolist())
+        ended = torch.isin(new, eos_t).any(dim=1) | (new.shape[1] < n)
+        keep = (~ended).nonzero().flatten()
+        if keep.numel() == 0 or done >= max_new_tokens:
+            break
+        cache = res.cache
+        if keep.numel() < len(rows):
+            cache.batch_select_indices(keep)
+            for p in processors:
+                p.select(keep.tolist())
+            rows = [rows[j] for j in keep.tolist()]
+        ids = res.sequences.index_select(0, keep)
+        mask = torch.cat([mask.index_select(0, keep), torch.ones((len(rows), new.shape[1]), dtype=mask.dtype, device=mask.device)], 1)
+        extra = {}  # the images are in the cache now
+    return tokens

@@ -59,3 +59,44 @@ def test_left_padding_is_exact_for_the_other_architectures(arch, tiny_data, reco
     assert net.config.model_type == arch
     kw = dict(max_new_tokens=10, progress=False)
     assert generate_texts(net, proc, records, batch_size=4, **kw) == generate_texts(net, proc, records, batch_size=1, **kw)
+
+
+def test_fast_vlm_encodes_each_image_once_and_samples_do_not_depend_on_the_batch(tiny_data, records, tmp_path):
+    """FastVLM takes pre-encoded images: every distinct image goes through the vision tower once
+    whatever ``samples`` is, rows that have ended leave the batch between rounds, and a sampled
+    text is the same at batch size 1 and 4 (one random stream per record and sample)."""
+    from tiny_fixtures import TINY_MODEL, tiny_model
+
+    from sketch2minsurf.evaluation import generate as gen
+    from sketch2minsurf.models.tiny import TinyModelConfig, build_tiny, processor_for, save_tiny
+    from sketch2minsurf.models.tokenizer import train_tokenizer
+
+    recs = load_records(tiny_data[0] / "train.jsonl")
+    tok = train_tokenizer([r.target for r in recs] + [recs[0].prompt], TINY_MODEL["vocab_size"])
+    cfg = TinyModelConfig(**tiny_model("fast_vlm"))
+    save_tiny(build_tiny(cfg, tok, seed=1), processor_for(cfg, tok), tmp_path, {"kind": "tiny-test"})
+    net, proc = load_model(tmp_path, dtype="float32")
+    encoder = gen._image_encoder(net)
+    assert encoder is not None
+    seen: list[int] = []
+
+    def counting(*a, **k):
+        seen.append(k["pixel_values"].shape[0])
+        return encoder(*a, **k)
+
+    kw = dict(max_new_tokens=30, temperature=1.0, top_p=0.95, samples=3, seed=2, progress=False)
+    orig = gen._image_encoder
+    gen._image_encoder = lambda model: counting
+    try:
+        wide = generate_texts(net, proc, records, batch_size=4, **kw)
+    finally:
+        gen._image_encoder = orig
+    assert sum(seen) == len({str(p) for r in records for p in r.images})  # once per image, not per sample
+    old_round = gen.ROUND_TOKENS
+    gen.ROUND_TOKENS = 7  # several rounds within 30 tokens
+    try:
+        assert generate_texts(net, proc, records, batch_size=1, **kw) == wide
+        assert generate_texts(net, proc, records, batch_size=5, **kw) == wide
+    finally:
+        gen.ROUND_TOKENS = old_round
+    assert generate_texts(net, proc, records, batch_size=4, **{**kw, "seed": 3}) != wide

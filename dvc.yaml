@@ -177,6 +177,7 @@ stages:
         - sketch2minsurf/evaluation/evaluate.py
         - sketch2minsurf/evaluation/generate.py
         - sketch2minsurf/evaluation/params.py
+        - sketch2minsurf/evaluation/provenance.py
         - sketch2minsurf/evaluation/tracking.py
         - sketch2minsurf/frames.py
         - sketch2minsurf/grammar.py
@@ -201,7 +202,7 @@ stages:
         - data/eval/${key}/predictions.jsonl
         - data/eval/${key}/run.json:
             cache: false
-      metrics:
+        # per test set; the headline numbers are data/metrics/<row>.json (decode_predictions)
         - data/eval/${key}/metrics.json:
             cache: false
 
@@ -213,6 +214,7 @@ stages:
       cmd: >-
         python -m tasks.baseline --params params.yaml --baseline ${key}
         --dataset data/datasets/${item.version} --renders data/renders --out data/eval/${key}
+        --headline data/metrics/${key}.json
       deps:
         - tasks/baseline.py
         - tasks/_cli.py
@@ -234,7 +236,9 @@ stages:
         - sketch2minsurf/evaluation/__init__.py
         - sketch2minsurf/evaluation/evaluate.py
         - sketch2minsurf/evaluation/generate.py
+        - sketch2minsurf/evaluation/headline.py
         - sketch2minsurf/evaluation/params.py
+        - sketch2minsurf/evaluation/provenance.py
         - sketch2minsurf/evaluation/sheets.py
         - sketch2minsurf/evaluation/surfaces.py
         - sketch2minsurf/evaluation/tracking.py
@@ -270,10 +274,12 @@ stages:
         - data/eval/${key}/surfaces/surfaces.jsonl
         - data/eval/${key}/surfaces/sheet.png
         - data/eval/${key}/surfaces/meshes
-      metrics:
         - data/eval/${key}/metrics.json:
             cache: false
         - data/eval/${key}/surfaces/summary.json:
+            cache: false
+      metrics:
+        - data/metrics/${key}.json:
             cache: false
 
   # The surfaces of every row's parsed predictions: edge-manifold and watertight shares, decode
@@ -283,7 +289,7 @@ stages:
     do:
       cmd: >-
         python -m tasks.decode_predictions --params params.yaml --row ${key} --eval data/eval/${key}
-        --dataset data/datasets/${item.version} --out data/surfaces/${key}
+        --dataset data/datasets/${item.version} --out data/surfaces/${key} --headline data/metrics/${key}.json
       deps:
         - tasks/decode_predictions.py
         - tasks/_cli.py
@@ -302,6 +308,7 @@ stages:
         - sketch2minsurf/decoder/shell.py
         - sketch2minsurf/description.py
         - sketch2minsurf/evaluation/__init__.py
+        - sketch2minsurf/evaluation/headline.py
         - sketch2minsurf/evaluation/sheets.py
         - sketch2minsurf/evaluation/surfaces.py
         - sketch2minsurf/evaluation/tracking.py
@@ -319,6 +326,7 @@ stages:
         - sketch2minsurf/training/tracking.py
         - data/eval/${key}/predictions.jsonl
         - data/eval/${key}/run.json
+        - data/eval/${key}/metrics.json
         - data/datasets/${item.version}
       params:
         - decode_predictions
@@ -326,8 +334,10 @@ stages:
         - data/surfaces/${key}/surfaces.jsonl
         - data/surfaces/${key}/sheet.png
         - data/surfaces/${key}/meshes
-      metrics:
         - data/surfaces/${key}/summary.json:
+            cache: false
+      metrics:
+        - data/metrics/${key}.json:
             cache: false
 
   # The ablation and architecture tables, rebuilt from the MLflow store alone (Markdown, LaTeX,
@@ -340,13 +350,35 @@ stages:
       - tasks/_cli.py
       - sketch2minsurf/__init__.py
       - sketch2minsurf/_lazy.py
+      - sketch2minsurf/evaluation/__init__.py
+      - sketch2minsurf/evaluation/provenance.py
       - sketch2minsurf/io.py
       - sketch2minsurf/report/__init__.py
       - sketch2minsurf/report/build.py
       - sketch2minsurf/report/render.py
+      - sketch2minsurf/report/state.py
       - sketch2minsurf/report/store.py
       - sketch2minsurf/report/table.py
       - sketch2minsurf/settings.py
+      - data/eval/v1_0/run.json
+      - data/eval/v1_1/run.json
+      - data/eval/v1_2/run.json
+      - data/eval/v2_0/run.json
+      - data/eval/v2_1/run.json
+      - data/eval/v2_2/run.json
+      - data/eval/v3_0/run.json
+      - data/eval/v3_1/run.json
+      - data/eval/v3_2/run.json
+      - data/eval/v4_0/run.json
+      - data/eval/v4_1/run.json
+      - data/eval/v4_2/run.json
+      - data/eval/v4_2_free/run.json
+      - data/eval/qwen2_vl_single/run.json
+      - data/eval/qwen2_vl_two_stage/run.json
+      - data/eval/qwen2_5_vl_single/run.json
+      - data/eval/qwen2_5_vl_two_stage/run.json
+      - data/eval/llava_single/run.json
+      - data/eval/llava_two_stage/run.json
       - data/eval/v1_0/metrics.json
       - data/eval/v1_1/metrics.json
       - data/eval/v1_2/metrics.json
@@ -366,10 +398,33 @@ stages:
       - data/eval/qwen2_5_vl_two_stage/metrics.json
       - data/eval/llava_single/metrics.json
       - data/eval/llava_two_stage/metrics.json
+      - data/metrics/classical.json
+      - data/metrics/prior.json
+      - data/eval/classical/run.json
+      - data/eval/prior/run.json
       - data/eval/classical/metrics.json
       - data/eval/prior/metrics.json
       - data/eval/classical/surfaces/summary.json
       - data/eval/prior/surfaces/summary.json
+      - data/metrics/v1_0.json
+      - data/metrics/v1_1.json
+      - data/metrics/v1_2.json
+      - data/metrics/v2_0.json
+      - data/metrics/v2_1.json
+      - data/metrics/v2_2.json
+      - data/metrics/v3_0.json
+      - data/metrics/v3_1.json
+      - data/metrics/v3_2.json
+      - data/metrics/v4_0.json
+      - data/metrics/v4_1.json
+      - data/metrics/v4_2.json
+      - data/metrics/v4_2_free.json
+      - data/metrics/qwen2_vl_single.json
+      - data/metrics/qwen2_vl_two_stage.json
+      - data/metrics/qwen2_5_vl_single.json
+      - data/metrics/qwen2_5_vl_two_stage.json
+      - data/metrics/llava_single.json
+      - data/metrics/llava_two_stage.json
       - data/surfaces/v1_0/summary.json
       - data/surfaces/v1_1/summary.json
       - data/surfaces/v1_2/summary.json
@@ -396,3 +451,164 @@ stages:
     outs:
       - reports:
           cache: false
+plots:
+  - training v1_0:
+      template: linear
+      x: step
+      y:
+        data/train/v1_0/single/curves.csv:
+          - loss
+          - accuracy
+      title: 'train@v1_0: loss and accuracy'
+  - training v1_2:
+      template: linear
+      x: step
+      y:
+        data/train/v1_2/single/curves.csv:
+          - loss
+          - accuracy
+      title: 'train@v1_2: loss and accuracy'
+  - training v2_0:
+      template: linear
+      x: step
+      y:
+        data/train/v2_0/single/curves.csv:
+          - loss
+          - accuracy
+      title: 'train@v2_0: loss and accuracy'
+  - training v2_1:
+      template: linear
+      x: step
+      y:
+        data/train/v2_1/single/curves.csv:
+          - loss
+          - accuracy
+      title: 'train@v2_1: loss and accuracy'
+  - training v2_2:
+      template: linear
+      x: step
+      y:
+        data/train/v2_2/single/curves.csv:
+          - loss
+          - accuracy
+      title: 'train@v2_2: loss and accuracy'
+  - training v3_0:
+      template: linear
+      x: step
+      y:
+        data/train/v3_0/single/curves.csv:
+          - loss
+          - accuracy
+      title: 'train@v3_0: loss and accuracy'
+  - training v3_1:
+      template: linear
+      x: step
+      y:
+        data/train/v3_1/single/curves.csv:
+          - loss
+          - accuracy
+      title: 'train@v3_1: loss and accuracy'
+  - training v3_2:
+      template: linear
+      x: step
+      y:
+        data/train/v3_2/single/curves.csv:
+          - loss
+          - accuracy
+      title: 'train@v3_2: loss and accuracy'
+  - training v4_0:
+      template: linear
+      x: step
+      y:
+        data/train/v4_0/stage1/curves.csv:
+          - loss
+          - accuracy
+        data/train/v4_0/stage2/curves.csv:
+          - loss
+          - accuracy
+      title: 'train@v4_0: loss and accuracy'
+  - training v4_1:
+      template: linear
+      x: step
+      y:
+        data/train/v4_1/stage1/curves.csv:
+          - loss
+          - accuracy
+        data/train/v4_1/stage2/curves.csv:
+          - loss
+          - accuracy
+      title: 'train@v4_1: loss and accuracy'
+  - training v4_2:
+      template: linear
+      x: step
+      y:
+        data/train/v4_2/stage1/curves.csv:
+          - loss
+          - accuracy
+        data/train/v4_2/stage2/curves.csv:
+          - loss
+          - accuracy
+      title: 'train@v4_2: loss and accuracy'
+  - training qwen2_vl_single:
+      template: linear
+      x: step
+      y:
+        data/train/qwen2_vl_single/single/curves.csv:
+          - loss
+          - accuracy
+      title: 'train@qwen2_vl_single: loss and accuracy'
+  - training qwen2_vl_two_stage:
+      template: linear
+      x: step
+      y:
+        data/train/qwen2_vl_two_stage/stage1/curves.csv:
+          - loss
+          - accuracy
+        data/train/qwen2_vl_two_stage/stage2/curves.csv:
+          - loss
+          - accuracy
+      title: 'train@qwen2_vl_two_stage: loss and accuracy'
+  - training qwen2_5_vl_single:
+      template: linear
+      x: step
+      y:
+        data/train/qwen2_5_vl_single/single/curves.csv:
+          - loss
+          - accuracy
+      title: 'train@qwen2_5_vl_single: loss and accuracy'
+  - training qwen2_5_vl_two_stage:
+      template: linear
+      x: step
+      y:
+        data/train/qwen2_5_vl_two_stage/stage1/curves.csv:
+          - loss
+          - accuracy
+        data/train/qwen2_5_vl_two_stage/stage2/curves.csv:
+          - loss
+          - accuracy
+      title: 'train@qwen2_5_vl_two_stage: loss and accuracy'
+  - training llava_single:
+      template: linear
+      x: step
+      y:
+        data/train/llava_single/single/curves.csv:
+          - loss
+          - accuracy
+      title: 'train@llava_single: loss and accuracy'
+  - training llava_two_stage:
+      template: linear
+      x: step
+      y:
+        data/train/llava_two_stage/stage1/curves.csv:
+          - loss
+          - accuracy
+        data/train/llava_two_stage/stage2/curves.csv:
+          - loss
+          - accuracy
+      title: 'train@llava_two_stage: loss and accuracy'
+  - score per row:
+      template: bar_horizontal
+      x: score
+      y:
+        reports/scores.csv: row
+      title: Evaluation Score per row (report)

@@ -14,8 +14,10 @@ stages' ``sketch2minsurf/prompts.py``) is tracked by DVC through the values it r
 a code dep, so that one version's prompt change reruns that version alone.
 
 The ``report`` stage reads the MLflow store, not files; it depends on every metrics file that
-the other stages declare (``metrics:`` in dvc.yaml, each ``foreach`` stage expanded over its
-params section), so that ``dvc status`` calls the report stale whenever a row's numbers change.
+the other stages declare (``metrics:`` in dvc.yaml: the headline files) and every uncached JSON
+output (the per-test-set ``metrics.json`` and ``summary.json``, ``run.json``), each ``foreach``
+stage expanded over its params section, so that ``dvc status`` calls the report stale whenever a
+row's numbers change.
 
 Only those lines change: data deps, params, outs and comments stay as they are (the file is
 edited through ruamel.yaml's round trip, which DVC itself uses).
@@ -239,14 +241,21 @@ def _foreach_keys(stage: Mapping[str, Any], params: Mapping[str, Any], name: str
     return [str(k) for k in (value.keys() if isinstance(value, Mapping) else value)]
 
 
+def _uncached_json(outs: Any) -> list[str]:
+    """The outputs kept out of the cache that are JSON files (a row's per-test-set numbers, its run id)."""
+    return [_dep_path(o) for o in outs or () if isinstance(o, Mapping) and _dep_path(o).endswith(".json")
+            and (next(iter(o.values())) or {}).get("cache") is False]
+
+
 def _metrics_files(stages: Mapping[str, Any], params: Mapping[str, Any], skip: Iterable[str]) -> list[str]:
-    """Every metrics file the stages declare, foreach stages expanded over their keys."""
+    """Every metrics file the stages declare and every uncached JSON output (the per-test-set
+    numbers that the tables also print), foreach stages expanded over their keys."""
     out: list[str] = []
     for name, stage in stages.items():
         if name in skip:
             continue
         body = stage.get("do", stage) if "foreach" in stage else stage
-        paths = [_dep_path(m) for m in body.get("metrics") or ()]
+        paths = [_dep_path(m) for m in body.get("metrics") or ()] + _uncached_json(body.get("outs"))
         keys = _foreach_keys(stage, params, name) if "foreach" in stage else [None]
         for path in paths:
             if "${" in path.replace(_KEY, ""):
@@ -296,12 +305,49 @@ def stage_deps(root: Path = ROOT, only: Iterable[str] | None = None) -> tuple[An
     return doc, result
 
 
+#: The report's table of scores, one line per row (``dvc plots show`` draws it as bars).
+SCORES_CSV = "reports/scores.csv"
+
+
+def computed_plots(params: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The top-level ``plots`` of dvc.yaml: loss and accuracy against the step of every stage of
+    every training in ``train_rows``, and the score per row from the report.
+
+    Top-level plots cannot ``foreach`` over a params section, so they are listed out here, and
+    ``--write`` rewrites them after rows are added (their files lie inside the trainings' folders).
+    """
+    from sketch2minsurf.training.params import stage_names
+
+    out: list[dict[str, Any]] = []
+    for key, row in (params.get("train_rows") or {}).items():
+        recipe = str((row or {}).get("recipe", (params.get("train") or {}).get("recipe", "single")))
+        y = {f"data/train/{key}/{stage}/curves.csv": ["loss", "accuracy"] for stage in stage_names(recipe)}
+        out.append({f"training {key}": {"template": "linear", "x": "step", "y": y, "title": f"train@{key}: loss and accuracy"}})
+    out.append({"score per row": {"template": "bar_horizontal", "x": "score", "y": {SCORES_CSV: "row"},
+                                  "title": "Evaluation Score per row (report)"}})
+    return out
+
+
+def _plots_stale(root: Path) -> bool:
+    import yaml
+
+    doc = yaml.safe_load((root / "dvc.yaml").read_text(encoding="utf-8")) or {}
+    params = yaml.safe_load((root / "params.yaml").read_text(encoding="utf-8")) or {}
+    return (doc.get("plots") or []) != computed_plots(params)
+
+
 def stale(root: Path = ROOT) -> list[StageDeps]:
-    """The stages whose deps in dvc.yaml differ from the computed ones."""
-    return [s for s in stage_deps(root)[1] if s.listed != s.computed]
+    """The stages whose deps in dvc.yaml differ from the computed ones (and a ``plots`` entry
+    when the top-level plots are not :func:`computed_plots`)."""
+    bad = [s for s in stage_deps(root)[1] if s.listed != s.computed]
+    if _plots_stale(root):
+        bad.append(StageDeps("plots", [], []))
+    return bad
 
 
 def describe(s: StageDeps) -> str:
+    if s.name == "plots" and not s.computed:
+        return "plots: the top-level plots are not those of train_rows"
     missing = [d for d in s.computed if d not in s.listed]
     extra = [d for d in s.listed if d not in s.computed]
     parts = []
@@ -334,8 +380,14 @@ def write(root: Path = ROOT, stages: Iterable[str] | None = None) -> list[str]:
 
     from sketch2minsurf.io import atomic_write_text
 
+    import yaml
+
     doc, deps = stage_deps(root, stages)
     changed = []
+    if _plots_stale(root):  # the plots follow train_rows, whichever stages are rewritten
+        params = yaml.safe_load((root / "params.yaml").read_text(encoding="utf-8")) or {}
+        doc["plots"] = computed_plots(params)
+        changed.append("plots")
     for s in deps:
         if s.listed == s.computed:
             continue

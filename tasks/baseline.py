@@ -64,12 +64,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dataset", required=True, help="dataset folder of the baseline's version")
     ap.add_argument("--renders", required=True, help="renders folder (ground truth)")
     ap.add_argument("--out", required=True, help="output folder (data/eval/<key>)")
+    ap.add_argument("--headline", default=None, help="also write the headline numbers here (data/metrics/<key>.json)")
     a = ap.parse_args(argv)
 
     def body() -> None:
         res = baseline(read_params(a.params, "evaluate"), a.baseline, a.dataset, a.renders, a.out)
         o = res["metrics"]["overall"]
         s = res["surfaces"]
+        if a.headline:
+            from sketch2minsurf.evaluation.headline import write_headline
+
+            write_headline(a.headline, a.out, s)
         print(f"{a.out}: score {o['score']:.4f} +- {o['score_std']:.4f} over test sets, "
               f"parse failures {o['parse_failure_rate']:.1%}, manifold {s['manifold_rate']:.1%}, "
               f"watertight {s['watertight_rate']:.1%}, run {res['run']['mlflow_run_id']}")

@@ -54,6 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dataset", default=None, help="dataset folder of the row's version (sheet images and truths)")
     ap.add_argument("--out", required=True, help="output folder (data/surfaces/<row>)")
     ap.add_argument("--no-mlflow", action="store_true", help="do not log to the row's MLflow run")
+    ap.add_argument("--headline", default=None, help="also write the row's headline numbers here (data/metrics/<row>.json)")
     a = ap.parse_args(argv)
 
     def body() -> None:
@@ -61,6 +62,10 @@ def main(argv: list[str] | None = None) -> int:
 
         data = read_params(a.params, "decode_predictions")
         summary = decode_predictions(data, a.row, a.eval, a.dataset, a.out, log_mlflow=not a.no_mlflow)
+        if a.headline:
+            from sketch2minsurf.evaluation.headline import write_headline
+
+            write_headline(a.headline, a.eval, summary)
         keys = ("manifold_rate", "watertight_rate", "decode_failure_rate", "parsed", "distinct", "decoded", "repaired",
                 "seconds")
         print(json.dumps({k: summary.get(k) for k in keys}), file=sys.stderr)

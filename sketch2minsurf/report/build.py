@@ -162,6 +162,10 @@ def build_report(settings: ReportSettings, out_dir: str | Path | None = None,
             "stale_rows": selection.stale, "missing_rows": selection.missing, "unknown_runs": selection.unknown,
         }
         files.append(str(atomic_write_text(out / "report.json", json.dumps(report, indent=2) + "\n")))
+        # The score per row for `dvc plots show` (dvc.yaml's top-level plots), in params order.
+        lines = ["row,name,score"] + [f"{r.key},{r.name.replace(',', ' ')},{r.metric('score')}" for r in rows
+                                      if r.metric("score") is not None]
+        files.append(str(atomic_write_text(out / "scores.csv", "\n".join(lines) + "\n")))
     return {"markdown": markdown, "tables": tables, "store": store, "files": files, "empty": empty,
             "selection": selection}
 

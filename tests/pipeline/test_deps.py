@@ -33,11 +33,14 @@ def test_the_report_depends_on_every_metrics_file_dvc_knows():
     metrics = {m for s in stages if s.name != "report" for m in s.metrics}
     params = yaml.safe_load((ROOT / "params.yaml").read_text())
     report = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]["report"]["deps"]
-    assert {d for d in report if d.startswith("data/")} == metrics
+    data = {d for d in report if d.startswith("data/")}
+    assert metrics <= data
+    # dvc metrics show lists one small headline file per row; the per-test-set files are report deps too
+    assert metrics == {f"data/metrics/{k}.json" for k in (*params["rows"], *params["baselines"])}
     for row in params["rows"]:
-        assert {f"data/eval/{row}/metrics.json", f"data/surfaces/{row}/summary.json"} <= metrics
+        assert {f"data/eval/{row}/metrics.json", f"data/surfaces/{row}/summary.json", f"data/eval/{row}/run.json"} <= data
     for key in params["baselines"]:
-        assert {f"data/eval/{key}/metrics.json", f"data/eval/{key}/surfaces/summary.json"} <= metrics
+        assert {f"data/eval/{key}/metrics.json", f"data/eval/{key}/surfaces/summary.json"} <= data
     upstream = next(s for s in stages if s.name == "report").upstream
     assert {f"decode_predictions@{r}" for r in params["rows"]} <= set(upstream)
 

@@ -161,7 +161,7 @@ def test_latex_escapes_and_format_selection(store, tmp_path):
     store.log_row(name, "v4_2")
     r = table(store, name, "--out", tmp_path, "--format", "tex", "--table", "ablation")
     assert r.exit_code == 0, r.stderr
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["ablation.tex", "report.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ablation.tex", "report.json", "scores.csv"]
     tex = (tmp_path / "ablation.tex").read_text()
     assert r"50\% of A\&B \#1 under\_score (v\_1)" in tex
     assert latex_escape(r"a\b{c}~^") == r"a\textbackslash{}b\{c\}\textasciitilde{}\textasciicircum{}"
@@ -211,8 +211,10 @@ def test_report_stage_writes_every_file(store, full_experiment, tmp_path):
     name, _ = full_experiment
     result = make_report(PARAMS, tmp_path, tracking_uri=store.uri, experiment=name)
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
-        f"{s}.{e}" for s in ("ablation", "architectures") for e in ("md", "tex", "png")) + ["report.json"]
-    assert len(result["files"]) == 7
+        f"{s}.{e}" for s in ("ablation", "architectures") for e in ("md", "tex", "png")) + ["report.json", "scores.csv"]
+    assert len(result["files"]) == 8
+    scores = (tmp_path / "scores.csv").read_text().splitlines()
+    assert scores[0] == "row,name,score" and [ln.split(",")[0] for ln in scores[1:]] == list(all_keys())
     with pytest.raises(ValueError, match="report stage"):
         publish_markdown(tmp_path / "nothing")
 

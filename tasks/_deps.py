@@ -318,6 +318,8 @@ def computed_plots(params: Mapping[str, Any]) -> list[dict[str, Any]]:
     """
     from sketch2minsurf.training.params import stage_names
 
+    if not params.get("train_rows"):
+        return []  # a pipeline without trainings has nothing to draw
     out: list[dict[str, Any]] = []
     for key, row in (params.get("train_rows") or {}).items():
         recipe = str((row or {}).get("recipe", (params.get("train") or {}).get("recipe", "single")))

@@ -135,9 +135,11 @@ def _finish(key: str, name: str, params: EvaluateParams, out_dir: Path, lines, t
     """Steps 2-3 of the module docstring: files, the MLflow run, ``run.json``."""
     from .tracking import log_row_run
 
+    from .provenance import rooted_tracking
+
     metrics = summarise(lines, params.test_sets, samples)
     pred, met = write_results(out_dir, lines, metrics)
-    logged = log_row_run(params.tracking, key, name, tags, run_params, mlflow_metrics(metrics), [pred, met])
+    logged = log_row_run(rooted_tracking(params.tracking), key, name, tags, run_params, mlflow_metrics(metrics), [pred, met])
     run = {"row": key, "name": name, "mlflow_run_id": logged["run_id"], "experiment": logged["experiment"],
            "tracking_uri": logged["tracking_uri"], "seconds": round(time.time() - t0, 3),
            "images_per_set": images_per_set, "samples": samples}

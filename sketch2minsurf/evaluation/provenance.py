@@ -22,7 +22,7 @@ import subprocess
 from typing import Any, Mapping
 
 __all__ = ["PARAMS_HASH", "GIT_COMMIT", "DVC_EXP", "row_params", "params_hash", "git_commit", "dvc_experiment",
-           "provenance_tags"]
+           "provenance_tags", "store_root", "rooted_tracking"]
 
 PARAMS_HASH, GIT_COMMIT, DVC_EXP = "s2ms.params_hash", "s2ms.git_commit", "s2ms.dvc_exp"
 # The data sections every row depends on through its dataset.
@@ -90,3 +90,29 @@ def dvc_experiment() -> str:
 def provenance_tags(data: Mapping[str, Any], key: str) -> dict[str, str]:
     """The three provenance tags of row ``key``'s evaluation run (module docstring)."""
     return {PARAMS_HASH: params_hash(data, key), GIT_COMMIT: git_commit(), DVC_EXP: dvc_experiment()}
+
+
+def store_root() -> str | None:
+    """The repository root a relative MLflow store lies in when a stage runs in a DVC experiment's
+    temporary copy (``DVC_ROOT``, which ``dvc exp run`` sets to the project's root); else None
+    (the working folder, as in ``dvc repro``). Without it a queued experiment's runs would go into
+    a store inside the copy, which DVC removes afterwards."""
+    return os.environ.get("DVC_ROOT") or None
+
+
+def rooted_tracking(tracking):
+    """``tracking`` (a ``TrackingParams``) with a relative SQLite store and artifact folder taken
+    from :func:`store_root` when set."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    root = store_root()
+    if root is None:
+        return tracking
+    prefix = "sqlite:///"
+    uri, art = tracking.uri, tracking.artifacts
+    if uri.startswith(prefix) and not uri.startswith(prefix + "/"):
+        uri = prefix + str(Path(root) / uri[len(prefix):])
+    if art and "://" not in art and not Path(art).is_absolute():
+        art = str(Path(root) / art)
+    return replace(tracking, uri=uri, artifacts=art)

@@ -70,7 +70,10 @@ def report_settings(params_path: str | Path | None = "params.yaml", tracking_uri
     if tracking_uri is None:
         if "uri" not in tracking:
             raise ValueError(f"{path}: no evaluate.tracking.uri; add it (see the project's params.yaml) or pass --tracking-uri")
-        tracking_uri = resolve_tracking_uri(str(tracking["uri"]), path.resolve().parent)
+        from sketch2minsurf.evaluation.provenance import store_root
+
+        # in a DVC experiment's temporary copy, the store of the project's root (as the stages log)
+        tracking_uri = resolve_tracking_uri(str(tracking["uri"]), store_root() or path.resolve().parent)
     else:
         tracking_uri = resolve_tracking_uri(tracking_uri)
     if experiment is None:

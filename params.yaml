@@ -236,7 +236,10 @@ evaluate:
 # Surfaces from the predictions (stage decode_predictions@<row>): each distinct parsed skeleton of
 # a row is decoded once with these decoder settings; `max_skeletons` caps them (null: all).
 decode_predictions:
-  max_skeletons: null
+  # With every test image (500 predictions a row) decoding each distinct skeleton would take
+  # about 10 minutes a row (1 to 1.5 s a skeleton); the first 40 distinct ones (the sheet's, then
+  # in order of appearance) keep the stage at about a minute. null decodes all.
+  max_skeletons: 40
   sheet_count: 8
   decoder: {}
   # Repair skeletons the decoder refuses (fill missing sizes, shrink sizes that do not fit,

@@ -48,9 +48,11 @@ def test_a_tiny_sweep_runs_as_dvc_experiments(repo_copy: Path):
     else:
         pytest.fail(f"the queue did not finish:\n{status}")
     assert "Failed" not in status, status
-    shown = json.loads(run(DVC + ["exp", "show", "--json"], cwd=repo, env=env).split("\n", 1)[-1]
-                       if not run(DVC + ["exp", "show", "--json"], cwd=repo, env=env).lstrip().startswith("[")
-                       else run(DVC + ["exp", "show", "--json"], cwd=repo, env=env))
+    import subprocess
+
+    res = subprocess.run(DVC + ["exp", "show", "--json"], cwd=repo, env=env, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    shown = json.loads(res.stdout)
     names = {}
     for baseline in shown:
         for exp in baseline.get("experiments") or []:

@@ -142,4 +142,4 @@ def test_dvc_graph_has_a_stage_per_entry_and_the_report_last(params):
     report = stages["report"].upstream
     assert all(f"decode_predictions@{k}" in report for k in params["rows"])
     assert all(f"baseline@{k}" in report for k in params["baselines"])
-    assert stages["decode_predictions@v4_2"].metrics == ["data/metrics/v4_2.json"]
+    assert tuple(stages["decode_predictions@v4_2"].metrics) == ("data/metrics/v4_2.json",)

@@ -236,16 +236,19 @@ baselines:
 
 # Evaluation of every row (stages evaluate@<row> and baseline@<key>): the five test sets of the
 # row's version and its held-out ones, the first `max_images` images of each (null: all 100),
-# `samples` generations per image with the row's temperature and top-p.
+# `samples` generations per image with the row's temperature and top-p. A whole test set is one
+# batch: each image is encoded once, and rows that have ended leave the batch between rounds of
+# generation. 20 images of each set keep the default `dvc repro` near its time budget on two
+# cores; null scores all 100 (about 10 more minutes for the 19 rows).
 evaluate:
   test_sets: [line, overlay, sketch, sketch_overlay, scan]
   # Held-out test sets: scored and reported beside the test sets (count and score), but left
   # out of the overall means, which stay the paper's five. freehand is drawn by a pipeline of
   # its own that no training set uses (docs/descriptions.md).
   held_out: [freehand]
-  max_images: 6
+  max_images: 20
   samples: 1
-  batch_size: 30
+  batch_size: 100
   # The longest training description is 209 tokens of the tiny model's tokenizer (v3/v4).
   max_new_tokens: 320
   seed: 0
@@ -264,7 +267,10 @@ evaluate:
 # Surfaces from the predictions (stage decode_predictions@<row>): each distinct parsed skeleton of
 # a row is decoded once with these decoder settings; `max_skeletons` caps them (null: all).
 decode_predictions:
-  max_skeletons: null
+  # With every test image (500 predictions a row) decoding each distinct skeleton would take
+  # about 10 minutes a row (1 to 1.5 s a skeleton); the first 40 distinct ones (the sheet's, then
+  # in order of appearance) keep the stage at about a minute. null decodes all.
+  max_skeletons: 40
   sheet_count: 8
   decoder: {}
   # Repair skeletons the decoder refuses (fill missing sizes, shrink sizes that do not fit,

@@ -28,11 +28,13 @@ def score_baseline(data: Mapping[str, Any], key: str, dataset_dir: str | Path, r
     """The evaluation half of the stage (no surfaces)."""
     from sketch2minsurf.evaluation.evaluate import evaluate_baseline
     from sketch2minsurf.evaluation.params import BASELINE_ORDER, EvaluateParams, load_baseline, row_order
+    from sketch2minsurf.evaluation.provenance import provenance_tags
 
     bp = load_baseline(data.get("baselines"), key)
     params = EvaluateParams.from_dict(data["evaluate"])
     return evaluate_baseline(key, bp, params, dataset_dir, renders_dir, out_dir,
-                             order=row_order(data["baselines"], key, BASELINE_ORDER), progress=progress)
+                             order=row_order(data["baselines"], key, BASELINE_ORDER), progress=progress,
+                             provenance=provenance_tags(data, key))
 
 
 def decode_surfaces(data: Mapping[str, Any], key: str, eval_dir: str | Path, dataset_dir: str | Path,
@@ -62,12 +64,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dataset", required=True, help="dataset folder of the baseline's version")
     ap.add_argument("--renders", required=True, help="renders folder (ground truth)")
     ap.add_argument("--out", required=True, help="output folder (data/eval/<key>)")
+    ap.add_argument("--headline", default=None, help="also write the headline numbers here (data/metrics/<key>.json)")
     a = ap.parse_args(argv)
 
     def body() -> None:
         res = baseline(read_params(a.params, "evaluate"), a.baseline, a.dataset, a.renders, a.out)
         o = res["metrics"]["overall"]
         s = res["surfaces"]
+        if a.headline:
+            from sketch2minsurf.evaluation.headline import write_headline
+
+            write_headline(a.headline, a.out, s)
         return (f"made {a.out}: score {o['score']:.4f} +- {o['score_std']:.4f} over test sets, "
                 f"parse failures {o['parse_failure_rate']:.1%}, manifold {s['manifold_rate']:.1%}, "
                 f"watertight {s['watertight_rate']:.1%}, run {res['run']['mlflow_run_id']}")

@@ -61,7 +61,7 @@ class EvaluateParams:
                 "left out of the overall means"})
     max_images: int | None = field(default=20, metadata={"help": "first N images of each test set (null: all)"})
     samples: int = field(default=1, metadata={"help": "generations per image (the sampling spread needs > 1)"})
-    batch_size: int = field(default=30, metadata={"help": "images per generate() call (left-padded)"})
+    batch_size: int = field(default=100, metadata={"help": "images per generate() call (left-padded)"})
     max_new_tokens: int = field(default=320, metadata={"help": "generation budget per sample"})
     seed: int = field(default=0, metadata={"help": "torch seed of the sampling, per test set"})
     num_threads: int = field(default=1, metadata={"help": "torch CPU threads"})

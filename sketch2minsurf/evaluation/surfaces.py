@@ -94,7 +94,7 @@ class DecodePredictionsParams:
     """``params.yaml`` section ``decode_predictions``."""
 
     max_skeletons: int | None = field(
-        default=None, metadata={"help": "decode at most this many distinct skeletons per row (null: all)"}
+        default=40, metadata={"help": "decode at most this many distinct skeletons per row (null: all)"}
     )
     sheet_count: int = field(default=8, metadata={"help": "examples on the comparison sheet"})
     decoder: Mapping[str, Any] = field(

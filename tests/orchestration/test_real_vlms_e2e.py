@@ -86,8 +86,9 @@ def test_hub_shaped_real_families_train_and_evaluate_through_dvc(tmp_path: Path)
         assert json.loads((adapter / "processor_config.json").read_text())["processor_class"] == stock
         metrics = json.loads((repo / "data" / "eval" / key / "metrics.json").read_text())
         preds = [json.loads(x) for x in (repo / "data" / "eval" / key / "predictions.jsonl").read_text().splitlines() if x.strip()]
-        # Two images of each of the five test sets, one sample each, scored against the truth.
-        assert len(preds) == 5 * 2, (key, len(preds))
+        # Two images of each test set (the five and the held-out ones), one sample each, scored against the truth.
+        sets = len(params["evaluate"]["test_sets"]) + len(params["evaluate"].get("held_out") or [])
+        assert sets == 6 and len(preds) == sets * 2, (key, len(preds))
         assert metrics and eval_runs[key].info.status == "FINISHED", key
 
 

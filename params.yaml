@@ -146,7 +146,12 @@ base_model:
 train:
   single: {beta: 0.0}
   lora: {rank: 16, alpha: 32, dropout: 0.0, target_modules: all-linear}
-  tracking: {uri: "sqlite:///mlruns/mlflow.db", artifacts: mlruns/artifacts, experiment: s2ms-train}
+  # Block style: DVC rewrites params.yaml for `dvc exp run -S` and would write the URI unquoted
+  # into a flow mapping, where its colon breaks the file.
+  tracking:
+    uri: "sqlite:///mlruns/mlflow.db"
+    artifacts: mlruns/artifacts
+    experiment: s2ms-train
   learning_rate: 5.0e-4
   scheduler: cosine
   warmup_ratio: 0.0
@@ -262,7 +267,12 @@ evaluate:
   # The grammar's bounds: node count (the subjects have 3-16 nodes), |coordinate| and size below
   # the integer limits (camera-frame coordinates lie within about +-3).
   grammar: {min_nodes: 2, max_nodes: 16, coordinate_limit: 10, size_limit: 10}
-  tracking: {uri: "sqlite:///mlruns/mlflow.db", artifacts: mlruns/artifacts, experiment: s2ms-eval}
+  # Block style: DVC rewrites params.yaml for `dvc exp run -S` and would write the URI unquoted
+  # into a flow mapping, where its colon breaks the file.
+  tracking:
+    uri: "sqlite:///mlruns/mlflow.db"
+    artifacts: mlruns/artifacts
+    experiment: s2ms-eval
 
 # Surfaces from the predictions (stage decode_predictions@<row>): each distinct parsed skeleton of
 # a row is decoded once with these decoder settings; `max_skeletons` caps them (null: all).

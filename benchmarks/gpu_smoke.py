@@ -219,6 +219,7 @@ def pipeline(a) -> dict:
     rows = {}
     for r in ("v3_2", "v4_2"):
         m = json.loads((repo / "data" / "eval" / r / "metrics.json").read_text())
+        m = m.get("overall", m)  # the means over the test sets; the per-set entries sit beside them
         rows[r] = {k: m[k] for k in sorted(m) if isinstance(m[k], (int, float))}
     return {"model": "qwen2_vl-2b" if not a.toy else "tiny", "build_seconds": round(build_s, 1),
             "dvc_repro_seconds": round(time.time() - t1, 1), "stages": targets, "rows": rows}

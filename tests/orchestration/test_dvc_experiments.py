@@ -38,7 +38,8 @@ def test_a_tiny_sweep_runs_as_dvc_experiments(repo_copy: Path):
     run(DVC + ["exp", "run", "-n", "beta12", "-S", "train_rows.v4_2.stage2.beta=1.2"], cwd=repo, env=env, timeout=2400)
     for name, t in (("t05", 0.5), ("t08", 0.8)):
         run(DVC + ["exp", "run", "--queue", "-n", name, "-S", f"rows.v4_2.temperature={t}"], cwd=repo, env=env)
-    run(DVC + ["queue", "start", "-j", "1"], cwd=repo, env=env)
+    # `queue start` waits until its worker is up, which takes minutes on a busy machine.
+    run(DVC + ["queue", "start", "-j", "1"], cwd=repo, env=env, timeout=900)
     deadline = time.monotonic() + 2400
     while time.monotonic() < deadline:
         status = run(DVC + ["queue", "status"], cwd=repo, env=env)

@@ -104,6 +104,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     from playwright.sync_api import sync_playwright
 
+    from sketch2minsurf.studio.app import THREE_DIR
+
+    if not THREE_DIR.is_dir():
+        raise SystemExit(f"error: {THREE_DIR} is missing, so the page cannot draw: run bash scripts/setup.sh (npm ci)")
+
     load_before = os.getloadavg()
     res: dict[str, list[float]] = {"interactive": [], "decode_first": [], "decode": [], "decoder_seconds": [], "predict": []}
     with tempfile.TemporaryDirectory(prefix="s2ms-bench-studio-") as tmp:

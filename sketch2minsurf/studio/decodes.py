@@ -18,7 +18,7 @@ from typing import Any
 from pebble import ProcessPool
 from pebble.common import ProcessExpired
 
-from .worker import decode_to_folder, warm_up, write_downloads
+from .worker import decode_to_folder, rehearse, warm_up, write_downloads
 
 __all__ = ["DecodePool", "DecodeTimeout", "PoolBusy", "WorkerDied"]
 
@@ -44,6 +44,10 @@ class DecodePool:
         self.max_pending = max_pending
         self.timeout = timeout
         self.pending = 0
+        # One rehearsal per worker now, while the page loads, rather than on the first click.
+        # Its failure would only show as a slower first decode, never as a broken server.
+        for _ in range(workers):
+            self.pool.schedule(rehearse, timeout=timeout)
 
     async def decode(self, **kwargs: Any) -> dict[str, Any]:
         """:func:`.worker.decode_to_folder` in a worker; ``ValueError`` as the decoder raised it."""

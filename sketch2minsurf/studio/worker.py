@@ -13,7 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-__all__ = ["warm_up", "decode_to_folder", "write_downloads", "SHOWN_FORMATS", "LATER_FORMATS", "FILES"]
+__all__ = ["warm_up", "rehearse", "decode_to_folder", "write_downloads", "SHOWN_FORMATS", "LATER_FORMATS", "FILES"]
 
 #: Written with the decode (the page loads the GLB meshes) ...
 SHOWN_FORMATS = ("glb",)
@@ -30,6 +30,18 @@ def warm_up() -> None:
     import rhino3dm  # noqa: F401
 
     from sketch2minsurf.decoder import api, export, repair  # noqa: F401
+
+
+def rehearse() -> None:
+    """One small decode, written and thrown away: the first decode of a worker pays for lazy
+    imports and first-call set-up (about 2 s more than the next), so a worker does it at server
+    start instead of on the designer's first click."""
+    import tempfile
+
+    from sketch2minsurf.decoder.examples import SKELETONS
+
+    with tempfile.TemporaryDirectory(prefix="s2ms-studio-rehearsal-") as tmp:
+        decode_to_folder(SKELETONS["pipe"]().to_dict(), tmp, None, None, repair=True, resolution=None)
 
 
 def decode_to_folder(skeleton: dict[str, Any], out: str, alpha: float | None, thickness: float | None,

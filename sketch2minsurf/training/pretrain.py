@@ -113,6 +113,7 @@ class PretrainParams:
     presence_weight: float = field(default=4.0, metadata={"help": "weight of a node cell's presence in the dense loss (empty cells weigh 1)"})
     pointer_weight: float = field(default=0.0, metadata={"help": "weight of the pointer loss: one attention head per layer of pointer_layers looks at the image token of the node whose number comes next"})
     pointer_layers: int = field(default=2, metadata={"help": "the last this many language-model layers have a pointer head (head 0)"})
+    number_sigma: float = field(default=0.0, metadata={"help": "a loss that knows numbers: a number token's target spread over the number tokens by a Gaussian of this width (0: plain one-hot)"})
     max_length: int = field(default=1024, metadata={"help": "longest sequence"})
     seed: int = field(default=0, metadata={"help": "init and data order"})
     num_threads: int = field(default=2, metadata={"help": "torch CPU threads"})
@@ -123,6 +124,8 @@ class PretrainParams:
             raise ValueError("params base_model.pretrain: steps >= 1, batch_size >= 1, learning_rate > 0, max_minutes > 0 needed")
         if self.vision_steps < 0 or self.vision_batch_size < 1 or self.vision_lr_scale < 0 or self.count_class_weight < 0:
             raise ValueError("params base_model.pretrain: vision_steps >= 0, vision_batch_size >= 1, vision_lr_scale >= 0, count_class_weight >= 0 needed")
+        if self.number_sigma < 0:
+            raise ValueError(f"params base_model.pretrain.number_sigma: {self.number_sigma} must be >= 0 (0 turns it off)")
 
 
 @dataclass(frozen=True)
@@ -222,14 +225,48 @@ def _texts(records) -> list[str]:
     return [r.target for r in records] + [r.prompt for r in records]
 
 
-def _lm_loss(logits, labels, first_weight: float = 1.0):
-    """Token-mean next-token cross-entropy over the answer span, its first token weighted ``first_weight``."""
+_DECIMAL = re.compile(r"-?\d+\.\d+")
+
+
+def number_values(tokenizer):
+    """``(vocabulary,)`` float tensor: the value of every token that is one decimal number
+    (``0.47``, ``-0.6``), NaN for the others."""
+    import torch
+
+    vals = torch.full((len(tokenizer),), float("nan"))
+    for token, i in tokenizer.get_vocab().items():
+        text = tokenizer.convert_tokens_to_string([token])
+        if _DECIMAL.fullmatch(text):
+            vals[i] = float(text)
+    return vals
+
+
+def _lm_loss(logits, labels, first_weight: float = 1.0, numbers=None, sigma: float = 0.0):
+    """Token-mean next-token cross-entropy over the answer span, its first token weighted ``first_weight``.
+
+    With ``numbers`` (:func:`number_values`) and ``sigma > 0``, where the next token is a number
+    its target is spread over the number tokens, ``exp(-(v - y)^2 / 2 sigma^2)`` normalised: a
+    one-hot target counts 0.46 for 0.47 as wrong as 0.9, so its gradient carries nothing of
+    the numbers' order and the cheapest answer under doubt is the commonest value; the soft
+    target tells the model how near it was (the idea of Number Token Loss and of Gaussian label
+    smoothing for quantised coordinates).
+    """
     import torch
     import torch.nn.functional as F
 
     logits, labels = logits[:, :-1].float(), labels[:, 1:]
     mask = labels != -100
     ce = F.cross_entropy(logits.transpose(1, 2), labels.clamp(min=0), reduction="none") * mask
+    if numbers is not None and sigma > 0:
+        vals = numbers.to(logits.device)
+        is_num = ~torch.isnan(vals)
+        target_val = vals[labels.clamp(min=0)]
+        at = mask & ~torch.isnan(target_val)
+        if at.any():
+            logp = F.log_softmax(logits[at], dim=-1)
+            d = vals[is_num][None, :] - target_val[at][:, None]
+            soft = torch.softmax(-(d ** 2) / (2 * sigma ** 2), dim=-1)
+            ce = ce.masked_scatter(at, -(soft * logp[:, is_num]).sum(-1)) * mask
     if first_weight != 1.0:
         first = mask & (mask.cumsum(1) == 1)
         ce = ce * torch.where(first, first_weight, 1.0)
@@ -396,6 +433,7 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     if pointing:
         language.set_attn_implementation("eager")
     image_token_id = tok.convert_tokens_to_ids("<|image_pad|>")
+    numbers = number_values(tok) if p.number_sigma > 0 else None
     bar = progress_bar(range(p.steps), desc="pretrain", unit="step", disable=not progress)
     step = -1
     for step in bar:
@@ -406,7 +444,7 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
         batch.pop("s2ms_gt")
         captured.clear()
         out = model(**batch, output_attentions=pointing)
-        lm = _lm_loss(out.logits, labels, p.count_weight)
+        lm = _lm_loss(out.logits, labels, p.count_weight, numbers, p.number_sigma)
         loss = lm
         pointer = torch.zeros(())
         if pointing:

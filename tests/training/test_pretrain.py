@@ -51,6 +51,43 @@ def test_dense_loss_trains_the_count_class_and_dense_counts_reads_it():
     assert dense_targets(many, 2)[:, 10 + COUNT_CLASSES - 1].all()  # more nodes than classes: the last class
 
 
+def test_number_loss_knows_how_near_a_number_was():
+    from sketch2minsurf.training.pretrain import _lm_loss
+
+    # Vocabulary: 0 "a" (not a number), then the numbers -0.5, 0.0, 0.45, 0.5, 0.9.
+    numbers = torch.tensor([float("nan"), -0.5, 0.0, 0.45, 0.5, 0.9])
+    labels = torch.tensor([[-100, 0, 4]])  # after the prompt: "a", then the number 0.5
+
+    def logits_for(guess: int) -> torch.Tensor:
+        x = torch.zeros(1, 3, 6)
+        x[0, 0, 0] = x[0, 1, guess] = 8.0  # predicts "a", then the number `guess`
+        return x
+
+    near, far = logits_for(3), logits_for(5)  # 0.45 or 0.9 for 0.5
+    # One-hot: a near miss costs what a far one does.
+    assert _lm_loss(near, labels) == pytest.approx(float(_lm_loss(far, labels)))
+    # Soft targets: the near miss costs less; a tiny width is the one-hot loss again.
+    assert _lm_loss(near, labels, numbers=numbers, sigma=0.1) < _lm_loss(far, labels, numbers=numbers, sigma=0.1) - 1.0
+    torch.testing.assert_close(_lm_loss(far, labels, numbers=numbers, sigma=1e-3), _lm_loss(far, labels))
+    # Non-number targets keep their one-hot loss.
+    only_a = torch.tensor([[-100, 0, -100]])
+    torch.testing.assert_close(_lm_loss(near, only_a, numbers=numbers, sigma=0.1), _lm_loss(near, only_a))
+
+
+def test_number_values_reads_the_decimal_tokens(tiny_model_dir):
+    from transformers import AutoTokenizer
+
+    from sketch2minsurf.training.pretrain import number_values
+
+    tok = AutoTokenizer.from_pretrained(tiny_model_dir)
+    vals = number_values(tok)
+    ids = tok("0.47", add_special_tokens=False)["input_ids"]
+    if len(ids) == 1:  # a single token in this vocabulary
+        assert float(vals[ids[0]]) == pytest.approx(0.47)
+    assert torch.isnan(vals[tok.convert_tokens_to_ids("<|im_end|>")])
+    assert (~torch.isnan(vals)).sum() > 10
+
+
 @pytest.mark.slow
 def test_pretrain_saves_a_loadable_model_and_diagnose_reports(tiny_data, tmp_path):
     from sketch2minsurf.models.load import load_vlm

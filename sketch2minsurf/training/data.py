@@ -132,8 +132,11 @@ class S2MSCollator:
     """Records to a padded batch with labels, pixel inputs and ``s2ms_gt`` (ground-truth skeletons)."""
 
     def __init__(self, processor, max_length: int = 4096, image_override: dict[str, tuple[Path, ...]] | None = None,
-                 cache: bool = False, image_size: int | None = None):
+                 cache: bool = False, image_size: int | None = None, augment=None):
         self.processor = processor
+        # ``augment`` (image -> image, e.g. :class:`~.augment.DrawingAugment`) changes each picture
+        # after loading, so the processed pixels of a record are not cached with it.
+        self.augment = augment
         self.tok = processor.tokenizer
         self.max_length = max_length
         self.eos = self.tok.eos_token_id
@@ -186,11 +189,13 @@ class S2MSCollator:
 
         paths = self.image_override.get(rec.id, rec.images)
         key = (tuple(paths), rec.prompt)
-        enc = self._enc_cache.get(key) if self._enc_cache is not None else None
+        enc = self._enc_cache.get(key) if self._enc_cache is not None and self.augment is None else None
         if enc is None:
             images = [self._image(Path(p)) for p in paths]
+            if self.augment is not None:
+                images = [self.augment(im) for im in images]
             enc = self.processor(text=[self._prompt_text(len(images), rec.prompt)], images=images, return_tensors="pt")
-            if self._enc_cache is not None:
+            if self._enc_cache is not None and self.augment is None:
                 self._enc_cache[key] = enc
         prompt_ids = enc["input_ids"][0]
         target = self.tok(rec.target, add_special_tokens=False)["input_ids"] + [self.eos]

@@ -113,6 +113,7 @@ class PretrainParams:
     presence_weight: float = field(default=4.0, metadata={"help": "weight of a node cell's presence in the dense loss (empty cells weigh 1)"})
     pointer_weight: float = field(default=0.0, metadata={"help": "weight of the pointer loss: one attention head per layer of pointer_layers looks at the image token of the node whose number comes next"})
     pointer_layers: int = field(default=2, metadata={"help": "the last this many language-model layers have a pointer head (head 0)"})
+    augment: float = field(default=0.0, metadata={"help": "share of training pictures given other paper, ink, noise and blur (training/augment.py); 0: none"})
     number_sigma: float = field(default=0.0, metadata={"help": "a loss that knows numbers: a number token's target spread over the number tokens by a Gaussian of this width (0: plain one-hot)"})
     max_length: int = field(default=1024, metadata={"help": "longest sequence"})
     seed: int = field(default=0, metadata={"help": "init and data order"})
@@ -124,6 +125,8 @@ class PretrainParams:
             raise ValueError("params base_model.pretrain: steps >= 1, batch_size >= 1, learning_rate > 0, max_minutes > 0 needed")
         if self.vision_steps < 0 or self.vision_batch_size < 1 or self.vision_lr_scale < 0 or self.count_class_weight < 0:
             raise ValueError("params base_model.pretrain: vision_steps >= 0, vision_batch_size >= 1, vision_lr_scale >= 0, count_class_weight >= 0 needed")
+        if not 0.0 <= self.augment <= 1.0:
+            raise ValueError(f"params base_model.pretrain.augment: {self.augment} must lie in [0, 1] (a share of the pictures)")
         if self.number_sigma < 0:
             raise ValueError(f"params base_model.pretrain.number_sigma: {self.number_sigma} must be >= 0 (0 turns it off)")
 
@@ -367,7 +370,10 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     tok = train_tokenizer(_texts(records), params.model.vocab_size)
     model = build_tiny(params.model, tok, seed=p.seed)
     processor = processor_for(params.model, tok)
-    collate = S2MSCollator(processor, p.max_length, cache=True, image_size=params.model.image_size)
+    from .augment import DrawingAugment
+
+    augment = DrawingAugment(p.augment, p.seed + 1) if p.augment > 0 else None
+    collate = S2MSCollator(processor, p.max_length, cache=True, image_size=params.model.image_size, augment=augment)
     grid = token_grid(params.model)
     head = torch.nn.Linear(params.model.hidden_size, DENSE_CHANNELS)
     captured: list[torch.Tensor] = []

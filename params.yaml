@@ -133,6 +133,8 @@ base_model:
     presence_weight: 4.0          # a node cell's presence in the dense loss (empty cells weigh 1)
     pointer_weight: 0.0           # attention supervision: head 0 of the last pointer_layers layers looks at the next number's node
     pointer_layers: 2
+    augment: 0.5                  # half the pictures on other paper, in other ink, noisier (counts right on scans: 0.10 -> 0.36)
+    number_sigma: 0.05            # a number's target spread over its neighbours (the base model's x error: 0.30 -> 0.17)
     max_length: 1024
     seed: 0
     num_threads: 2

@@ -113,7 +113,7 @@ base_model:
     max_position_embeddings: 4096
     conv_stem: 16                 # fast_vlm only: ResNet stem channels (7 x 7 conv, stride 2, max-pool)
     conv_widths: [32, 48, 64, 96] # fast_vlm only: stage widths; stride 4 x 2^(stages - 1) = 32, 7 x 7 tokens at 224 px
-    conv_depth: 1                 # fast_vlm only: basic blocks per stage
+    conv_depth: 2                 # fast_vlm only: basic blocks per stage (2: a wider view per token, counts right 0.35 -> 0.42)
   pretrain:
     # First the tower alone on the dense targets (vision_steps), then the language model on the
     # descriptions with the tower frozen: 12 to 15 minutes of this machine's two cores. The budget

@@ -60,7 +60,7 @@ class TinyModelConfig:
     max_position_embeddings: int = field(default=4096, metadata={"help": "longest sequence"})
     conv_stem: int = field(default=16, metadata={"help": "fast_vlm: channels of the ResNet stem (7 x 7 conv, stride 2, max-pool)"})
     conv_widths: tuple[int, ...] = field(default=(32, 48, 64, 96), metadata={"help": "fast_vlm: ResNet stage widths; each stage after the first halves the grid"})
-    conv_depth: int = field(default=1, metadata={"help": "fast_vlm: basic blocks (two 3 x 3 convs) per stage"})
+    conv_depth: int = field(default=2, metadata={"help": "fast_vlm: basic blocks (two 3 x 3 convs) per stage"})
 
     def __post_init__(self) -> None:
         if self.arch not in ARCHITECTURES:

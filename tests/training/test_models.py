@@ -112,7 +112,7 @@ def test_fast_vlm_is_a_resnet_tower_with_a_qwen2_language_model(tmp_path):
     feats = model.model.get_image_features(pixel_values=torch.randn(2, 3, 224, 224)).pooler_output
     assert feats.shape == (2, 49, TINY_MODEL["hidden_size"]) and token_grid(cfg) == 7
     n_tower = sum(p.numel() for p in model.model.vision_tower.parameters())
-    assert 100_000 < n_tower < 400_000  # about the size of the CNN that counted (docs/learning-check.md)
+    assert 400_000 < n_tower < 800_000  # two basic blocks a stage: about twice the CNN that first counted (docs/learning-check.md)
     lora = get_peft_model(model, LoraConfig(r=2, lora_alpha=4, target_modules="all-linear"))
     names = [n for n, _ in lora.named_modules() if n.endswith("lora_A")]
     assert any("multi_modal_projector" in n for n in names) and any("language_model" in n for n in names)

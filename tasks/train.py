@@ -4,7 +4,9 @@
 :func:`sketch2minsurf.training.run.run_training` and writes ``out_dir/train.json`` (the recipe,
 the final adapter and the MLflow run id of every stage). A training's settings are the ``train``
 section of params.yaml overlaid by ``train_rows.<key>`` (``--row``); ``dvc.yaml`` declares one
-``train@<key>`` stage per entry with ``foreach``, and the table rows evaluate them.
+``train@<key>`` stage per entry with ``foreach``, and the table rows evaluate them. A row with
+``seeds: [0, 1, 2]`` trains once per seed in this one process (``out_dir/seeds/<seed>/`` for every
+seed after the first; :func:`sketch2minsurf.training.run.run_seeds`).
 
 Run by ``dvc.yaml``::
 
@@ -46,9 +48,9 @@ def row_title(rows: Mapping[str, Any] | None, training: str | None) -> str | Non
 
 def train_row(params, base_model: str | Path, dataset_dir: str | Path, renders_dir: str | Path, out_dir: str | Path,
               lock_path: str | Path | None = "dvc.lock", row: str | None = None, title: str | None = None) -> dict[str, Any]:
-    from sketch2minsurf.training.run import run_training
+    from sketch2minsurf.training.run import run_seeds
 
-    return run_training(params, base_model=base_model, dataset_dir=dataset_dir, renders_dir=renders_dir,
+    return run_seeds(params, base_model=base_model, dataset_dir=dataset_dir, renders_dir=renders_dir,
                         out_dir=out_dir, lock_path=lock_path, row=row, title=title)
 
 
@@ -72,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
         if "stages" not in s:  # another rank's process of a distributed run
             return f"done (rank {os.environ.get('RANK')})"
         steps = ", ".join(f"{k} {v['global_step']} steps" for k, v in s["stages"].items())
-        return f"made {a.out}: the {s['recipe']} adapter {s['adapter']} ({steps}), train.json"
+        seeds = f", seeds {', '.join(map(str, s['seeds']))}" if s.get("seeds") else ""
+        return f"made {a.out}: the {s['recipe']} adapter {s['adapter']} ({steps}{seeds}), train.json"
 
     return run_stage(body, out=a.out,
                      start=f"train{' ' + a.row if a.row else ''}: training a LoRA adapter on {a.base_model} with "

@@ -17,6 +17,17 @@ same way (docs/evaluation-contract.md):
 3. one MLflow run per row with the contract's tags, params and metrics replaces the row's
    earlier runs (:mod:`.tracking`), and ``run.json`` records its id.
 
+A row whose training ran several seeds (``train.seeds``; :func:`sketch2minsurf.training.run.run_seeds`)
+is evaluated with every seed's adapter on the same images and sampling seeds, in this one
+process. ``predictions.jsonl`` and the per-test-set numbers stay the first seed's (what the
+surfaces, the studio and the learning check read); ``seed_predictions.jsonl`` holds the other
+seeds' lines (each with its ``seed``), ``metrics.json`` the overall numbers of each seed
+(``seeds``) and their mean and spread (``score_seed_mean``, ``_min``, ``_max``, ``_std``).
+Every row, baselines too, gets the ``evaluate.bootstrap`` interval of its score over the images
+(``score_ci_low``, ``score_ci_high``; for several seeds also that of the seed mean,
+``score_seed_ci_low``, ``_high``) and ``image_scores.json``: each image's metrics per seed and
+test set, what the paired comparisons of the claims resample (:mod:`sketch2minsurf.report.claims`).
+
 Files are written atomically; a stage killed half-way leaves the previous outputs whole.
 """
 
@@ -40,6 +51,9 @@ __all__ = ["evaluate_row", "evaluate_baseline", "test_records", "score_predictio
            "classical_predictor", "prior_predictor"]
 
 PREDICTIONS, METRICS, RUN = "predictions.jsonl", "metrics.json", "run.json"
+IMAGE_SCORES, SEED_PREDICTIONS = "image_scores.json", "seed_predictions.jsonl"
+#: The overall numbers metrics.json keeps per seed (``seeds.<seed>``), logged as ``seed<seed>.<name>``.
+SEED_KEYS = ("score", "node_num_acc", "topology_similarity", "parse_failure_rate")
 
 
 # ------------------------------------------------------------------------------ inputs
@@ -117,11 +131,74 @@ def summarise(lines: Sequence[Mapping[str, Any]], test_sets: Sequence[str], samp
     return {"overall": overall, "test_sets": per_set}
 
 
+def per_image(lines: Sequence[Mapping[str, Any]], test_sets: Sequence[str], metric: str = "score") -> dict[str, float]:
+    """``{image id: mean of metric}`` over the image's lines in ``test_sets`` (its test sets and
+    samples), ids in order of appearance: the unit the intervals resample."""
+    acc: dict[str, list[float]] = {}
+    wanted = set(test_sets)
+    for ln in lines:
+        if ln["test_set"] in wanted:
+            acc.setdefault(str(ln["id"]), []).append(float(ln["metrics"][metric]))
+    return {k: float(np.mean(v)) for k, v in acc.items()}
+
+
+def image_scores(key: str, runs: Sequence[tuple[int | None, Sequence[Mapping[str, Any]]]], test_sets: Sequence[str],
+                 held_out: Sequence[str] = ()) -> dict[str, Any]:
+    """``image_scores.json``: per run (a training seed; ``None`` for a baseline) and test set the
+    image ids and each metric per image (mean over samples), rounded to 6 decimals."""
+    out_runs = []
+    for seed, lines in runs:
+        sets: dict[str, Any] = {}
+        for name in (*test_sets, *held_out):
+            mine = [ln for ln in lines if ln["test_set"] == name]
+            ids = list(dict.fromkeys(str(ln["id"]) for ln in mine))
+            entry: dict[str, Any] = {"ids": ids}
+            for m in METRIC_KEYS:
+                by_id = per_image(mine, [name], m)
+                entry[m] = [round(by_id[i], 6) for i in ids]
+            sets[name] = entry
+        out_runs.append({"seed": seed, "test_sets": sets})
+    return {"row": key, "metrics": list(METRIC_KEYS), "test_sets": list(test_sets), "held_out": list(held_out),
+            "runs": out_runs}
+
+
+def add_intervals(metrics: dict[str, Any], runs: Sequence[tuple[int | None, Sequence[Mapping[str, Any]]]] | None,
+                  lines: Sequence[Mapping[str, Any]], params: EvaluateParams) -> dict[str, Any]:
+    """``metrics`` (of the first seed's ``lines``) with the score's interval over images and, for
+    a trained row, the seeds' numbers (module docstring)."""
+    from sketch2minsurf.intervals import mean_interval
+
+    overall = metrics["overall"]
+    ci = mean_interval(list(per_image(lines, params.test_sets).values()), params.bootstrap)
+    overall["score_ci_low"], overall["score_ci_high"] = ci.low, ci.high
+    if runs is None:
+        return metrics
+    overall["seeds"] = len(runs)
+    if len(runs) < 2:
+        return metrics
+    per_seed = {}
+    for seed, seed_lines in runs:
+        o = summarise(seed_lines, params.test_sets, params.samples, params.held_out)["overall"]
+        per_seed[str(seed)] = {k: o[k] for k in SEED_KEYS}
+    scores = np.array([v["score"] for v in per_seed.values()])
+    overall.update(score_seed_mean=float(scores.mean()), score_seed_min=float(scores.min()),
+                   score_seed_max=float(scores.max()), score_seed_std=float(scores.std(ddof=1)))
+    by_seed = [per_image(seed_lines, params.test_sets) for _, seed_lines in runs]
+    ids = [i for i in by_seed[0] if all(i in b for b in by_seed)]
+    ci = mean_interval([float(np.mean([b[i] for b in by_seed])) for i in ids], params.bootstrap)
+    overall["score_seed_ci_low"], overall["score_seed_ci_high"] = ci.low, ci.high
+    metrics["seeds"] = per_seed
+    return metrics
+
+
 def mlflow_metrics(metrics: Mapping[str, Any]) -> dict[str, float]:
-    """The run's metrics: the overall ones by name, each test set's as ``<metric>.<test set>``."""
+    """The run's metrics: the overall ones by name, each test set's as ``<metric>.<test set>``,
+    each seed's as ``seed<seed>.<metric>``."""
     out = {k: float(v) for k, v in metrics["overall"].items()}
     for name, entry in metrics["test_sets"].items():
         out.update({f"{k}.{name}": float(v) for k, v in entry.items() if k != "count"})
+    for seed, entry in (metrics.get("seeds") or {}).items():
+        out.update({f"seed{seed}.{k}": float(v) for k, v in entry.items()})
     return out
 
 
@@ -135,20 +212,37 @@ def write_results(out_dir: str | Path, lines: Sequence[Mapping[str, Any]], metri
 
 
 def _finish(key: str, name: str, params: EvaluateParams, out_dir: Path, lines, tags: Mapping[str, str],
-            run_params: Mapping[str, Any], images_per_set: int, samples: int, t0: float) -> dict[str, Any]:
-    """Steps 2-3 of the module docstring: files, the MLflow run, ``run.json``."""
+            run_params: Mapping[str, Any], images_per_set: int, samples: int, t0: float,
+            seed_runs: Sequence[tuple[int, Sequence[Mapping[str, Any]]]] | None = None,
+            seed_seconds: Mapping[str, float] | None = None) -> dict[str, Any]:
+    """Steps 2-3 of the module docstring: files, the MLflow run, ``run.json``.
+
+    ``seed_runs`` (a trained row): ``(seed, lines)`` per training seed, the first seed's lines
+    being ``lines``; None for a baseline."""
     from .tracking import log_row_run, run_title
 
     from .provenance import rooted_tracking
 
-    metrics = summarise(lines, params.test_sets, samples, params.held_out)
+    metrics = add_intervals(summarise(lines, params.test_sets, samples, params.held_out), seed_runs, lines, params)
     pred, met = write_results(out_dir, lines, metrics)
+    runs = list(seed_runs) if seed_runs is not None else [(None, lines)]
+    scores = atomic_write_text(out_dir / IMAGE_SCORES, json.dumps(image_scores(key, runs, params.test_sets, params.held_out),
+                                                                  separators=(",", ":")) + "\n")
+    artifacts = [pred, met, scores]
+    if seed_runs is not None:
+        extra = [{**ln, "seed": seed} for seed, seed_lines in list(seed_runs)[1:] for ln in seed_lines]
+        artifacts.append(atomic_write_text(out_dir / SEED_PREDICTIONS,
+                                           "".join(json.dumps(ln, separators=(",", ":")) + "\n" for ln in extra)))
     stage = "baseline" if tags.get("s2ms.method", "model") != "model" else "evaluate"
     logged = log_row_run(rooted_tracking(params.tracking), key, run_title(name, stage), tags, run_params, mlflow_metrics(metrics),
-                         [pred, met], started=t0)
+                         artifacts, started=t0)
     run = {"row": key, "name": name, "mlflow_run_id": logged["run_id"], "experiment": logged["experiment"],
            "tracking_uri": logged["tracking_uri"], "seconds": round(time.time() - t0, 3),
            "images_per_set": images_per_set, "samples": samples}
+    if seed_runs is not None:
+        run["seeds"] = [seed for seed, _ in seed_runs]
+    if seed_seconds:
+        run["seconds_per_seed"] = {k: round(v, 3) for k, v in seed_seconds.items()}
     atomic_write_text(out_dir / RUN, json.dumps(run, indent=2) + "\n")
     return {"metrics": metrics, "run": run}
 
@@ -187,23 +281,36 @@ def evaluate_row(key: str, row: RowParams, params: EvaluateParams, train_dir: st
     if info.version != row.version:
         raise ValueError(f"rows.{key}: version {row.version} but its training {train_dir} was trained on {info.version}; "
                          f"set rows.{key}.version to {info.version} or point training at a {row.version} training")
+    trainings = seed_trainings(train_dir, info)
     card = _check_dataset(dataset_dir, row.version)
     spec = get_version(row.version)
     sets = test_records(dataset_dir, load_ground_truth(renders_dir), (*params.test_sets, *params.held_out), params.max_images,
                         renders_dir)
     n = _images_per_set(sets)
+    sets = {name: select_records(recs, prompt=info.prompt) for name, recs in sets.items()}
     torch.set_num_threads(params.num_threads)
-    model, proc = model if model is not None else load_model(info.base_model, info.adapter)
     constrained = params.constrained if row.constrained is None else row.constrained
-    grammar = token_grammar(proc, row.version, params.grammar) if constrained else None
+    grammar = None
 
-    lines: list[dict[str, Any]] = []
-    for k, (name, recs) in enumerate(sets.items()):
-        recs = select_records(recs, prompt=info.prompt)
-        texts = generate_texts(model, proc, recs, batch_size=params.batch_size, max_new_tokens=params.max_new_tokens,
-                               temperature=row.temperature, top_p=row.top_p, samples=params.samples,
-                               seed=params.seed + k, progress=progress, desc=f"{key} {name}", grammar=grammar)
-        lines += score_predictions(key, name, recs, [[(t, parse(t, row.version)) for t in ts] for ts in texts])
+    seed_runs: list[tuple[int, list[dict[str, Any]]]] = []
+    seconds: dict[str, float] = {}
+    for i, (seed, training) in enumerate(trainings):
+        t_seed = time.time()
+        pair = model if (i == 0 and model is not None) else load_model(training.base_model, training.adapter)
+        net, proc = pair
+        if constrained and grammar is None:  # one tokenizer for every seed: the base model's
+            grammar = token_grammar(proc, row.version, params.grammar)
+        lines: list[dict[str, Any]] = []
+        for k, (name, recs) in enumerate(sets.items()):
+            label = f"{key} {name}" if len(trainings) == 1 else f"{key} seed {seed} {name}"
+            texts = generate_texts(net, proc, recs, batch_size=params.batch_size, max_new_tokens=params.max_new_tokens,
+                                   temperature=row.temperature, top_p=row.top_p, samples=params.samples,
+                                   seed=params.seed + k, progress=progress, desc=label, grammar=grammar)
+            lines += score_predictions(key, name, recs, [[(t, parse(t, row.version)) for t in ts] for ts in texts])
+        seed_runs.append((seed, lines))
+        seconds[str(seed)] = time.time() - t_seed
+        del pair, net
+    lines = seed_runs[0][1]
 
     tags = {"s2ms.name": row.name, "s2ms.label": row.label, "s2ms.method": "model", "s2ms.tables": ",".join(row.tables),
             "s2ms.order": order, "s2ms.arch": row.arch or _arch(info.base_model), "s2ms.recipe": info.recipe,
@@ -215,8 +322,31 @@ def evaluate_row(key: str, row: RowParams, params: EvaluateParams, train_dir: st
         "data_fraction": info.params.get("data_fraction", 1.0),
         "prompt": info.prompt or card.get("prompt", spec.prompt),
         "base_model": info.params.get("base_model") or info.base_model.name,
+        "training_seeds": ",".join(str(seed) for seed, _ in seed_runs),
     }
-    return _finish(key, row.name, params, Path(out_dir), lines, tags, run_params, n, params.samples, t0)
+    return _finish(key, row.name, params, Path(out_dir), lines, tags, run_params, n, params.samples, t0,
+                   seed_runs=seed_runs, seed_seconds=seconds)
+
+
+def seed_trainings(train_dir: str | Path, info=None) -> list[tuple[int, Any]]:
+    """``(seed, TrainingInfo)`` per training seed of the folder: the folder's own first, then
+    those its ``train.json`` lists under ``seed_trainings``; each must be a training of the same
+    version, recipe and base model."""
+    from .generate import load_training
+
+    folder = Path(train_dir)
+    info = info or load_training(folder)
+    d = json.loads((folder / "train.json").read_text(encoding="utf-8"))
+    first = int((d.get("params") or {}).get("seed", 0))
+    out = [(first, info)]
+    for seed, rel in (d.get("seed_trainings") or {}).items():
+        other = load_training(folder / rel)
+        same = (other.version, other.recipe, other.base_model) == (info.version, info.recipe, info.base_model)
+        if not same:
+            raise ValueError(f"{folder / rel}: seed {seed}'s training differs from {folder}'s in version, recipe or "
+                             "base model; retrain the row (dvc repro --force train@<training>)")
+        out.append((int(seed), other))
+    return out
 
 
 # ------------------------------------------------------------------------------ baselines

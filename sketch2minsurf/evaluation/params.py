@@ -14,6 +14,7 @@ from typing import Any, Mapping
 
 from sketch2minsurf.description import VERSIONS
 from sketch2minsurf.grammar import GrammarLimits
+from sketch2minsurf.intervals import BootstrapParams
 from sketch2minsurf.settings import from_mapping
 from sketch2minsurf.training.params import TrackingParams
 
@@ -69,6 +70,8 @@ class EvaluateParams:
     grammar: GrammarLimits = field(default_factory=GrammarLimits,
                                    metadata={"help": "bounds of the grammar: min_nodes, max_nodes, coordinate_limit, size_limit"})
     tracking: TrackingParams = field(default_factory=lambda: TrackingParams(experiment="s2ms-eval"))
+    bootstrap: BootstrapParams = field(default_factory=BootstrapParams, metadata={
+        "help": "the score's interval over images (and the claims'): resamples, confidence, seed, method"})
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "test_sets", _text_list("evaluate.test_sets", self.test_sets))
@@ -88,6 +91,8 @@ class EvaluateParams:
         d = dict(d or {})
         if "grammar" in d:
             d["grammar"] = from_mapping(GrammarLimits, d["grammar"], f"{where}.grammar")
+        if "bootstrap" in d:
+            d["bootstrap"] = BootstrapParams.from_dict(d["bootstrap"], f"{where}.bootstrap")
         if "tracking" in d:
             d["tracking"] = from_mapping(TrackingParams, {"experiment": "s2ms-eval", **dict(d["tracking"] or {})},
                                          f"{where}.tracking")

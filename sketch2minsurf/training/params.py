@@ -98,6 +98,9 @@ class TrainParams:
     save_total_limit: int = field(default=2, metadata={"help": "checkpoints kept"})
     logging_steps: int = field(default=5, metadata={"help": "curve interval in optimiser steps"})
     seed: int = field(default=0, metadata={"help": "seed of data order and LoRA init"})
+    seeds: tuple[int, ...] | None = field(default=None, metadata={
+        "help": "train the row once per seed (replaces seed): the first into the row's folder, "
+                "the others into its seeds/<seed>/ (the spread over seeds of the tables and claims)"})
     num_threads: int = field(default=2, metadata={"help": "torch CPU threads (the machine has 2 cores)"})
     trust_remote_code: bool = field(default=False, metadata={"help": "run model code shipped in the model folder"})
     data_fraction: float = field(default=1.0, metadata={"help": "keep this share of the training records (a seeded draw)"})
@@ -118,6 +121,14 @@ class TrainParams:
             raise ValueError("params train: save_steps and logging_steps must be >= 1")
         if not 0.0 < self.data_fraction <= 1.0:
             raise ValueError(f"params train.data_fraction: {self.data_fraction} must be in (0, 1]")
+        if self.seeds is not None:
+            seeds = self.seeds
+            if (isinstance(seeds, (str, bytes)) or not isinstance(seeds, (list, tuple)) or not seeds
+                    or any(isinstance(v, bool) or not isinstance(v, int) or v < 0 for v in seeds)
+                    or len(set(seeds)) != len(seeds)):
+                raise ValueError(f"params train.seeds: {seeds!r} must be a non-empty list of distinct integers >= 0, "
+                                 "e.g. [0, 1, 2] (or left out: one training with train.seed)")
+            object.__setattr__(self, "seeds", tuple(seeds))
         if self.prompt is not None:
             from sketch2minsurf.prompts import get_prompt
 
@@ -137,6 +148,10 @@ class TrainParams:
             if key in d:
                 d[key] = from_mapping(kind, d[key], f"{where}.{key}")
         return from_mapping(cls, d, where)
+
+    def seed_list(self) -> tuple[int, ...]:
+        """The seeds the row trains with, the first into the row's own folder."""
+        return self.seeds if self.seeds is not None else (self.seed,)
 
     def stages(self) -> list[tuple[str, StageParams]]:
         """The stages this recipe runs, in order."""

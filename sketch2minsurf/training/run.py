@@ -17,6 +17,12 @@ Output layout (the ``train`` DVC stage's ``out``)::
     out/stage1/{adapter/, checkpoints/, run.json, resolved_config.json, curves.csv}
     out/stage2/...
     out/train.json      # recipe, final adapter, run ids per stage
+    out/seeds/<seed>/   # with train.seeds: the same layout for every seed after the first
+
+:func:`run_seeds` trains a row once per seed of ``train.seeds`` in one process (a stage's
+start-up, imports and data loading, is a large part of a short training's time): the first
+seed into ``out`` (what every reader of the row's training uses), the others into
+``out/seeds/<seed>/``; the row's ``train.json`` lists them (``seeds``, ``seed_trainings``).
 """
 
 from __future__ import annotations
@@ -32,7 +38,15 @@ from sketch2minsurf.skeleton import atomic_write_text
 
 from .params import StageParams, TrainParams
 
-__all__ = ["run_training", "run_stage", "attach_lora", "last_checkpoint"]
+__all__ = ["run_training", "run_seeds", "run_stage", "attach_lora", "last_checkpoint", "seed_dir", "SEEDS_DIR"]
+
+#: Folder of a row's training under which every seed after the first trains.
+SEEDS_DIR = "seeds"
+
+
+def seed_dir(out_dir: str | Path, seed: int) -> Path:
+    """Where seed ``seed`` (not the row's first) of a row's training lives."""
+    return Path(out_dir) / SEEDS_DIR / str(int(seed))
 
 
 def last_checkpoint(ckpt_dir: Path) -> str | None:
@@ -222,7 +236,7 @@ def run_training(params: TrainParams, *, base_model: str | Path, dataset_dir: st
     records = select_records(records, prompt=params.prompt, fraction=params.data_fraction, seed=params.seed)
     log = {"dataset_version": params.version, "dataset_dir": str(dataset_dir),
            "dataset_dvc_md5": dataset_hash(dataset_dir, lock_path), "row": row or ""}
-    tags = {"dataset_version": params.version, **({"row": row} if row else {})}
+    tags = {"dataset_version": params.version, "seed": str(params.seed), **({"row": row} if row else {})}
     title = title or row
     stages = list(params.stages())
     main = int(os.environ.get("RANK", "0")) == 0
@@ -256,6 +270,34 @@ def run_training(params: TrainParams, *, base_model: str | Path, dataset_dir: st
                          params={"recipe": params.recipe, **{k: v for k, v in log.items()},
                                  **{f"{n}.{k}": info[k] for n, info in runs.items() for k in ("beta", "steps")}},
                          artifacts=(out / "train.json",))
+    return summary
+
+
+def run_seeds(params: TrainParams, *, base_model: str | Path, dataset_dir: str | Path, renders_dir: str | Path,
+              out_dir: str | Path, lock_path: str | Path | None = "dvc.lock", row: str | None = None,
+              title: str | None = None) -> dict[str, Any]:
+    """:func:`run_training` once per seed of ``params.seed_list()`` (module docstring).
+
+    Returns the first seed's summary; with several seeds it also holds ``seeds`` (all of them,
+    in order) and ``seed_trainings`` (seed -> its folder, relative to ``out_dir``), and so does
+    the row's ``train.json``, rewritten once every seed is trained.
+    """
+    from dataclasses import replace
+
+    seeds = params.seed_list()
+    out = Path(out_dir)
+    title = title or row
+    common = dict(base_model=base_model, dataset_dir=dataset_dir, renders_dir=renders_dir, lock_path=lock_path, row=row)
+    summary = run_training(replace(params, seed=seeds[0]), out_dir=out, title=title, **common)
+    if len(seeds) == 1 or "stages" not in summary:  # one seed, or another rank's process of a distributed run
+        return summary
+    trainings = {}
+    for s in seeds[1:]:
+        folder = seed_dir(out, s)
+        run_training(replace(params, seed=s), out_dir=folder, title=f"{title} seed {s}" if title else f"seed {s}", **common)
+        trainings[str(s)] = str(folder.relative_to(out))
+    summary = {**summary, "seeds": list(seeds), "seed_trainings": trainings}
+    atomic_write_text(out / "train.json", json.dumps(summary, indent=2, default=str) + "\n")
     return summary
 
 

@@ -56,7 +56,10 @@ def test_evaluate_writes_the_contract_files_and_one_run_per_row(train_dir, eval_
         assert set(entry) == {*METRIC_KEYS, "parse_failure_rate", "count"} and entry["count"] == 2
         mine = [d for d in lines if d["test_set"] == name]
         assert entry["parse_failure_rate"] == pytest.approx(sum(d["status"] != "ok" for d in mine) / len(mine))
-    assert set(m["overall"]) == {*METRIC_KEYS, "parse_failure_rate", "score_std", "score_sample_std"}
+    assert set(m["overall"]) == {*METRIC_KEYS, "parse_failure_rate", "score_std", "score_sample_std", "score_ci_low",
+                                 "score_ci_high", "seeds"}
+    assert m["overall"]["seeds"] == 1 and "seeds" not in m  # one training seed: no per-seed numbers
+    assert m["overall"]["score_ci_low"] <= m["overall"]["score"] <= m["overall"]["score_ci_high"]
     assert m["overall"]["score"] == pytest.approx(sum(e["score"] for e in m["test_sets"].values()) / len(TEST_SETS))
 
     # run.json and the MLflow run
@@ -85,7 +88,8 @@ def test_evaluate_writes_the_contract_files_and_one_run_per_row(train_dir, eval_
     assert mm["score"] == pytest.approx(m["overall"]["score"]) and "score_sample_std" in mm
     assert mm["score.line"] == pytest.approx(m["test_sets"]["line"]["score"]) and "parse_failure_rate.scan" in mm
     arts = {a.path for a in _client(store).list_artifacts(run["mlflow_run_id"])}
-    assert arts == {"predictions.jsonl", "metrics.json"}
+    assert arts == {"predictions.jsonl", "metrics.json", "image_scores.json", "seed_predictions.jsonl"}
+    assert (out / "seed_predictions.jsonl").read_text() == ""
 
     # A rerun replaces the row's run (and, seeded, repeats its sampled texts); another row keeps its own.
     first = (out / "predictions.jsonl").read_text()

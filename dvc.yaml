@@ -199,6 +199,7 @@ stages:
         - sketch2minsurf/evaluation/tracking.py
         - sketch2minsurf/frames.py
         - sketch2minsurf/grammar.py
+        - sketch2minsurf/intervals.py
         - sketch2minsurf/io.py
         - sketch2minsurf/metrics.py
         - sketch2minsurf/models/__init__.py
@@ -224,10 +225,15 @@ stages:
         - rows.${key}
       outs:
         - data/eval/${key}/predictions.jsonl
+        # the other training seeds' predictions (empty for a row of one seed)
+        - data/eval/${key}/seed_predictions.jsonl
         - data/eval/${key}/run.json:
             cache: false
         # per test set; the headline numbers are data/metrics/<row>.json (decode_predictions)
         - data/eval/${key}/metrics.json:
+            cache: false
+        # each image's metrics per seed and test set: what the claims' paired intervals resample
+        - data/eval/${key}/image_scores.json:
             cache: false
 
   # The rows that learn nothing (classical skeletonisation, the most common training skeleton),
@@ -268,6 +274,7 @@ stages:
         - sketch2minsurf/evaluation/tracking.py
         - sketch2minsurf/frames.py
         - sketch2minsurf/grammar.py
+        - sketch2minsurf/intervals.py
         - sketch2minsurf/io.py
         - sketch2minsurf/metrics.py
         - sketch2minsurf/models/__init__.py
@@ -306,6 +313,8 @@ stages:
         - data/eval/${key}/surfaces/sheet.png
         - data/eval/${key}/surfaces/meshes
         - data/eval/${key}/metrics.json:
+            cache: false
+        - data/eval/${key}/image_scores.json:
             cache: false
         - data/eval/${key}/surfaces/summary.json:
             cache: false
@@ -374,8 +383,10 @@ stages:
             cache: false
 
   # The ablation and architecture tables, rebuilt from the MLflow store alone (Markdown, LaTeX,
-  # bar charts). The store is not a DVC file, so the report depends on every row's metrics files
-  # (the numbers the store holds): `dvc status` calls the report stale whenever a row changed.
+  # bar charts), and the paper's claims measured on the same runs (claims.md, claims.json), all
+  # logged as the artifacts of one report run. The store is not a DVC file, so the report depends
+  # on every row's metrics files (the numbers the store holds) and per-image scores: `dvc status`
+  # calls the report stale whenever a row changed.
   report:
     cmd: python -m tasks.report --params params.yaml --out reports
     deps:
@@ -385,15 +396,19 @@ stages:
       - sketch2minsurf/_lazy.py
       - sketch2minsurf/evaluation/__init__.py
       - sketch2minsurf/evaluation/provenance.py
+      - sketch2minsurf/intervals.py
       - sketch2minsurf/io.py
+      - sketch2minsurf/metrics.py
       - sketch2minsurf/progress.py
       - sketch2minsurf/report/__init__.py
       - sketch2minsurf/report/build.py
+      - sketch2minsurf/report/claims.py
       - sketch2minsurf/report/render.py
       - sketch2minsurf/report/state.py
       - sketch2minsurf/report/store.py
       - sketch2minsurf/report/table.py
       - sketch2minsurf/settings.py
+      - sketch2minsurf/skeleton.py
       - data/eval/v1_0/run.json
       - data/eval/v1_1/run.json
       - data/eval/v1_2/run.json
@@ -432,12 +447,33 @@ stages:
       - data/eval/qwen2_5_vl_two_stage/metrics.json
       - data/eval/llava_single/metrics.json
       - data/eval/llava_two_stage/metrics.json
+      - data/eval/v1_0/image_scores.json
+      - data/eval/v1_1/image_scores.json
+      - data/eval/v1_2/image_scores.json
+      - data/eval/v2_0/image_scores.json
+      - data/eval/v2_1/image_scores.json
+      - data/eval/v2_2/image_scores.json
+      - data/eval/v3_0/image_scores.json
+      - data/eval/v3_1/image_scores.json
+      - data/eval/v3_2/image_scores.json
+      - data/eval/v4_0/image_scores.json
+      - data/eval/v4_1/image_scores.json
+      - data/eval/v4_2/image_scores.json
+      - data/eval/v4_2_free/image_scores.json
+      - data/eval/qwen2_vl_single/image_scores.json
+      - data/eval/qwen2_vl_two_stage/image_scores.json
+      - data/eval/qwen2_5_vl_single/image_scores.json
+      - data/eval/qwen2_5_vl_two_stage/image_scores.json
+      - data/eval/llava_single/image_scores.json
+      - data/eval/llava_two_stage/image_scores.json
       - data/metrics/classical.json
       - data/metrics/prior.json
       - data/eval/classical/run.json
       - data/eval/prior/run.json
       - data/eval/classical/metrics.json
       - data/eval/prior/metrics.json
+      - data/eval/classical/image_scores.json
+      - data/eval/prior/image_scores.json
       - data/eval/classical/surfaces/summary.json
       - data/eval/prior/surfaces/summary.json
       - data/metrics/v1_0.json
@@ -480,9 +516,11 @@ stages:
       - data/surfaces/llava_two_stage/summary.json
     params:
       - report
+      - claims
       - evaluate.tracking
       - evaluate.test_sets
       - evaluate.held_out
+      - evaluate.bootstrap
     outs:
       - reports:
           cache: false

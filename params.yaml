@@ -174,18 +174,21 @@ train:
 # of this 2-core machine; params.gpu.yaml restores the paper's recipe.
 # `base_model` names an entry of `base_models` (the folder data/models/<key>); `prompt` replaces the dataset's prompt (v2.1, v3.0);
 # `data_fraction` keeps that share of the training records (v2.2, v3.0).
+# `seeds` trains a row once per seed in its one stage (the first into data/train/<key>, the others
+# into data/train/<key>/seeds/<seed>/), and its evaluation scores every seed: the rows that a claim
+# of the `claims` section compares get three, so the tables show the spread over training seeds.
 train_rows:
-  v1_0: {base_model: tiny, version: v1, recipe: single, single: {steps: 6}}
-  v1_2: {base_model: tiny, version: v1, recipe: single, single: {steps: 9}}
-  v2_0: {base_model: tiny, version: v2, recipe: single, single: {steps: 3}}
+  v1_0: {base_model: tiny, version: v1, recipe: single, single: {steps: 6}, seeds: [0, 1, 2]}
+  v1_2: {base_model: tiny, version: v1, recipe: single, single: {steps: 9}, seeds: [0, 1, 2]}
+  v2_0: {base_model: tiny, version: v2, recipe: single, single: {steps: 3}, seeds: [0, 1, 2]}
   v2_1: {base_model: tiny, version: v2, recipe: single, single: {steps: 6}, prompt: TextDetailed}
-  v2_2: {base_model: tiny, version: v2, recipe: single, single: {steps: 6}, data_fraction: 0.5}
+  v2_2: {base_model: tiny, version: v2, recipe: single, single: {steps: 6}, data_fraction: 0.5, seeds: [0, 1, 2]}
   v3_0: {base_model: tiny, version: v2, recipe: single, single: {steps: 6}, prompt: TextDetailed, data_fraction: 0.5}
   v3_1: {base_model: tiny, version: v3, recipe: single, single: {steps: 6}}
-  v3_2: {base_model: tiny, version: v4, recipe: single, single: {steps: 6}}
+  v3_2: {base_model: tiny, version: v4, recipe: single, single: {steps: 6}, seeds: [0, 1, 2]}
   v4_0: {base_model: tiny, version: v3, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.0, steps: 3}}
   v4_1: {base_model: tiny, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.0, steps: 3}}
-  v4_2: {base_model: tiny, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.6, steps: 3}}
+  v4_2: {base_model: tiny, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.6, steps: 3}, seeds: [0, 1, 2]}
   # The architecture comparison (the paper's second table): single-stage against two-stage on v4,
   # per tiny architecture; fast_vlm (the default model) is rows v3.2 and v4.2.
   qwen2_vl_single: {base_model: tiny_qwen2_vl, version: v4, recipe: single, single: {steps: 6}}
@@ -267,6 +270,9 @@ evaluate:
   # The grammar's bounds: node count (the subjects have 3-16 nodes), |coordinate| and size below
   # the integer limits (camera-frame coordinates lie within about +-3).
   grammar: {min_nodes: 2, max_nodes: 16, coordinate_limit: 10, size_limit: 10}
+  # The score's interval over the test images in the tables, and the paired intervals of the
+  # claims: scipy.stats.bootstrap with a fixed seed, so the same scores give the same interval.
+  bootstrap: {resamples: 9999, confidence: 0.95, seed: 0, method: BCa}
   # Block style: DVC rewrites params.yaml for `dvc exp run -S` and would write the URI unquoted
   # into a flow mapping, where its colon breaks the file.
   tracking:
@@ -291,3 +297,95 @@ decode_predictions:
 # The tables (stage report), rebuilt from the MLflow store alone.
 report:
   tables: [ablation, architecture]
+
+# The paper's claims, measured by the report stage on the same current runs (reports/claims.md,
+# sketch2minsurf/report/claims.py): "row a scores `direction` (higher or lower) than row b" on
+# `metric` (default score), each image averaged over `test_sets` (default evaluate.test_sets) and
+# the row's training seeds, with the paired bootstrap interval (evaluate.bootstrap) of a - b over
+# the images. `margin`: a claim that a change costs little holds when a is no more than `margin`
+# below b. Each pair differs in one setting where the rows allow it; `note` says what else differs.
+claims:
+  sampling_diversity:
+    claim: "Higher sampling diversity (temperature 1.0, top-p 0.95) beats the baseline's (0.1, 0.5)"
+    a: v1_1
+    b: v1_0
+    note: "One training (v1_0's seeds) sampled two ways."
+  extended_training:
+    claim: "Training longer (900 steps) does worse than 600 steps (overfitting)"
+    a: v1_2
+    b: v1_1
+    direction: lower
+    note: "The paper reads v1.2's drop as overfitting. Compared with v1.1, which samples as v1.2 does; v1.0 differs in sampling too."
+  early_stop:
+    claim: "Stopping early (300 steps) does worse than 600 steps"
+    a: v2_0
+    b: v1_1
+    direction: lower
+    note: "The table has no 600-step row on v2's data that samples as v2.0 does: v1.1 also differs in dataset version (v1's prompt)."
+  step_by_step_prompt:
+    claim: "The step-by-step prompt raises topological similarity"
+    a: v2_1
+    b: v2_0
+    metric: topology_similarity
+    note: "The paper's pair (0.541 -> 0.598); v2.1 also trains twice as many steps as v2.0."
+  step_by_step_prompt_small_data:
+    claim: "The step-by-step prompt's gain in topological similarity holds on half the data"
+    a: v3_0
+    b: v2_2
+    metric: topology_similarity
+    note: "Only the prompt differs (half the data, 600 steps, both)."
+  half_data:
+    claim: "Half the training data costs little (the score stays within 0.02)"
+    a: v2_2
+    b: v2_0
+    direction: higher
+    margin: 0.02
+    note: "Half the data at 600 steps against all of it at 300 steps: the rows the paper's v2.2 follows. v3.0 against v2.1 is the same change with the step-by-step prompt."
+  multimodal:
+    claim: "Shaded images beside the line drawing (v3 data) raise the score"
+    a: v3_1
+    b: v3_0
+    note: "The paper's pair (0.360 -> 0.611); v3.0 trains on half the data, and v3 changes the frame and encoding too."
+  shadow_overlay:
+    claim: "The shadow overlay input adds a little over line + shaded images"
+    a: v3_2
+    b: v3_1
+  two_stage_line:
+    claim: "Two-stage training (S2MS loss) beats single-stage on v3 data"
+    a: v4_0
+    b: v3_1
+  two_stage_overlay:
+    claim: "Two-stage training (S2MS loss) beats single-stage on the shadow overlay"
+    a: v4_1
+    b: v3_2
+    note: "Stage two's beta 1.0."
+  s2ms_loss:
+    claim: "The two-stage S2MS loss beats single-stage plain cross-entropy at equal steps (the best model)"
+    a: v4_2
+    b: v3_2
+    note: "Both 600 steps (here 6), v4 data; stage two's beta 1.6."
+  grammar:
+    claim: "Generating under the description grammar beats unconstrained sampling"
+    a: v4_2
+    b: v4_2_free
+    note: "Not the paper's: this project's constrained decoding, on the best model's training."
+  arch_fast_vlm:
+    claim: "Two-stage (+Reward) beats single-stage: fast_vlm (the default model)"
+    a: v4_2
+    b: v3_2
+    table: architecture
+  arch_qwen2_vl:
+    claim: "Two-stage (+Reward) beats single-stage: tiny Qwen2-VL"
+    a: qwen2_vl_two_stage
+    b: qwen2_vl_single
+    table: architecture
+  arch_qwen2_5_vl:
+    claim: "Two-stage (+Reward) beats single-stage: tiny Qwen2.5-VL"
+    a: qwen2_5_vl_two_stage
+    b: qwen2_5_vl_single
+    table: architecture
+  arch_llava:
+    claim: "Two-stage (+Reward) beats single-stage: tiny LLaVA"
+    a: llava_two_stage
+    b: llava_single
+    table: architecture

@@ -2,8 +2,10 @@
 
 ``make_report(params_path, out_dir)`` reads the ACTIVE evaluation runs of ``evaluate.tracking``
 (one per row, in the paper's order) and writes ``ablation.md/.tex/.png``,
-``architectures.md/.tex/.png`` (the tables of ``report.tables``) and ``report.json`` into
-``out_dir`` (see :mod:`sketch2minsurf.report`). No evaluation run in the store exits 2 with one
+``architectures.md/.tex/.png`` (the tables of ``report.tables``), ``report.json`` and, with
+claims in the params, ``claims.md`` and ``claims.json`` into ``out_dir`` (see
+:mod:`sketch2minsurf.report`), and logs them as the artifacts of one report run of the
+evaluation experiment (``s2ms.kind=report``, replacing the earlier one). No evaluation run in the store exits 2 with one
 line that says to run the evaluate stages first.
 
 Run by ``dvc.yaml``::
@@ -22,10 +24,16 @@ from tasks._cli import run_stage
 
 
 def make_report(params_path: str | Path, out_dir: str | Path, tracking_uri: str | None = None,
-                experiment: str | None = None) -> dict[str, Any]:
-    from sketch2minsurf.report.build import build_report, report_settings
+                experiment: str | None = None, log_run: bool = True) -> dict[str, Any]:
+    """Build the report into ``out_dir``; with ``log_run`` also log it as the experiment's report
+    run (:func:`sketch2minsurf.report.build.log_report_run`; its id is ``result["report_run"]``)."""
+    from sketch2minsurf.report.build import build_report, log_report_run, report_settings
 
-    return build_report(report_settings(params_path, tracking_uri, experiment), out_dir)
+    settings = report_settings(params_path, tracking_uri, experiment)
+    result = build_report(settings, out_dir)
+    if log_run:
+        result["report_run"] = log_report_run(settings, result)
+    return result
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -43,7 +51,10 @@ def main(argv: list[str] | None = None) -> int:
         for line in report_notes(result):
             print(line, file=sys.stderr)
         store = result["store"]
-        return f"made {a.out}: {len(result['files'])} files from {len(store.rows)} rows of {store.experiment}"
+        verdicts = ((result.get("claims") or {}).get("json") or {}).get("verdicts") or {}
+        claims = ("; claims: " + ", ".join(f"{n} {v}" for v, n in verdicts.items())) if verdicts else ""
+        return (f"made {a.out}: {len(result['files'])} files from {len(store.rows)} rows of {store.experiment}{claims}; "
+                f"report run {result['report_run']}")
 
     return run_stage(body, (ValueError, OSError), out=a.out,
                      start=f"report: building the tables and charts of the MLflow runs into {a.out}")

@@ -6,7 +6,9 @@
 2. :func:`build_report` reads the runs (:func:`.store.read_rows`), builds the tables and renders
    them; with ``out_dir`` it writes ``ablation.md/.tex/.png``, ``architectures.md/.tex/.png`` and
    ``report.json`` (every file atomically) and returns the Markdown that the CLI prints.
-3. :func:`publish_markdown` reads the written Markdown back for the Prefect artifact.
+3. with claims in the params (``claims``), :func:`build_report` also measures each on the same
+   current runs (:mod:`.claims`) and writes ``claims.md`` and ``claims.json``;
+4. :func:`publish_markdown` reads the written Markdown back for the Prefect artifact.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
+from ..intervals import BootstrapParams
 from ..io import atomic_write_bytes, atomic_write_text
 from .render import bar_chart_png, latex_table, markdown_table
 from .store import StoreRead, read_rows, resolve_tracking_uri
@@ -26,6 +29,7 @@ __all__ = ["ReportSettings", "report_settings", "build_report", "report_notes", 
 FORMATS = ("md", "tex", "png")
 # table -> file stem in the out folder
 FILES = {"ablation": "ablation", "architecture": "architectures"}
+CLAIMS = "claims"
 _TITLES = {
     "ablation": "Ablation of the model settings (mean over the test sets)",
     "architecture": "Single-stage against two-stage (+Reward) training per architecture (mean over the test sets)",
@@ -42,6 +46,9 @@ class ReportSettings:
     # {row key: params hash} of the params file, in its order (.state.expected_rows); None: no
     # params file, every active run is read
     expected: dict[str, str] | None = None
+    # the params' claims (.claims.load_claims) and the bootstrap of their intervals
+    claims: tuple = ()
+    bootstrap: BootstrapParams = BootstrapParams()
 
 
 def _choices(values: Sequence[str], allowed: Sequence[str], what: str) -> tuple[str, ...]:
@@ -84,9 +91,11 @@ def report_settings(params_path: str | Path | None = "params.yaml", tracking_uri
         experiment = str(tracking["experiment"])
     if tables is None:
         tables = (data.get("report") or {}).get("tables") or list(TABLES)
+    from .claims import load_claims
     from .state import expected_rows
 
     return ReportSettings(
+        claims=load_claims(data), bootstrap=BootstrapParams.from_dict(evaluate.get("bootstrap")),
         tracking_uri=tracking_uri, experiment=experiment,
         tables=_choices(list(tables), TABLES, "report.tables"),
         test_sets=tuple(str(s) for s in evaluate.get("test_sets") or ()),
@@ -176,8 +185,20 @@ def build_report(settings: ReportSettings, out_dir: str | Path | None = None,
         lines = ["row,name,score"] + [f"{r.key},{r.name.replace(',', ' ')},{r.metric('score')}" for r in rows
                                       if r.metric("score") is not None]
         files.append(str(atomic_write_text(out / "scores.csv", "\n".join(lines) + "\n")))
+    claims = None
+    if settings.claims:
+        from .claims import claims_json, claims_markdown, measure_claims
+
+        results = measure_claims(settings.claims, rows, settings.tracking_uri, settings.test_sets or test_sets,
+                                 settings.bootstrap)
+        claims = {"markdown": claims_markdown(results, settings.bootstrap, settings.experiment),
+                  "json": claims_json(results, settings.bootstrap, settings.experiment)}
+        if out_dir is not None:
+            files.append(str(atomic_write_text(Path(out_dir) / f"{CLAIMS}.md", claims["markdown"])))
+            files.append(str(atomic_write_text(Path(out_dir) / f"{CLAIMS}.json",
+                                               json.dumps(claims["json"], indent=2) + "\n")))
     return {"markdown": markdown, "tables": tables, "store": store, "files": files, "empty": empty,
-            "selection": selection}
+            "selection": selection, "claims": claims}
 
 
 def _left_out_markdown(selection) -> str:
@@ -200,12 +221,58 @@ def report_notes(result: dict[str, Any]) -> list[str]:
 
 
 def publish_markdown(out_dir: str | Path) -> str:
-    """The report's Markdown for a Prefect artifact: ``ablation.md``, then ``architectures.md`` if
-    written. Raises ValueError when the report was not built into ``out_dir``."""
+    """The report's Markdown for a Prefect artifact: ``ablation.md``, then ``architectures.md`` and
+    ``claims.md`` if written. Raises ValueError when the report was not built into ``out_dir``."""
     out = Path(out_dir)
-    parts = [(out / f"{stem}.md") for stem in FILES.values()]
+    parts = [(out / f"{stem}.md") for stem in (*FILES.values(), CLAIMS)]
     found = [p.read_text(encoding="utf-8") for p in parts if p.is_file()]
     if not found:
         raise ValueError(f"{out}: no ablation.md or architectures.md; run the report stage "
                          "(`python -m tasks.report --params params.yaml --out reports`) first")
     return "\n".join(found)
+
+
+#: ``s2ms.kind`` of the report stage's MLflow run (the tables read only ``evaluation`` runs).
+REPORT_KIND = "report"
+
+
+def log_report_run(settings: ReportSettings, result: dict[str, Any]) -> str:
+    """Log the report as one MLflow run of the evaluation experiment (``s2ms.kind=report``): every
+    written file as an artifact, each measured claim's difference and interval as metrics
+    (``claim.<name>.difference``, ``.low``, ``.high``) and its verdict as a tag
+    (``s2ms.claim.<name>``); then delete the experiment's earlier ACTIVE report runs, so the UI
+    shows the report of the current state alone. Returns the run id."""
+    from mlflow.entities import Metric, ViewType
+
+    from sketch2minsurf.evaluation.provenance import dvc_experiment, git_commit
+
+    from .store import _mlflow_client
+
+    client = _mlflow_client(settings.tracking_uri)
+    exp = client.get_experiment_by_name(settings.experiment)
+    if exp is None:
+        raise ValueError(f"no MLflow experiment {settings.experiment!r} at {settings.tracking_uri} to log the report to")
+    claims = (result.get("claims") or {}).get("json", {}).get("claims", [])
+    tags = {"s2ms.kind": REPORT_KIND, "s2ms.git_commit": git_commit(), "s2ms.dvc_exp": dvc_experiment(),
+            **{f"s2ms.claim.{c['name']}": c["verdict"] for c in claims}}
+    earlier = client.search_runs([exp.experiment_id], filter_string=f"tags.`s2ms.kind` = '{REPORT_KIND}'",
+                                 run_view_type=ViewType.ACTIVE_ONLY)
+    run = client.create_run(exp.experiment_id, run_name="report", tags=tags)
+    rid = run.info.run_id
+    try:
+        import time
+
+        now = int(time.time() * 1000)
+        metrics = [Metric(f"claim.{c['name']}.{k}", float(c[k]), now, 0) for c in claims
+                   for k in ("difference", "low", "high") if c.get(k) is not None]
+        if metrics:
+            client.log_batch(rid, metrics=metrics)
+        for path in result.get("files") or ():
+            client.log_artifact(rid, str(path))
+        client.set_terminated(rid, "FINISHED")
+    except BaseException:
+        client.delete_run(rid)  # no half-logged report; the previous one stays
+        raise
+    for r in earlier:
+        client.delete_run(r.info.run_id)
+    return rid

@@ -19,7 +19,7 @@ DASH = "—"
 _LATEX_SPECIAL = {
     "\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
     "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}",
-    "—": "---", "±": r"$\pm$",
+    "—": "---", "–": "--", "±": r"$\pm$",
 }
 
 
@@ -37,6 +37,9 @@ def format_cell(value: Any, kind: str) -> str:
         return f"±{value:.{DIGITS}f}"
     if kind == "int":
         return str(int(value))
+    if kind == "interval":
+        low, high = value
+        return f"{low:.{DIGITS}f}–{high:.{DIGITS}f}"
     return str(value)
 
 

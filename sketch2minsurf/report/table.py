@@ -43,7 +43,7 @@ _STAGE = {"single": "Single", "two_stage": "Two-stage"}
 class Column:
     key: str
     header: str
-    kind: str = "metric"        # text | int | metric | spread
+    kind: str = "metric"        # text | int | metric | spread | interval (a (low, high) pair)
     best: str | None = None     # max | min | None (never bold)
     align: str = "r"            # l | c | r
 
@@ -92,14 +92,31 @@ class Table:
 
 def _metric_columns() -> list[Column]:
     cols = [Column(HEADLINE[0][0], HEADLINE[0][1], best="max"),
-            Column("score_std", "Score ±std", kind="spread")]
+            Column("score_ci", "Score CI", kind="interval"),
+            Column("score_std", "Score ±std", kind="spread"),
+            Column("seeds", "Seeds", kind="int", align="c"),
+            Column("score_seed_mean", "Score, seed mean"),
+            Column("score_seed_range", "Seed min–max", kind="interval")]
     cols += [Column(k, h, best="max") for k, h in HEADLINE[1:]]
     cols += [Column(k, h, best=b) for k, h, b in _EXTRA]
     return cols
 
 
+# interval columns: the metrics of their two ends
+_INTERVALS = {"score_ci": ("score_ci_low", "score_ci_high"), "score_seed_range": ("score_seed_min", "score_seed_max")}
+
+
+def _value(r: EvalRow, key: str) -> Any:
+    if key in _INTERVALS:
+        low, high = (r.metric(k) for k in _INTERVALS[key])
+        return None if low is None or high is None else (low, high)
+    if key in ("score_seed_mean", "score_seed_range") and (r.metric("seeds") or 0) < 2:
+        return None
+    return r.metric(key)
+
+
 def _metric_values(r: EvalRow, cols: Sequence[Column]) -> list[Any]:
-    return [r.metric(c.key) for c in cols]
+    return [_value(r, c.key) for c in cols]
 
 
 def _stage(r: EvalRow) -> str | None:
@@ -109,6 +126,10 @@ def _stage(r: EvalRow) -> str | None:
 _NOTES = [
     "Values are means over the test sets (each test set's mean, then the mean of those); "
     "±std is the standard deviation of the score over the test sets.",
+    "Score CI: the bootstrap interval (95 % unless evaluate.bootstrap says otherwise) of the score's mean over "
+    "the test images. "
+    "A row trained with several seeds (Seeds) shows its first seed's training in every column but the seed "
+    "mean and min–max, which are over the seeds' Evaluation Scores.",
     "Best value per column in bold (lowest for the parse-failure rate). — : not measured "
     "(baselines are not trained; manifold and watertight rates come from decode_predictions, over parsed predictions).",
 ]
@@ -148,7 +169,7 @@ def architecture_table(rows: Iterable[EvalRow]) -> Table:
         name="architecture", title="Single-stage against two-stage (+Reward) training, per architecture",
         columns=cols, rows=[[arch_cell(r), r.name, _stage(r), r.steps, *_metric_values(r, mcols)] for r in rows],
         row_keys=[r.key for r in rows], groups=[arch_order[r.arch or r.key] for r in rows], bold_scope="group",
-        notes=[_NOTES[0], "Best value per column within each architecture in bold (lowest for the parse-failure rate). "
+        notes=[_NOTES[0], _NOTES[1], "Best value per column within each architecture in bold (lowest for the parse-failure rate). "
                "— : not measured."],
     )
 

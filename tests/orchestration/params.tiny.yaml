@@ -24,7 +24,7 @@ train:
   logging_steps: 1
 # Two rows of each table part (single- and two-stage on v4) and both baselines, on the one tiny
 # base model: `replace_sections` replaces these sections whole instead of merging them.
-replace_sections: [base_models, train_rows, rows, baselines]
+replace_sections: [base_models, train_rows, rows, baselines, claims]
 base_models:
   tiny: {}
 train_rows:
@@ -36,5 +36,8 @@ rows:
 baselines:
   classical: {name: classical, label: "Classical skeletonisation (no learning)", method: classical, version: v4, tables: [ablation]}
   prior: {name: prior, label: "Most common training skeleton", method: prior, version: v4, tables: [ablation]}
+# The one claim both rows test; the training seeds stay one per row.
+claims:
+  s2ms_loss: {claim: "The two-stage S2MS loss beats single-stage plain cross-entropy", a: v4_2, b: v3_2}
 evaluate: {max_images: 2, batch_size: 2, max_new_tokens: 64}
 decode_predictions: {sheet_count: 2}

@@ -6,8 +6,8 @@
 2. :func:`build_report` reads the runs (:func:`.store.read_rows`), builds the tables and renders
    them; with ``out_dir`` it writes ``ablation.md/.tex/.png``, ``architectures.md/.tex/.png`` and
    ``report.json`` (every file atomically) and returns the Markdown that the CLI prints.
-3. with claims in the params (``claims``), :func:`build_report` also measures each on the same
-   current runs (:mod:`.claims`) and writes ``claims.md`` and ``claims.json``;
+3. with claims in the params (``claims``), :func:`build_report` writing Markdown into a folder also
+   measures each on the same current runs (:mod:`.claims`) and writes ``claims.md`` and ``claims.json``;
 4. :func:`publish_markdown` reads the written Markdown back for the Prefect artifact.
 """
 
@@ -186,7 +186,7 @@ def build_report(settings: ReportSettings, out_dir: str | Path | None = None,
                                       if r.metric("score") is not None]
         files.append(str(atomic_write_text(out / "scores.csv", "\n".join(lines) + "\n")))
     claims = None
-    if settings.claims:
+    if settings.claims and out_dir is not None and "md" in formats:  # claims.md and claims.json, with the Markdown
         from .claims import claims_json, claims_markdown, measure_claims
 
         results = measure_claims(settings.claims, rows, settings.tracking_uri, settings.test_sets or test_sets,

@@ -211,8 +211,19 @@ def test_report_stage_writes_every_file(store, full_experiment, tmp_path):
     name, _ = full_experiment
     result = make_report(PARAMS, tmp_path, tracking_uri=store.uri, experiment=name)
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
-        f"{s}.{e}" for s in ("ablation", "architectures") for e in ("md", "tex", "png")) + ["report.json", "scores.csv"]
-    assert len(result["files"]) == 8
+        [f"{s}.{e}" for s in ("ablation", "architectures") for e in ("md", "tex", "png")]
+        + ["claims.json", "claims.md", "report.json", "scores.csv"])
+    assert len(result["files"]) == 10
+    # The fixture's runs hold no per-image scores: every claim is named, as not measured.
+    claims = json.loads((tmp_path / "claims.json").read_text())
+    assert {c["verdict"] for c in claims["claims"]} == {"not measured"} and len(claims["claims"]) == len(params()["claims"])
+    assert publish_markdown(tmp_path).endswith((tmp_path / "claims.md").read_text())
+    # The report run: its files, and no row of the tables.
+    from mlflow.tracking import MlflowClient
+
+    run = MlflowClient(store.uri).get_run(result["report_run"])
+    assert run.data.tags["s2ms.kind"] == "report" and "claims.md" in {a.path for a in MlflowClient(store.uri).list_artifacts(
+        result["report_run"])}
     scores = (tmp_path / "scores.csv").read_text().splitlines()
     assert scores[0] == "row,name,score" and [ln.split(",")[0] for ln in scores[1:]] == list(all_keys())
     with pytest.raises(ValueError, match="report stage"):

@@ -85,6 +85,8 @@ def test_train_eval_deployment_runs_the_pipeline(repo_copy: Path, tmp_path: Path
     assert in_role(stages, REPORT_STAGES) and "ablation-table" in by_key
     assert "| v4.2" in by_key["ablation-table"]["data"] or "(v4.2)" in by_key["ablation-table"]["data"]
     assert (repo / "reports" / "ablation.md").is_file() and (repo / "reports" / "ablation.png").is_file()
+    # The tiny profile's one claim, measured on its own two rows and published beside the tables.
+    assert "claims-table" in by_key and "| v4.2 | v3.2 |" in by_key["claims-table"]["data"]
     # Training and evaluation log to the MLflow store named in params (relative to the repository root).
     params = yaml.safe_load((repo / "params.yaml").read_text())
     import mlflow

@@ -17,7 +17,7 @@ def _train_params(tracking, seeds):
     return TrainParams.from_dict({
         "version": "v4", "recipe": "single", "single": {"beta": 0.0, "steps": 1}, "batch_size": 2, "grad_accum": 1,
         "learning_rate": 5e-3, "save_steps": 10, "logging_steps": 1, "lora": {"rank": 4, "alpha": 8},
-        "seeds": seeds, "tracking": tracking})
+        "seeds": seeds, "tracking": tracking.__dict__})
 
 
 @pytest.fixture(scope="module")

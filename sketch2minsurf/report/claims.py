@@ -139,7 +139,12 @@ def measure_claims(claims: Sequence[ClaimParams], rows: Sequence[EvalRow], track
     """One result per claim (module docstring). ``rows`` are the current runs (the tables' rows);
     ``fetch(run_id)`` gives a run's ``image_scores.json`` (default: the MLflow artifact)."""
     if fetch is None:
+        import os
+
         from .store import _mlflow_client
+
+        # one bar per downloaded file would fill the stage's log
+        os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 
         client = _mlflow_client(tracking_uri)
         fetch = lambda run_id: _fetch(client, run_id)  # noqa: E731

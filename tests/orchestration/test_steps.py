@@ -37,3 +37,18 @@ def test_retry_condition():
     assert _retry_on_lock(None, None, Failed(data=DvcLockBusy("busy"))) is True
     assert _retry_on_lock(None, None, Failed(data=StageFailed("stage 'x' failed"))) is False
     assert _retry_on_lock(None, None, Completed()) is False
+
+
+def test_every_markdown_file_of_the_report_is_an_artifact(tmp_path: Path):
+    """The report stage's tables and its claims: one artifact per Markdown file of `reports/`."""
+    from flows.dag import Stage
+    from flows.steps import report_markdown
+
+    reports = tmp_path / "reports"
+    reports.mkdir()
+    for stem in ("ablation", "architectures", "claims"):
+        (reports / f"{stem}.md").write_text(f"# {stem}\n")
+    (reports / "claims.json").write_text("{}")
+    found = report_markdown(str(tmp_path), [Stage("report", ("reports",), (), ())])
+    assert found == {"ablation-table": "# ablation\n", "architectures-table": "# architectures\n",
+                     "claims-table": "# claims\n"}

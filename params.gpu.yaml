@@ -20,7 +20,9 @@ train:
   logging_steps: 10
   num_threads: 8
 
-# Every ablation training at the paper's step counts, on the real VLM.
+# Every ablation training at the paper's step counts, on the real VLM. The rows' `seeds` (three
+# for the rows the claims compare) and the `claims` section come from params.yaml unchanged, so
+# the report measures the same claims at this scale.
 train_rows:
   v1_0: {base_model: vlm, single: {steps: 600}}
   v1_2: {base_model: vlm, single: {steps: 900}}

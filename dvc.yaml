@@ -409,6 +409,8 @@ stages:
       - sketch2minsurf/report/table.py
       - sketch2minsurf/settings.py
       - sketch2minsurf/skeleton.py
+      - sketch2minsurf/training/__init__.py
+      - sketch2minsurf/training/tracking.py
       - data/eval/v1_0/run.json
       - data/eval/v1_1/run.json
       - data/eval/v1_2/run.json

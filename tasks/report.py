@@ -4,8 +4,9 @@
 (one per row, in the paper's order) and writes ``ablation.md/.tex/.png``,
 ``architectures.md/.tex/.png`` (the tables of ``report.tables``), ``report.json`` and, with
 claims in the params, ``claims.md`` and ``claims.json`` into ``out_dir`` (see
-:mod:`sketch2minsurf.report`), and logs them as the artifacts of one report run of the
-evaluation experiment (``s2ms.kind=report``, replacing the earlier one). No evaluation run in the store exits 2 with one
+:mod:`sketch2minsurf.report`), and logs them as the artifacts of one report run in the
+experiment beside the evaluation one (``s2ms-eval-report``, ``s2ms.kind=report``, replacing the
+earlier one). No evaluation run in the store exits 2 with one
 line that says to run the evaluate stages first.
 
 Run by ``dvc.yaml``::

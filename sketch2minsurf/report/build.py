@@ -232,26 +232,47 @@ def publish_markdown(out_dir: str | Path) -> str:
     return "\n".join(found)
 
 
-#: ``s2ms.kind`` of the report stage's MLflow run (the tables read only ``evaluation`` runs).
+#: ``s2ms.kind`` of the report stage's MLflow run.
 REPORT_KIND = "report"
 
 
+def report_experiment(experiment: str) -> str:
+    """The experiment of the report's run: beside the evaluation experiment, not in it, so that
+    every run there stays one row's evaluation."""
+    return f"{experiment}-report"
+
+
 def log_report_run(settings: ReportSettings, result: dict[str, Any]) -> str:
-    """Log the report as one MLflow run of the evaluation experiment (``s2ms.kind=report``): every
-    written file as an artifact, each measured claim's difference and interval as metrics
+    """Log the report as one MLflow run (``s2ms.kind=report``) of :func:`report_experiment`
+    (``s2ms-eval-report``; artifacts beside the evaluation experiment's): every written file as an
+    artifact, each measured claim's difference and interval as metrics
     (``claim.<name>.difference``, ``.low``, ``.high``) and its verdict as a tag
-    (``s2ms.claim.<name>``); then delete the experiment's earlier ACTIVE report runs, so the UI
-    shows the report of the current state alone. Returns the run id."""
+    (``s2ms.claim.<name>``); then delete the earlier ACTIVE report runs, so the UI shows the
+    report of the current state alone. Returns the run id."""
+    from urllib.parse import urlparse
+    from urllib.request import url2pathname
+
     from mlflow.entities import Metric, ViewType
 
     from sketch2minsurf.evaluation.provenance import dvc_experiment, git_commit
+    from sketch2minsurf.training.tracking import ensure_experiment
 
     from .store import _mlflow_client
 
     client = _mlflow_client(settings.tracking_uri)
-    exp = client.get_experiment_by_name(settings.experiment)
-    if exp is None:
-        raise ValueError(f"no MLflow experiment {settings.experiment!r} at {settings.tracking_uri} to log the report to")
+    source = client.get_experiment_by_name(settings.experiment)
+    if source is None:
+        raise ValueError(f"no MLflow experiment {settings.experiment!r} at {settings.tracking_uri} to log the report beside")
+    name = report_experiment(settings.experiment)
+    where = urlparse(source.artifact_location or "")
+    if where.scheme == "file":
+        artifacts = Path(url2pathname(where.path)).parent / name
+        exp = client.get_experiment(ensure_experiment(settings.tracking_uri, name, str(artifacts)))
+    else:  # a tracking server's artifact store: where it puts a new experiment's
+        from sketch2minsurf.training.tracking import CLASSIC_KIND, EXPERIMENT_KIND_TAG
+
+        exp = client.get_experiment_by_name(name) or client.get_experiment(
+            client.create_experiment(name, tags={EXPERIMENT_KIND_TAG: CLASSIC_KIND}))
     claims = (result.get("claims") or {}).get("json", {}).get("claims", [])
     tags = {"s2ms.kind": REPORT_KIND, "s2ms.git_commit": git_commit(), "s2ms.dvc_exp": dvc_experiment(),
             **{f"s2ms.claim.{c['name']}": c["verdict"] for c in claims}}

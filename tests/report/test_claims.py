@@ -239,6 +239,10 @@ def test_claims_md_and_json_from_the_stores_current_runs(evaluated, tmp_path):
     assert c.get_run(first).info.lifecycle_stage == "deleted"
     run = c.get_run(second)
     assert run.data.tags["s2ms.kind"] == "report" and run.data.tags["s2ms.claim.s2ms_loss"] == HOLDS
+    # beside the evaluation experiment, whose every run stays a row's evaluation
+    assert c.get_experiment(run.info.experiment_id).name == "claims-report"
+    evals = c.search_runs([c.get_experiment_by_name("claims").experiment_id])
+    assert {r.data.tags["s2ms.kind"] for r in evals} == {"evaluation"}
     assert run.data.metrics["claim.s2ms_loss.difference"] == pytest.approx(by["s2ms_loss"]["difference"])
     assert {"claims.md", "claims.json", "ablation.md"} <= {a.path for a in c.list_artifacts(second)}
     # The report run is no row of the tables.

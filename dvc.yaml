@@ -119,6 +119,7 @@ stages:
         - sketch2minsurf/settings.py
         - sketch2minsurf/skeleton.py
         - sketch2minsurf/training/__init__.py
+        - sketch2minsurf/training/augment.py
         - sketch2minsurf/training/data.py
         - sketch2minsurf/training/pretrain.py
         - data/datasets/v1

@@ -10,7 +10,7 @@ from sketch2minsurf.training.pretrain import COUNT_CLASSES, DENSE_CHANNELS, Base
 from sketch2minsurf.skeleton import Skeleton
 from sketch2minsurf.training.data import load_ground_truth, load_records
 
-from tiny_fixtures import TINY_MODEL, tiny_model
+from tiny_fixtures import TINY_CONV, TINY_MODEL, tiny_model
 
 #: Joint training from the first step, every weight trained: the short recipe of the other tiny
 #: architectures (params.yaml's base_models), so that a test of a few steps needs no vision phase.
@@ -149,6 +149,32 @@ def test_vision_phase_trains_the_dense_head_first(tiny_data, tmp_path):
     assert vision[-1]["dense_loss"] < vision[0]["dense_loss"]  # the dense task is learnable
     assert all(x["count_class"] > 0 for x in vision)  # the node-count class is part of the dense loss
     assert dense_head_of(tmp_path / "tiny").weight.shape == (DENSE_CHANNELS, TINY_MODEL["hidden_size"])
+
+
+@pytest.mark.slow
+def test_pretraining_gives_the_same_model_with_a_cpu_hog_beside_it(tiny_data, tmp_path):
+    """Both phases of the default recipe, with the augmentation and the number loss on: the saved
+    weights are the same bytes when other work competes for the cores."""
+    import subprocess
+    import sys
+
+    from sketch2minsurf.training.pretrain import pretrain_tiny
+
+    ds, renders = tiny_data
+    recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
+    params = BaseModelParams.from_dict({"model": {**TINY_MODEL, **TINY_CONV, "arch": "fast_vlm"},
+                                        "pretrain": {"steps": 3, "vision_steps": 3, "vision_batch_size": 4, "batch_size": 2,
+                                                     "augment": 1.0, "number_sigma": 0.05, "num_threads": 2, "log_every": 1}})
+    pretrain_tiny(params, recs, tmp_path / "quiet", progress=False)
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        pretrain_tiny(params, recs, tmp_path / "busy", progress=False)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    for name in ("model.safetensors", "dense_head.safetensors"):
+        assert (tmp_path / "quiet" / name).read_bytes() == (tmp_path / "busy" / name).read_bytes(), name
 
 
 @pytest.mark.parametrize("arch", ["qwen2_vl", "fast_vlm"])

@@ -189,14 +189,15 @@ class S2MSCollator:
 
         paths = self.image_override.get(rec.id, rec.images)
         key = (tuple(paths), rec.prompt)
-        enc = self._enc_cache.get(key) if self._enc_cache is not None and self.augment is None else None
+        cache = self._enc_cache if self.augment is None else None
+        enc = cache.get(key) if cache is not None else None
         if enc is None:
             images = [self._image(Path(p)) for p in paths]
             if self.augment is not None:
                 images = [self.augment(im) for im in images]
             enc = self.processor(text=[self._prompt_text(len(images), rec.prompt)], images=images, return_tensors="pt")
-            if self._enc_cache is not None and self.augment is None:
-                self._enc_cache[key] = enc
+            if cache is not None:
+                cache[key] = enc
         prompt_ids = enc["input_ids"][0]
         target = self.tok(rec.target, add_special_tokens=False)["input_ids"] + [self.eos]
         room = self.max_length - len(prompt_ids)

@@ -35,10 +35,6 @@ train_rows:
   v4_0: {base_model: vlm, stage1: {steps: 300}, stage2: {steps: 300}}
   v4_1: {base_model: vlm, stage1: {steps: 300}, stage2: {steps: 300}}
   v4_2: {base_model: vlm, stage1: {steps: 300}, stage2: {steps: 300}}
-  qwen2_5_vl_single: {single: {steps: 600}}
-  qwen2_5_vl_two_stage: {stage1: {steps: 300}, stage2: {steps: 300}}
-  llava_single: {single: {steps: 600}}
-  llava_two_stage: {stage1: {steps: 300}, stage2: {steps: 300}}
 
 # All 100 images of each test set, three samples per image for the spread at temperature 1.0.
 evaluate:

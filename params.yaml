@@ -179,6 +179,7 @@ train:
 # `seeds` trains a row once per seed in its one stage (the first into data/train/<key>, the others
 # into data/train/<key>/seeds/<seed>/), and its evaluation scores every seed: the rows that a claim
 # of the `claims` section compares get three, so the tables show the spread over training seeds.
+# The architecture table's rows for the other tiny architectures are in the profile params.arch.yaml.
 train_rows:
   v1_0: {base_model: tiny, version: v1, recipe: single, single: {steps: 6}, seeds: [0, 1, 2]}
   v1_2: {base_model: tiny, version: v1, recipe: single, single: {steps: 9}, seeds: [0, 1, 2]}
@@ -191,26 +192,15 @@ train_rows:
   v4_0: {base_model: tiny, version: v3, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.0, steps: 3}}
   v4_1: {base_model: tiny, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.0, steps: 3}}
   v4_2: {base_model: tiny, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.6, steps: 3}, seeds: [0, 1, 2]}
-  # The architecture comparison (the paper's second table): single-stage against two-stage on v4,
-  # per tiny architecture; fast_vlm (the default model) is rows v3.2 and v4.2.
-  qwen2_vl_single: {base_model: tiny_qwen2_vl, version: v4, recipe: single, single: {steps: 6}}
-  qwen2_vl_two_stage: {base_model: tiny_qwen2_vl, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.6, steps: 3}}
-  qwen2_5_vl_single: {base_model: tiny_qwen2_5_vl, version: v4, recipe: single, single: {steps: 6}}
-  qwen2_5_vl_two_stage: {base_model: tiny_qwen2_5_vl, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.6, steps: 3}}
-  llava_single: {base_model: tiny_llava, version: v4, recipe: single, single: {steps: 6}}
-  llava_two_stage: {base_model: tiny_llava, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.6, steps: 3}}
+
 
 # The base models the trainings fine-tune, one `base_model@<key>` stage each: overlays on
 # `base_model` (a tiny architecture pretrained here), or `path:` a local Hugging Face VLM folder
-# (a real VLM on a GPU node; nothing is pretrained then). The default model `tiny` gets the full
-# pretraining budget; the other tiny architectures a shorter one, enough to compare single- and
-# two-stage training within each architecture (not architectures with each other): 60 joint
-# steps from the first step (about a minute), without the default's separate vision phase.
+# (a real VLM on a GPU node; nothing is pretrained then). The default run pretrains the default
+# model only; the profile params.arch.yaml adds the other tiny architectures (tiny_qwen2_vl,
+# tiny_qwen2_5_vl, tiny_llava), each with this same budget and recipe, and their table rows.
 base_models:
   tiny: {}
-  tiny_qwen2_vl: {model: {arch: qwen2_vl}, pretrain: &short {steps: 60, vision_steps: 0, vision_lr_scale: 1.0, count_weight: 1.0, count_class_weight: 0.0}}
-  tiny_qwen2_5_vl: {model: {arch: qwen2_5_vl}, pretrain: *short}
-  tiny_llava: {model: {arch: llava}, pretrain: *short}
 
 # The rows of the paper's tables, in the paper's order: which training a row evaluates (a key of
 # train_rows; its dataset version repeated as `version`, checked against the training) and how
@@ -232,12 +222,7 @@ rows:
   # The best model sampled without the description grammar, as the paper generated: what
   # constrained decoding adds (every other row generates under the grammar).
   v4_2_free: {name: v4.2 free, label: "Best model, unconstrained decoding", training: v4_2, version: v4, temperature: 1.0, top_p: 0.95, tables: [ablation], constrained: false}
-  qwen2_vl_single: {name: qwen2_vl single, label: "tiny Qwen2-VL", training: qwen2_vl_single, version: v4, temperature: 1.0, top_p: 0.95, tables: [architecture], arch: qwen2_vl}
-  qwen2_vl_two_stage: {name: qwen2_vl two-stage, label: "tiny Qwen2-VL (+Reward)", training: qwen2_vl_two_stage, version: v4, temperature: 1.0, top_p: 0.95, tables: [architecture], arch: qwen2_vl}
-  qwen2_5_vl_single: {name: qwen2_5_vl single, label: "tiny Qwen2.5-VL", training: qwen2_5_vl_single, version: v4, temperature: 1.0, top_p: 0.95, tables: [architecture], arch: qwen2_5_vl}
-  qwen2_5_vl_two_stage: {name: qwen2_5_vl two-stage, label: "tiny Qwen2.5-VL (+Reward)", training: qwen2_5_vl_two_stage, version: v4, temperature: 1.0, top_p: 0.95, tables: [architecture], arch: qwen2_5_vl}
-  llava_single: {name: llava single, label: "tiny LLaVA", training: llava_single, version: v4, temperature: 1.0, top_p: 0.95, tables: [architecture], arch: llava}
-  llava_two_stage: {name: llava two-stage, label: "tiny LLaVA (+Reward)", training: llava_two_stage, version: v4, temperature: 1.0, top_p: 0.95, tables: [architecture], arch: llava}
+
 
 # Rows that learn nothing, scored the same way on the same test sets (one `baseline@<key>` stage).
 baselines:
@@ -375,19 +360,4 @@ claims:
     claim: "Two-stage (+Reward) beats single-stage: fast_vlm (the default model)"
     a: v4_2
     b: v3_2
-    table: architecture
-  arch_qwen2_vl:
-    claim: "Two-stage (+Reward) beats single-stage: tiny Qwen2-VL"
-    a: qwen2_vl_two_stage
-    b: qwen2_vl_single
-    table: architecture
-  arch_qwen2_5_vl:
-    claim: "Two-stage (+Reward) beats single-stage: tiny Qwen2.5-VL"
-    a: qwen2_5_vl_two_stage
-    b: qwen2_5_vl_single
-    table: architecture
-  arch_llava:
-    claim: "Two-stage (+Reward) beats single-stage: tiny LLaVA"
-    a: llava_two_stage
-    b: llava_single
     table: architecture

@@ -18,7 +18,7 @@ def _overlay(repo, text: str) -> str:
     return "ov.yaml"
 
 
-@pytest.mark.parametrize("profile", ["params.gpu.yaml", "tests/orchestration/params.tiny.yaml"])
+@pytest.mark.parametrize("profile", ["params.gpu.yaml", "params.arch.yaml", "tests/orchestration/params.tiny.yaml"])
 def test_the_shipped_profiles_pass(repo_copy, profile):
     apply_params_overlay(repo_copy, profile)
 

@@ -68,6 +68,39 @@ def test_gpu_profile_holds_the_paper_recipe(params):
     assert gpu["evaluate"]["max_images"] is None
 
 
+def test_the_architecture_profile_compares_at_the_default_budget(params):
+    """params.arch.yaml: every other tiny architecture gets the default model's pretraining and
+    the LoRA recipes of v3.2 and v4.2 (only the architecture differs), one claim per architecture;
+    the default run's architecture table holds the default model's rows alone."""
+    from dataclasses import asdict, replace
+
+    from flows.dag import merge_params
+    from sketch2minsurf.training.pretrain import BaseModelParams
+
+    default_arch = params["base_model"]["model"]["arch"]
+    assert {r["arch"] for r in params["rows"].values() if "architecture" in r["tables"]} == {default_arch}
+    assert list(params["base_models"]) == ["tiny"]
+    arch = merge_params(params, yaml.safe_load((ROOT / "params.arch.yaml").read_text()))
+    resolved = {k: BaseModelParams.from_dict(overlay(arch["base_model"], v)) for k, v in arch["base_models"].items()}
+    archs = {k: p.model.arch for k, p in resolved.items()}
+    assert sorted(archs.values()) == sorted(["fast_vlm", "qwen2_vl", "qwen2_5_vl", "llava"])
+    for key, p in resolved.items():
+        assert p.pretrain == resolved["tiny"].pretrain, key
+        assert p.model == replace(resolved["tiny"].model, arch=p.model.arch), key
+    recipe = {"single": row_params(arch["train"], arch["train_rows"], "v3_2"),
+              "two_stage": row_params(arch["train"], arch["train_rows"], "v4_2")}
+    table = {k: r for k, r in arch["rows"].items() if "architecture" in r["tables"]}
+    for key, row in table.items():
+        p = row_params(arch["train"], arch["train_rows"], row["training"])
+        assert archs[p.base_model] == row["arch"], key
+        assert asdict(replace(p, base_model="tiny")) == asdict(recipe[p.recipe]), key
+        assert arch["train_rows"][row["training"]].get("seeds") == arch["train_rows"]["v4_2"].get("seeds"), key
+    pairs = {(c["a"], c["b"]) for c in arch["claims"].values() if c.get("table") == "architecture"}
+    for a in sorted({r["arch"] for r in table.values()}):
+        by_recipe = {arch["train_rows"][r["training"]]["recipe"]: k for k, r in table.items() if r["arch"] == a}
+        assert (by_recipe["two_stage"], by_recipe["single"]) in pairs, a
+
+
 def test_bad_training_settings_are_one_line_errors(params):
     with pytest.raises(ValueError, match="data_fraction"):
         TrainParams.from_dict({"data_fraction": 0})

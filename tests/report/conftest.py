@@ -23,7 +23,26 @@ os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 os.environ.setdefault("DO_NOT_TRACK", "1")
 
 REPO = Path(__file__).resolve().parents[2]
-PARAMS = REPO / "params.yaml"
+
+
+def _with_architectures() -> Path:
+    """params.yaml with the architecture profile merged in, as a user of that profile has it: the
+    tables and claims are tested with every architecture's rows (the default run has fast_vlm's)."""
+    import atexit
+    import shutil
+    import tempfile
+
+    from flows.dag import merge_params
+
+    base = yaml.safe_load((REPO / "params.yaml").read_text())
+    merged = merge_params(base, yaml.safe_load((REPO / "params.arch.yaml").read_text()))
+    folder = Path(tempfile.mkdtemp(prefix="s2ms-report-params-"))
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    (folder / "params.yaml").write_text(yaml.safe_dump(merged, sort_keys=False))
+    return folder / "params.yaml"
+
+
+PARAMS = _with_architectures()
 TEST_SETS = ("line", "overlay", "sketch", "sketch_overlay", "scan")
 METRICS = ("node_num_acc", "se_connect_acc", "ve_connect_acc", "connect_acc", "topology_similarity",
            "position_acc", "nodesize_acc", "score", "parse_failure_rate")

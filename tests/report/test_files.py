@@ -23,10 +23,17 @@ from sketch2minsurf.report.files import pipeline_files, rows_from_files
 from sketch2minsurf.report.render import markdown_table
 from sketch2minsurf.report import table as tables
 
-from .conftest import REPO, TEST_SETS, all_keys, contract_tags
+from .conftest import REPO, TEST_SETS, contract_tags
 
 EXPERIMENT = "s2ms-eval-files"
 BUILDERS = {"ablation": tables.ablation_table, "architecture": tables.architecture_table}
+
+
+def default_keys() -> tuple[str, ...]:
+    """The rows and baselines of the default run, whose stages dvc.yaml holds (the architecture
+    profile's rows are not among them)."""
+    default = yaml.safe_load((REPO / "params.yaml").read_text())
+    return (*default["rows"], *default["baselines"])
 
 
 def _report_deps() -> list[str]:
@@ -63,7 +70,7 @@ def pipeline(tmp_path_factory):
     uri = f"sqlite:///{root}/mlflow.db"
     params = EvaluateParams.from_dict({"test_sets": list(TEST_SETS), "held_out": [], "tracking": {
         "uri": uri, "artifacts": str(root / "artifacts"), "experiment": EXPERIMENT}})
-    for key in all_keys():
+    for key in default_keys():
         _evaluate(root, params, key, zlib.crc32(key.encode()))
     _evaluate(root, params, "v4_2", 7)  # a rerun replaces the row's run and its files
     settings = ReportSettings(tracking_uri=uri, experiment=EXPERIMENT, tables=tables.TABLES, test_sets=TEST_SETS)
@@ -71,16 +78,16 @@ def pipeline(tmp_path_factory):
 
 
 def test_the_report_deps_hold_every_rows_files():
-    files = pipeline_files(_report_deps(), all_keys())
-    assert sorted(files) == sorted(all_keys())
+    files = pipeline_files(_report_deps(), default_keys())
+    assert sorted(files) == sorted(default_keys())
     assert all(sorted(p.name for p in fs) == ["metrics.json", "summary.json"] for fs in files.values())
 
 
 def test_table_from_mlflow_equals_table_from_dvc_metrics(pipeline):
     root, built = pipeline
     store = built["store"]
-    assert sorted(r.key for r in store.rows) == sorted(all_keys()) and not [r for r in store.rows if r.superseded]
-    from_files = rows_from_files(store.rows, pipeline_files(_report_deps(), all_keys(), root))
+    assert sorted(r.key for r in store.rows) == sorted(default_keys()) and not [r for r in store.rows if r.superseded]
+    from_files = rows_from_files(store.rows, pipeline_files(_report_deps(), default_keys(), root))
     for mine, theirs in zip(from_files, store.rows):
         assert mine.metrics == theirs.metrics, mine.key  # exactly: the files hold what the runs hold
     for name, table in built["tables"].items():
@@ -98,7 +105,7 @@ def test_a_stale_or_foreign_metrics_file_shows(pipeline, tmp_path):
     rows = built["store"].rows
     work = tmp_path / "copy"
     shutil.copytree(root / "data", work / "data")
-    files = pipeline_files(_report_deps(), all_keys(), work)
+    files = pipeline_files(_report_deps(), default_keys(), work)
     metrics = work / "data" / "eval" / "v4_2" / "metrics.json"
     m = json.loads(metrics.read_text())
     m["overall"]["score"] += 0.25  # a newer evaluation that the store never saw

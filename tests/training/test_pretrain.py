@@ -12,8 +12,8 @@ from sketch2minsurf.training.data import load_ground_truth, load_records
 
 from tiny_fixtures import TINY_CONV, TINY_MODEL, tiny_model
 
-#: Joint training from the first step, every weight trained: the short recipe of the other tiny
-#: architectures (params.yaml's base_models), so that a test of a few steps needs no vision phase.
+#: Joint training from the first step, every weight trained, so that a test of a few steps needs no
+#: vision phase.
 JOINT = {"vision_steps": 0, "vision_lr_scale": 1.0, "count_weight": 1.0, "count_class_weight": 0.0}
 
 
@@ -210,15 +210,21 @@ def test_bad_pretrain_params_name_the_fix():
 @pytest.mark.slow
 @pytest.mark.parametrize("arch", ["qwen2_5_vl", "llava", "fast_vlm"])
 def test_other_architectures_pretrain_and_fine_tune(arch, tiny_data, tracking, tmp_path):
+    """The default recipe (the dense vision phase, then the joint phase with the tower frozen),
+    as the architecture profile (params.arch.yaml) runs it for every architecture."""
     from sketch2minsurf.training.pretrain import pretrain_tiny
     from sketch2minsurf.training.params import TrainParams
     from sketch2minsurf.training.run import run_stage
 
     ds, renders = tiny_data
     recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
-    params = BaseModelParams.from_dict({"model": tiny_model(arch), "pretrain": {**JOINT, "steps": 2, "batch_size": 2}})
+    params = BaseModelParams.from_dict({"model": tiny_model(arch), "pretrain": {
+        "steps": 2, "vision_steps": 2, "vision_batch_size": 2, "batch_size": 2, "log_every": 1}})
     summary = pretrain_tiny(params, recs, tmp_path / arch, progress=False)
-    assert all(x["dense_loss"] > 0 for x in summary["log"])  # the dense head found the vision tokens
+    vision = [x for x in summary["log"] if x["phase"] == "vision"]
+    assert summary["vision_steps_done"] == 2 and summary["steps_done"] == 2
+    # the dense head found the vision tokens, the node count as a class among them
+    assert len(vision) == 2 and all(x["dense_loss"] > 0 and x["count_class"] > 0 for x in vision)
     p = TrainParams.from_dict({"recipe": "single", "single": {"beta": 0.5, "steps": 1}, "batch_size": 2, "grad_accum": 1,
                                "tracking": tracking.__dict__, "lora": {"rank": 2, "alpha": 4}})
     info = run_stage("single", p.single, p, base_model=tmp_path / arch, records=recs, out_dir=tmp_path / f"{arch}_train")

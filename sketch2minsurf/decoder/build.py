@@ -94,7 +94,7 @@ def grid_for(tubes: Tubes, resolution: int | None, config: DecodeConfig) -> Grid
     if r_min < 0.5 * h:
         raise DecodeError(
             f"at resolution {resolution} a grid cell ({h:.3g}) is more than twice the thinnest tube's "
-            f"radius ({r_min:.3g}); give a finer --resolution (at most 256) or larger sizes"
+            f"radius ({r_min:.3g}); give a finer --resolution (at most 256) or larger sizes", "grid"
         )
     # Two empty cells on every side keep the level set closed inside the grid.
     origin = lo - 2 * h

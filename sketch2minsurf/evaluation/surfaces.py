@@ -272,12 +272,13 @@ def decode_skeleton(sk: Skeleton, params: DecodePredictionsParams, config=None) 
     except Exception as e:  # noqa: BLE001 - one skeleton's failure must never stop the row
         out["error"] = f"decoder failed ({type(e).__name__}): {' '.join(str(e).split())}"[:500]
     else:
-        def attempt(sk_in: Skeleton, cfg, last: bool):
+        def attempt(sk_in: Skeleton, base, last: bool):
             # One decode. With repair on, a build of the wrong topology is repaired and decoded
             # again, and so, on the last settings tried, is a surface that is not edge-manifold
             # with a watertight shell (earlier, the retry at the defaults comes first: it
             # changes no skeleton).
             nonlocal actions
+            cfg = _grid_for_radius(sk_in, base, fallback)
             fields, mesh = _decode_once(sk_in, cfg)
             for _ in range(settings.max_decodes - 1 if params.repair else 0):
                 if fields.get("rule") == "topology":
@@ -291,7 +292,10 @@ def decode_skeleton(sk: Skeleton, params: DecodePredictionsParams, config=None) 
                 except DecodeError:
                     break  # the decode's own reason stays the line's error
                 actions = actions + more
+                cfg = _grid_for_radius(sk_in, base, fallback)
                 fields, mesh = _decode_once(sk_in, cfg)
+            if cfg.max_resolution != base.max_resolution:
+                fields["max_resolution"] = int(cfg.max_resolution)
             return sk_in, fields, mesh
 
         fallback = params.decode_config(fast=False)
@@ -310,6 +314,35 @@ def decode_skeleton(sk: Skeleton, params: DecodePredictionsParams, config=None) 
             out["sizes"] = "predicted"  # some nodes had sizes and the rest were not needed
     out["seconds"] = round(time.perf_counter() - t, 3)
     return out, mesh
+
+
+def _grid_for_radius(sk: Skeleton, config, fallback):
+    """``config``, or, where its grid is too coarse for the thinnest tube (a cell more than twice
+    that tube's radius at ``config.max_resolution``), ``config`` with the cap of ``fallback``
+    (the decoder's defaults): the grid then follows the radius rule as far as the defaults
+    would take it, and only the grid changes (the short relaxation and the thin shell stay).
+    Where the wider cap does not help either, ``config`` is returned and its own refusal stands."""
+    from ..decoder import DecodeError
+    from ..decoder.build import grid_for
+    from ..decoder.pipes import make_tubes
+
+    if fallback.max_resolution <= config.max_resolution or not sk.has_sizes:
+        return config
+    try:
+        tubes = make_tubes(sk)
+        grid_for(tubes, None, config)
+        return config
+    except DecodeError as e:
+        if e.rule != "grid":
+            return config  # not the grid's refusal: the decode says what it is
+    except Exception:  # noqa: BLE001 - the decode itself reports what is wrong with the skeleton
+        return config
+    wider = config.replace(max_resolution=fallback.max_resolution)
+    try:
+        grid_for(tubes, None, wider)
+    except DecodeError:
+        return config
+    return wider
 
 
 def _good(fields: Mapping[str, Any]) -> bool:

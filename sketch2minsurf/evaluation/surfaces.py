@@ -19,7 +19,12 @@ Speed. A row has up to 50 predictions and the stage runs for every row, so the d
 with coarser settings than its defaults (:data:`FAST_DECODER`: a 32..96 grid, at most 15
 relaxation steps, and a shell half as thick, 0.05 times the smallest size, whose offset layers
 rarely touch where two sheets of the surface come close and so rarely need the decoder's slow
-volumetric shell). Edge-manifoldness and the watertight shell
+volumetric shell). Where the 96-cell cap leaves a grid cell more than twice the thinnest tube's
+radius (a skeleton with one very thin node, which the decoder refuses at that cap), the fast
+try's grid follows the radius rule up to the decoder's default cap (160 cells) and the line
+records ``max_resolution``; the short relaxation and the thin shell stay, so such a skeleton no
+longer pays for the full decode at the defaults (200 flow steps on the finest grid, 20 to 40 s).
+Edge-manifoldness and the watertight shell
 are properties of the built and thickened mesh, which these settings keep; the relaxation is
 only shorter. Where the fast decode gives no edge-manifold surface with a watertight shell, the
 skeleton is decoded again with the decoder's own defaults (``retry_default``), so a failure in
@@ -162,6 +167,8 @@ class DecodePredictionsParams:
         default = DEFAULT_CONFIG.to_dict()
         changed = lambda c: {k: v for k, v in c.to_dict().items() if v != default[k]}  # noqa: E731
         return {"decoder": changed(self.decode_config()), "retry_decoder": changed(self.decode_config(fast=False)),
+                # the fast try's grid cap where the fast grid is too coarse for the thinnest tube
+                "widened_max_resolution": int(self.decode_config(fast=False).max_resolution),
                 "alpha": float(self.decode_config().alpha), "missing_size": self.missing_size, "max_skeletons": self.max_skeletons,
                 "retry_default": bool(self.retry_default), "repair": bool(self.repair)}
 

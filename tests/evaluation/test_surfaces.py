@@ -271,3 +271,29 @@ def test_sheet_titles_mark_repaired_surfaces():
     assert "REPAIRED (1 changes: separate_pipes)" in text and color == _REPAIRED
     text, color = _surface_title({**res, "repaired": False, "repair": []}, "ok")
     assert "REPAIRED" not in text and color == _OK
+
+
+def test_a_thin_node_widens_the_fast_grid_instead_of_the_full_retry():
+    """One node far thinner than the rest: at the fast settings' 96-cell cap a grid cell would be
+    more than twice its radius, which the decoder refuses. The fast try's grid then follows the
+    radius rule up to the defaults' cap (160 cells) and keeps its short relaxation; no retry at
+    the defaults, and the line records the cap."""
+    from sketch2minsurf.decoder import DecodeError, decode
+    from sketch2minsurf.evaluation.surfaces import DecodePredictionsParams, decode_skeleton
+
+    thin = Skeleton.from_dict({
+        "nodes": [{"x": -1.0, "y": 0.0, "z": 0.0, "size": 0.1}, {"x": 0.0, "y": 0.0, "z": 0.0, "size": 0.1},
+                  {"x": 1.0, "y": 0.0, "z": 0.0, "size": 0.009}],
+        "edges": [{"source": 0, "target": 1, "type": "solid"}, {"source": 1, "target": 2, "type": "solid"}],
+    })
+    params = DecodePredictionsParams(repair=False)
+    with pytest.raises(DecodeError) as e:  # the fast settings as they are refuse it
+        decode(thin, config=params.decode_config())
+    assert e.value.rule == "grid", str(e.value)
+    res, mesh = decode_skeleton(thin, params)
+    assert res["error"] is None and res["edge_manifold"] and res["watertight"], res
+    assert res["max_resolution"] == 160 and "retried" not in res
+    assert mesh is not None
+    # a skeleton the fast grid resolves keeps the fast cap and records none
+    res, _ = decode_skeleton(TUBE, params)
+    assert "max_resolution" not in res and "retried" not in res

@@ -141,6 +141,10 @@ def main(argv: list[str] | None = None) -> int:
                          check=True).stdout.strip()
     arch = subprocess.run(["git", "archive", a.before, "sketch2minsurf"], cwd=ROOT, capture_output=True, check=True)
     subprocess.run(["tar", "-x", "-C", tmp.name], input=arch.stdout, check=True)
+    # what "after" runs: the checkout as the workers load it, now
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    dirty = bool(subprocess.run(["git", "status", "--porcelain", "sketch2minsurf"], cwd=ROOT, capture_output=True,
+                                text=True).stdout.strip())
     sides = {"before": _start(tmp.name), "after": _start(str(ROOT))}
     results: dict[str, dict[str, dict]] = {"before": {}, "after": {}}
     for k, h in enumerate(pick):
@@ -154,9 +158,6 @@ def main(argv: list[str] | None = None) -> int:
         p.stdin.close()
         p.wait()
 
-    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-    dirty = bool(subprocess.run(["git", "status", "--porcelain", "sketch2minsurf"], cwd=ROOT, capture_output=True,
-                                text=True).stdout.strip())
     print(f"\nbefore: {a.before} ({rev}); after: this checkout ({head}{', uncommitted changes' if dirty else ''}); "
           f"{len(pick)} skeletons, load average at the end {os.getloadavg()[0]:.2f}")
     print("| side | wall sum | wall median | wall p90 | wall max | CPU sum | CPU median | CPU p90 | CPU max "

@@ -113,8 +113,13 @@ def volumetric_shell(
     band = binary_dilation(occ, iterations=int(math.ceil(half / h)) + 2)
     field = np.full(shape, 4.0 * half, dtype=np.float32)
     cells = np.argwhere(band)
-    d, _ = cKDTree(pts).query(origin + cells * h, k=1)
-    field[cells[:, 0], cells[:, 1], cells[:, 2]] = d
+    # Farther than the fill value (4 half-thicknesses) a distance never meets the level set: the
+    # thickness is 2.5 cells, so a grid edge that crosses it joins a value under 1.25 cells to
+    # one under 2.25 (the sampled distance moves at most a cell per cell), far below the fill of
+    # 5 cells. The bounded query returns the same field up to that fill, and so the same shell.
+    tree = cKDTree(pts, leafsize=32, balanced_tree=False, compact_nodes=False)
+    d, _ = tree.query(origin + cells * h, k=1, distance_upper_bound=4.0 * half)
+    field[cells[:, 0], cells[:, 1], cells[:, 2]] = np.minimum(d, 4.0 * half)
     verts, faces, _, _ = marching_cubes(field, level=half, spacing=(h,) * 3, gradient_direction="ascent")
     shell = trimesh.Trimesh(verts + origin, faces, process=True)
     if shell.volume < 0:

@@ -75,3 +75,34 @@ def test_volumetric_shell_direct(tube):
 def test_thickness_must_be_positive(tube):
     with pytest.raises(ValueError, match="thickness must be > 0"):
         thicken(tube, 0.0)
+
+
+@pytest.mark.parametrize("thickness, max_cells", [(0.1, 80), (0.02, 60)])
+def test_volumetric_shell_matches_the_unbounded_distance_field(tube, thickness, max_cells):
+    """The shell's distance query stops at the field's fill value; the shell must be exactly the
+    level set of the unbounded nearest-sample distance (computed here the long way)."""
+    import math
+
+    import trimesh
+    from scipy.ndimage import binary_dilation
+    from scipy.spatial import cKDTree
+    from skimage.measure import marching_cubes
+
+    shell, used = volumetric_shell(tube, thickness, max_cells=max_cells)
+    lo, hi = tube.bounds
+    h = used / 2.5
+    half = 0.5 * used
+    origin = lo - half - 3 * h
+    shape = tuple(int(math.ceil((hi[k] - lo[k] + 2 * half) / h)) + 7 for k in range(3))
+    pts = np.asarray(trimesh.remesh.subdivide_to_size(tube.vertices, tube.faces, max_edge=0.5 * h)[0])
+    occ = np.zeros(shape, bool)
+    idx = np.clip(np.floor((pts - origin) / h).astype(int), 0, np.array(shape) - 1)
+    occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+    cells = np.argwhere(binary_dilation(occ, iterations=int(math.ceil(half / h)) + 2))
+    field = np.full(shape, 4.0 * half, dtype=np.float32)
+    field[cells[:, 0], cells[:, 1], cells[:, 2]] = cKDTree(pts).query(origin + cells * h, k=1)[0]
+    verts, faces, _, _ = marching_cubes(field, level=half, spacing=(h,) * 3, gradient_direction="ascent")
+    ref = trimesh.Trimesh(verts + origin, faces, process=True)
+    if ref.volume < 0:
+        ref.invert()
+    assert np.array_equal(shell.faces, ref.faces) and np.allclose(shell.vertices, ref.vertices, rtol=0, atol=1e-12)

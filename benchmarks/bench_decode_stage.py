@@ -3,7 +3,7 @@
 Run on demand (it is not a test)::
 
     .venv/bin/python benchmarks/bench_decode_stage.py --project /work/final3 [--sample 40] [--slowest 10]
-        [--seed 0] [--before HEAD] [--json out.json]
+        [--retried 0] [--seed 0] [--before HEAD] [--json out.json]
 
 It replays the distinct parsed skeletons of a finished default run (``<project>/data/eval/<row>/
 predictions.jsonl``, the skeletons, and ``<project>/data/surfaces/<row>/surfaces.jsonl``, the
@@ -12,7 +12,8 @@ seconds that run recorded for each) through
 (``decode_predictions`` section empty: fast settings, retry at the decoder's defaults, repair on),
 once with the code of git revision ``--before`` (exported with ``git archive`` into a temporary
 folder) and once with this checkout's code. The skeletons are a seeded sample of ``--sample`` of
-them plus the ``--slowest`` ones by the recorded seconds (``--all``: every one).
+them plus the ``--slowest`` ones by the recorded seconds and a seeded sample of ``--retried`` of
+those the run decoded again at the decoder's defaults (``--all``: every one).
 
 Each version runs in its own worker process (one BLAS/OpenMP thread each); the skeletons go to
 the two workers one at a time, alternately first, so both see the same load. Per skeleton the
@@ -65,8 +66,9 @@ def _skeletons(project: Path) -> tuple[dict[str, dict], dict[str, dict]]:
     for f in sorted((project / "data" / "surfaces").glob("*/surfaces.jsonl")):
         for text in f.read_text().splitlines():
             r = json.loads(text)
-            old = recorded.setdefault(r["hash"], {"seconds": 0.0, "count": 0, "row": f.parent.name})
+            old = recorded.setdefault(r["hash"], {"seconds": 0.0, "count": 0, "row": f.parent.name, "retried": None})
             old["seconds"] = max(old["seconds"], float(r["seconds"]))
+            old["retried"] = old["retried"] or r.get("retried")
             old["count"] += int(r["count"])
     found: dict[str, dict] = {}
     for f in sorted((project / "data" / "eval").glob("*/predictions.jsonl")):
@@ -116,6 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--project", type=Path, help="a project folder after a default run (data/eval, data/surfaces)")
     ap.add_argument("--sample", type=int, default=40, help="seeded random sample of distinct skeletons")
     ap.add_argument("--slowest", type=int, default=10, help="plus the slowest ones by the run's recorded seconds")
+    ap.add_argument("--retried", type=int, default=0,
+                    help="plus a seeded sample of those the run decoded again at the decoder's defaults")
     ap.add_argument("--all", action="store_true", help="every distinct skeleton instead")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--before", default="HEAD", help="git revision of the code to compare against")
@@ -131,9 +135,12 @@ def main(argv: list[str] | None = None) -> int:
     if a.all:
         pick = hashes
     else:
-        slow = sorted(hashes, key=lambda h: -recorded[h]["seconds"])[: a.slowest]
-        rest = [h for h in hashes if h not in slow]
-        pick = slow + random.Random(a.seed).sample(rest, min(a.sample, len(rest)))
+        rng = random.Random(a.seed)
+        pick = sorted(hashes, key=lambda h: -recorded[h]["seconds"])[: a.slowest]
+        retried = [h for h in hashes if recorded[h]["retried"] and h not in pick]
+        pick += rng.sample(retried, min(a.retried, len(retried)))
+        rest = [h for h in hashes if h not in pick]
+        pick += rng.sample(rest, min(a.sample, len(rest)))
     print(f"{len(found)} distinct skeletons found, {len(pick)} replayed", file=sys.stderr)
 
     tmp = tempfile.TemporaryDirectory(prefix="bench_before_")

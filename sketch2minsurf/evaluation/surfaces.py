@@ -23,7 +23,8 @@ volumetric shell). Where the 96-cell cap leaves a grid cell more than twice the 
 radius (a skeleton with one very thin node, which the decoder refuses at that cap), the fast
 try's grid follows the radius rule up to the decoder's default cap (160 cells) and the line
 records ``max_resolution``; the short relaxation and the thin shell stay, so such a skeleton no
-longer pays for the full decode at the defaults (200 flow steps on the finest grid, 20 to 40 s).
+longer pays for the full decode at the defaults (200 flow steps on the finest grid, 20 to 40 s;
+measured on a default run's predictions in benchmarks/RESULTS-decode-stage.md).
 Edge-manifoldness and the watertight shell
 are properties of the built and thickened mesh, which these settings keep; the relaxation is
 only shorter. Where the fast decode gives no edge-manifold surface with a watertight shell, the

@@ -19,7 +19,13 @@ Speed. A row has up to 50 predictions and the stage runs for every row, so the d
 with coarser settings than its defaults (:data:`FAST_DECODER`: a 32..96 grid, at most 15
 relaxation steps, and a shell half as thick, 0.05 times the smallest size, whose offset layers
 rarely touch where two sheets of the surface come close and so rarely need the decoder's slow
-volumetric shell). Edge-manifoldness and the watertight shell
+volumetric shell). Where the 96-cell cap leaves a grid cell more than twice the thinnest tube's
+radius (a skeleton with one very thin node, which the decoder refuses at that cap), the fast
+try's grid follows the radius rule up to the decoder's default cap (160 cells) and the line
+records ``max_resolution``; the short relaxation and the thin shell stay, so such a skeleton no
+longer pays for the full decode at the defaults (200 flow steps on the finest grid, 20 to 40 s;
+measured on a default run's predictions in benchmarks/RESULTS-decode-stage.md).
+Edge-manifoldness and the watertight shell
 are properties of the built and thickened mesh, which these settings keep; the relaxation is
 only shorter. Where the fast decode gives no edge-manifold surface with a watertight shell, the
 skeleton is decoded again with the decoder's own defaults (``retry_default``), so a failure in
@@ -162,6 +168,8 @@ class DecodePredictionsParams:
         default = DEFAULT_CONFIG.to_dict()
         changed = lambda c: {k: v for k, v in c.to_dict().items() if v != default[k]}  # noqa: E731
         return {"decoder": changed(self.decode_config()), "retry_decoder": changed(self.decode_config(fast=False)),
+                # the fast try's grid cap where the fast grid is too coarse for the thinnest tube
+                "widened_max_resolution": int(self.decode_config(fast=False).max_resolution),
                 "alpha": float(self.decode_config().alpha), "missing_size": self.missing_size, "max_skeletons": self.max_skeletons,
                 "retry_default": bool(self.retry_default), "repair": bool(self.repair)}
 
@@ -272,12 +280,13 @@ def decode_skeleton(sk: Skeleton, params: DecodePredictionsParams, config=None) 
     except Exception as e:  # noqa: BLE001 - one skeleton's failure must never stop the row
         out["error"] = f"decoder failed ({type(e).__name__}): {' '.join(str(e).split())}"[:500]
     else:
-        def attempt(sk_in: Skeleton, cfg, last: bool):
+        def attempt(sk_in: Skeleton, base, last: bool):
             # One decode. With repair on, a build of the wrong topology is repaired and decoded
             # again, and so, on the last settings tried, is a surface that is not edge-manifold
             # with a watertight shell (earlier, the retry at the defaults comes first: it
             # changes no skeleton).
             nonlocal actions
+            cfg = _grid_for_radius(sk_in, base, fallback)
             fields, mesh = _decode_once(sk_in, cfg)
             for _ in range(settings.max_decodes - 1 if params.repair else 0):
                 if fields.get("rule") == "topology":
@@ -291,7 +300,10 @@ def decode_skeleton(sk: Skeleton, params: DecodePredictionsParams, config=None) 
                 except DecodeError:
                     break  # the decode's own reason stays the line's error
                 actions = actions + more
+                cfg = _grid_for_radius(sk_in, base, fallback)
                 fields, mesh = _decode_once(sk_in, cfg)
+            if cfg.max_resolution != base.max_resolution:
+                fields["max_resolution"] = int(cfg.max_resolution)
             return sk_in, fields, mesh
 
         fallback = params.decode_config(fast=False)
@@ -310,6 +322,35 @@ def decode_skeleton(sk: Skeleton, params: DecodePredictionsParams, config=None) 
             out["sizes"] = "predicted"  # some nodes had sizes and the rest were not needed
     out["seconds"] = round(time.perf_counter() - t, 3)
     return out, mesh
+
+
+def _grid_for_radius(sk: Skeleton, config, fallback):
+    """``config``, or, where its grid is too coarse for the thinnest tube (a cell more than twice
+    that tube's radius at ``config.max_resolution``), ``config`` with the cap of ``fallback``
+    (the decoder's defaults): the grid then follows the radius rule as far as the defaults
+    would take it, and only the grid changes (the short relaxation and the thin shell stay).
+    Where the wider cap does not help either, ``config`` is returned and its own refusal stands."""
+    from ..decoder import DecodeError
+    from ..decoder.build import grid_for
+    from ..decoder.pipes import make_tubes
+
+    if fallback.max_resolution <= config.max_resolution or not sk.has_sizes:
+        return config
+    try:
+        tubes = make_tubes(sk)
+        grid_for(tubes, None, config)
+        return config
+    except DecodeError as e:
+        if e.rule != "grid":
+            return config  # not the grid's refusal: the decode says what it is
+    except Exception:  # noqa: BLE001 - the decode itself reports what is wrong with the skeleton
+        return config
+    wider = config.replace(max_resolution=fallback.max_resolution)
+    try:
+        grid_for(tubes, None, wider)
+    except DecodeError:
+        return config
+    return wider
 
 
 def _good(fields: Mapping[str, Any]) -> bool:

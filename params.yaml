@@ -270,9 +270,10 @@ evaluate:
 # Surfaces from the predictions (stage decode_predictions@<row>): each distinct parsed skeleton of
 # a row is decoded once with these decoder settings; `max_skeletons` caps them (null: all).
 decode_predictions:
-  # With every test image (500 predictions a row) decoding each distinct skeleton would take
-  # about 10 minutes a row (1 to 1.5 s a skeleton); the first 40 distinct ones (the sheet's, then
-  # in order of appearance) keep the stage at about a minute. null decodes all.
+  # With every test image (600 predictions a row) decoding each distinct skeleton would take
+  # about 10 minutes a row (about 1.4 s a skeleton); `max_skeletons` decodes the sheet's, then the
+  # test sets' in turn (the first distinct skeleton of each set, then the second, ...), so the
+  # rates sample every test set alike. null decodes all.
   max_skeletons: 40
   sheet_count: 8
   decoder: {}

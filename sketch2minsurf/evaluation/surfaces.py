@@ -6,7 +6,8 @@
    content hash of their skeleton (:func:`sketch2minsurf.subjects.content_hash`, node-order
    free), so a skeleton predicted ten times is decoded once and counted ten times;
 2. decodes each distinct skeleton with the surface decoder (:func:`sketch2minsurf.decoder.decode`),
-   at most ``max_skeletons`` of them (those the comparison sheet shows first); any failure of one
+   at most ``max_skeletons`` of them (those the comparison sheet shows first, then the test sets'
+   in turn); any failure of one
    skeleton, a :class:`~sketch2minsurf.decoder.DecodeError` or anything else, is recorded with its
    reason and never stops the row;
 3. writes ``surfaces.jsonl`` (one line per distinct skeleton) and ``summary.json`` (the rates over
@@ -476,10 +477,13 @@ def decode_row(eval_dir: str | Path, out_dir: str | Path, params: Any = None, *,
             if err:
                 load_errors[h] = err
 
-    # 2. Decode each distinct skeleton once: the sheet's first, then in order of appearance.
+    # 2. Decode each distinct skeleton once: the sheet's first, then the test sets taken in turn
+    # (the first prediction of every set, then the second, ...), so that a cap samples every
+    # test set alike instead of the first set in the file.
     examples = _sheet_examples(lines, p.sheet_count)
     sheet_hashes = list(dict.fromkeys(hashes[i] for i in examples if hashes[i] is not None))
-    order = list(dict.fromkeys(sheet_hashes + list(skeletons)))
+    in_turn = [hashes[i] for i in _sheet_examples(lines, len(lines)) if hashes[i] is not None]
+    order = list(dict.fromkeys(sheet_hashes + in_turn))
     if p.max_skeletons is not None:
         order = order[: p.max_skeletons]
     results: dict[str, dict[str, Any]] = {}

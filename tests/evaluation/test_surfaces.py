@@ -189,6 +189,25 @@ def test_run_json_without_id_only_warns_and_bad_keys_are_refused(decoded, tmp_pa
         decode_row(ev, tmp_path / "out2", {"sheets": 3}, progress=False)
 
 
+def test_a_cap_takes_the_test_sets_in_turn(tmp_path):
+    """max_skeletons below the distinct count: the first skeleton of every test set before the
+    second of any, so the decoded sample is not the first test set in the file."""
+    from sketch2minsurf.evaluation.surfaces import decode_row
+    from sketch2minsurf.subjects import content_hash
+
+    ev = tmp_path / "eval" / "r1"
+    ev.mkdir(parents=True)
+    lines = [_line("line", "test-00000", TUBE), _line("line", "test-00001", CROSS), _line("line", "test-00002", CROSS),
+             _line("sketch", "test-00000", RING), _line("sketch", "test-00001", TUBE)]
+    (ev / "predictions.jsonl").write_text("".join(json.dumps(d) + "\n" for d in lines))
+    (ev / "run.json").write_text(json.dumps({"row": "r1", "name": "r 1.0", "experiment": "s2ms-eval"}))
+    s = decode_row(ev, tmp_path / "out", {"max_skeletons": 2, "sheet_count": 0, "decoder": {"max_iterations": 3}},
+                   progress=False, log_mlflow=False)
+    got = [json.loads(x)["hash"] for x in (tmp_path / "out" / "surfaces.jsonl").read_text().splitlines()]
+    assert got == [content_hash(TUBE), content_hash(RING)]
+    assert (s["distinct"], s["attempted"], s["rated"]) == (3, 2, 3)  # the tube twice, the ring once
+
+
 def test_cli_missing_eval_exits_2_with_the_fix(tmp_path, capsys):
     from tasks.decode_predictions import main
 

@@ -61,6 +61,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--seed", type=int, default=None, help="training seed of the curve (default: the train section's)")
     ap.add_argument("--repeat-seed", type=int, default=None, help="a second training seed, trained at --repeat-steps")
     ap.add_argument("--repeat-steps", nargs="*", type=int, default=[], help="step counts of the second seed's trainings")
+    ap.add_argument("--learning-rate", type=float, default=None,
+                    help="replace train.learning_rate (default: the row's); a probe of what the steps would need")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads, training and generation")
     ap.add_argument("--work", type=Path, default=None, help="folder for adapters and the MLflow store (default: a temporary one, removed)")
     a = ap.parse_args(argv)
@@ -73,6 +75,8 @@ def check_args(a: argparse.Namespace, train_rows: Mapping[str, Any], evaluate: M
 
     if a.threads < 1:
         raise ValueError(f"--threads {a.threads}: give 1 or more")
+    if a.learning_rate is not None and not a.learning_rate > 0:
+        raise ValueError(f"--learning-rate {a.learning_rate}: give a positive rate, e.g. 5e-4")
     if a.images is not None and a.images < 0:
         raise ValueError(f"--images {a.images}: give 0 (all) or a positive count")
     bad = [s for s in [*a.steps, *a.repeat_steps] if s < 1]
@@ -101,7 +105,8 @@ def check_args(a: argparse.Namespace, train_rows: Mapping[str, Any], evaluate: M
         raise ValueError(f"{a.params}: evaluate.test_sets is empty")
 
 
-def recipe_params(data: Mapping[str, Any], recipe: str, steps: int, seed: int, threads: int, work: Path):
+def recipe_params(data: Mapping[str, Any], recipe: str, steps: int, seed: int, threads: int, work: Path,
+                  learning_rate: float | None = None):
     """The row's TrainParams with its stages' steps set to ``steps`` in all (split evenly), one
     seed, and tracking in the work folder's own store."""
     from sketch2minsurf.training.params import StageParams, TrackingParams
@@ -111,6 +116,8 @@ def recipe_params(data: Mapping[str, Any], recipe: str, steps: int, seed: int, t
     stages = p.stages()
     each = steps // len(stages)
     p = replace(p, **{name: StageParams(st.beta, each) for name, st in stages})
+    if learning_rate is not None:
+        p = replace(p, learning_rate=learning_rate)
     return replace(p, seed=seed, seeds=None, num_threads=threads,
                    tracking=TrackingParams(uri=f"sqlite:///{(work / 'mlflow.db').resolve()}",
                                            artifacts=str((work / "mlartifacts").resolve()), experiment="lora-curve"))
@@ -228,6 +235,28 @@ def table(doc: Mapping[str, Any]) -> str:
     return "\n".join(rows)
 
 
+def cost_fit(doc: Mapping[str, Any]) -> dict[str, dict[str, float]]:
+    """Per recipe, least squares of a training's wall and CPU seconds against its steps:
+    ``{recipe: {"cpu_s_fixed", "cpu_s_per_step", "wall_s_fixed", "wall_s_per_step", "points"}}``.
+    The slope is what one more step costs, the intercept what every training costs once
+    (records, model and adapter loads, the MLflow runs), which a per-step mean of a short
+    training mixes in."""
+    import numpy as np
+
+    out = {}
+    for recipe in doc["settings"]["recipes"]:
+        pts = [p for p in doc["points"] if p["recipe"] == recipe and p.get("train")]
+        if len({p["steps"] for p in pts}) < 2:
+            continue
+        x = np.array([p["steps"] for p in pts], dtype=float)
+        fit = {"points": len(pts)}
+        for k in ("cpu_s", "wall_s"):
+            slope, icept = np.polyfit(x, np.array([p["train"][k] for p in pts]), 1)
+            fit.update({f"{k}_fixed": float(icept), f"{k}_per_step": float(slope)})
+        out[recipe] = fit
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     a = parse_args(argv)
     try:
@@ -252,11 +281,11 @@ def run(a: argparse.Namespace, data: Mapping[str, Any]) -> int:
     seed = a.seed if a.seed is not None else int(data["train"].get("seed", 0))
     settings = {"params": str(a.params), "base_model": str(a.base_model), "dataset": str(a.dataset),
                 "renders": str(a.renders), "recipes": list(a.recipes), "version": version, "threads": a.threads,
-                "images_arg": a.images}
+                "images_arg": a.images, "learning_rate_arg": a.learning_rate}
     doc: dict[str, Any] = {"settings": settings, "points": []}
     if a.out.is_file():
         old = json.loads(a.out.read_text())
-        keep = {k: old.get("settings", {}).get(k) for k in ("base_model", "dataset", "renders", "version", "images_arg")}
+        keep = {k: old.get("settings", {}).get(k) for k in ("base_model", "dataset", "renders", "version", "images_arg", "learning_rate_arg")}
         if keep != {k: settings[k] for k in keep}:
             raise ValueError(f"{a.out}: holds a curve of other settings ({keep}); give another --out or remove it")
         doc["points"] = old.get("points", [])
@@ -308,12 +337,12 @@ def run(a: argparse.Namespace, data: Mapping[str, Any]) -> int:
     todo = [t for t in plan if t not in done]
     _say(f"{len(plan) - len(todo)} of {len(plan)} trained points already in {a.out}; {len(todo)} to run, work folder {work}")
     for i, (recipe, steps, s) in enumerate(todo, 1):
-        params = recipe_params(data, recipe, steps, s, a.threads, work)
+        params = recipe_params(data, recipe, steps, s, a.threads, work, a.learning_rate)
         folder = work / recipe / f"steps{steps}" / f"seed{s}"
         if folder.exists():  # a half-done training would resume and misstate its time
             shutil.rmtree(folder)
         _say(f"[{i}/{len(todo)}] training {recipe} ({params.recipe}, "
-             + ", ".join(f"{n} beta {st.beta} x {st.steps}" for n, st in params.stages()) + f", seed {s})")
+             + ", ".join(f"{n} beta {st.beta} x {st.steps}" for n, st in params.stages()) + f", lr {params.learning_rate:g}, seed {s})")
         t, c = time.time(), time.process_time()
         info = run_training(params, base_model=a.base_model, dataset_dir=a.dataset, renders_dir=a.renders,
                             out_dir=folder, lock_path=None, row=recipe, title=f"{recipe} {steps} steps seed {s}")
@@ -334,12 +363,16 @@ def run(a: argparse.Namespace, data: Mapping[str, Any]) -> int:
              f"(vs step 0 {d['mean']:+.3f} [{d['low']:+.3f}, {d['high']:+.3f}]), {point['changed_share']:.0%} of texts and "
              f"{point['count_changed_share']:.0%} of node counts changed, "
              f"count acc {point['node_num_acc']:.3f}")
+    doc["cost_fit"] = cost_fit(doc)
     doc["settings"]["total_wall_s_this_run"] = time.time() - t_start
     doc["settings"]["total_cpu_s_this_run"] = time.process_time() - c_start
     _write(a.out, doc)
     if a.work is None:
         shutil.rmtree(work, ignore_errors=True)
     print(table(doc), flush=True)
+    for recipe, f in doc["cost_fit"].items():
+        print(f"training cost of {recipe} ({f['points']} trainings): {f['cpu_s_fixed']:.1f} + {f['cpu_s_per_step']:.3f} x steps "
+              f"CPU s, {f['wall_s_fixed']:.1f} + {f['wall_s_per_step']:.3f} x steps wall s", flush=True)
     _say(f"wrote {a.out}")
     return 0
 

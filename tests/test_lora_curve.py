@@ -33,6 +33,7 @@ def _argv(tmp_path: Path, *extra: str) -> list[str]:
     (["--recipes", "v3_2", "--repeat-steps", "6"], "needs --repeat-seed"),
     (["--recipes", "v3_2", "v2_0"], "one dataset version"),
     (["--recipes", "v3_2", "--images", "-1"], "--images -1"),
+    (["--recipes", "v3_2", "--learning-rate", "0"], "positive rate"),
 ])
 def test_bad_arguments_are_one_line_and_exit_2(tmp_path, capsys, extra, says):
     assert _curve().main(_argv(tmp_path, *extra)) == 2
@@ -56,5 +57,6 @@ def test_two_stage_steps_split_half_and_half(tmp_path):
     assert [(n, s.beta, s.steps) for n, s in p.stages()] == [("stage1", 0.5, 6), ("stage2", 1.6, 6)]
     assert p.seed == 1 and p.seeds is None and p.num_threads == 1
     assert p.tracking.uri.startswith("sqlite:///") and str(tmp_path.resolve()) in p.tracking.uri
-    single = _curve().recipe_params(data, "v3_2", 12, 0, 1, tmp_path)
+    single = _curve().recipe_params(data, "v3_2", 12, 0, 1, tmp_path, learning_rate=2e-3)
+    assert single.learning_rate == 2e-3 and p.learning_rate == data["train"]["learning_rate"]
     assert [(n, s.beta, s.steps) for n, s in single.stages()] == [("single", 0.0, 12)]

@@ -11,7 +11,7 @@ Step 0 is the base model without an adapter; every point is compared with it ima
 Per point the JSON holds the mean score over the test sets with the project's bootstrap interval
 over images (:func:`sketch2minsurf.intervals.mean_interval`), node-count accuracy, parse rate,
 the held-out sets' score and count accuracy, the share of predictions (test set x image) whose
-text differs from the base model's, the paired difference of score against step 0 with its
+text, and whose node count, differs from the base model's, the paired difference of score against step 0 with its
 interval, the training's final loss and its wall and CPU seconds (whole training, and per step).
 Everything runs in one process (imports and model loads once); the JSON is rewritten
 atomically after every point and a rerun with the same ``--out`` skips the points it holds.

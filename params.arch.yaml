@@ -19,12 +19,12 @@ base_models:
 # The recipes of v3_2 (single-stage, plain cross-entropy) and v4_2 (two-stage, betas 0.5 / 1.6)
 # on v4, per architecture.
 train_rows:
-  qwen2_vl_single: {base_model: tiny_qwen2_vl, version: v4, recipe: single, single: {steps: 6}, seeds: [0, 1, 2]}
-  qwen2_vl_two_stage: {base_model: tiny_qwen2_vl, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.6, steps: 3}, seeds: [0, 1, 2]}
-  qwen2_5_vl_single: {base_model: tiny_qwen2_5_vl, version: v4, recipe: single, single: {steps: 6}, seeds: [0, 1, 2]}
-  qwen2_5_vl_two_stage: {base_model: tiny_qwen2_5_vl, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.6, steps: 3}, seeds: [0, 1, 2]}
-  llava_single: {base_model: tiny_llava, version: v4, recipe: single, single: {steps: 6}, seeds: [0, 1, 2]}
-  llava_two_stage: {base_model: tiny_llava, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.6, steps: 3}, seeds: [0, 1, 2]}
+  qwen2_vl_single: {base_model: tiny_qwen2_vl, version: v4, recipe: single, single: {steps: 60}, seeds: [0, 1, 2]}
+  qwen2_vl_two_stage: {base_model: tiny_qwen2_vl, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 30}, stage2: {beta: 1.6, steps: 30}, seeds: [0, 1, 2]}
+  qwen2_5_vl_single: {base_model: tiny_qwen2_5_vl, version: v4, recipe: single, single: {steps: 60}, seeds: [0, 1, 2]}
+  qwen2_5_vl_two_stage: {base_model: tiny_qwen2_5_vl, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 30}, stage2: {beta: 1.6, steps: 30}, seeds: [0, 1, 2]}
+  llava_single: {base_model: tiny_llava, version: v4, recipe: single, single: {steps: 60}, seeds: [0, 1, 2]}
+  llava_two_stage: {base_model: tiny_llava, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 30}, stage2: {beta: 1.6, steps: 30}, seeds: [0, 1, 2]}
 
 rows:
   qwen2_vl_single: {name: qwen2_vl single, label: "tiny Qwen2-VL", training: qwen2_vl_single, version: v4, temperature: 1.0, top_p: 0.95, tables: [architecture], arch: qwen2_vl}

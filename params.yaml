@@ -166,14 +166,18 @@ train:
   save_total_limit: 2
   logging_steps: 5
   seed: 0
-  num_threads: 2
+  # One thread: a 48-step training took 11 CPU s on one and 44-132 on two of this machine's
+  # shared cores (benchmarks/RESULTS-lora-curve.md).
+  num_threads: 1
   trust_remote_code: false
   cache_images: true
 
 # The trainings of the ablation rows: overlays on `train` (deep-merged, as profiles are), one
-# `train@<key>` DVC stage each (`python -m tasks.train --row <key>`). Steps are at CPU scale, 1/100
-# of the paper's (600 -> 6, 900 -> 9, 300 -> 3), so that every row fits the default `dvc repro` (about 40 minutes)
-# of this 2-core machine; params.gpu.yaml restores the paper's recipe.
+# `train@<key>` DVC stage each (`python -m tasks.train --row <key>`). Steps are at CPU scale, 1/10
+# of the paper's (600 -> 60, 900 -> 90, 300 -> 30): from about 24 steps on, a row's adapter changes
+# the node counts of 10-20 % of the test images, and a training of 60 steps costs about 9 CPU
+# seconds (benchmarks/RESULTS-lora-curve.md; no step count moved the score measurably, because the
+# base model is pretrained on the same descriptions); params.gpu.yaml restores the paper's recipe.
 # `base_model` names an entry of `base_models` (the folder data/models/<key>); `prompt` replaces the dataset's prompt (v2.1, v3.0);
 # `data_fraction` keeps that share of the training records (v2.2, v3.0).
 # `seeds` trains a row once per seed in its one stage (the first into data/train/<key>, the others
@@ -181,17 +185,17 @@ train:
 # of the `claims` section compares get three, so the tables show the spread over training seeds.
 # The architecture table's rows for the other tiny architectures are in the profile params.arch.yaml.
 train_rows:
-  v1_0: {base_model: tiny, version: v1, recipe: single, single: {steps: 6}, seeds: [0, 1, 2]}
-  v1_2: {base_model: tiny, version: v1, recipe: single, single: {steps: 9}, seeds: [0, 1, 2]}
-  v2_0: {base_model: tiny, version: v2, recipe: single, single: {steps: 3}, seeds: [0, 1, 2]}
-  v2_1: {base_model: tiny, version: v2, recipe: single, single: {steps: 6}, prompt: TextDetailed}
-  v2_2: {base_model: tiny, version: v2, recipe: single, single: {steps: 6}, data_fraction: 0.5, seeds: [0, 1, 2]}
-  v3_0: {base_model: tiny, version: v2, recipe: single, single: {steps: 6}, prompt: TextDetailed, data_fraction: 0.5}
-  v3_1: {base_model: tiny, version: v3, recipe: single, single: {steps: 6}}
-  v3_2: {base_model: tiny, version: v4, recipe: single, single: {steps: 6}, seeds: [0, 1, 2]}
-  v4_0: {base_model: tiny, version: v3, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.0, steps: 3}}
-  v4_1: {base_model: tiny, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.0, steps: 3}}
-  v4_2: {base_model: tiny, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 3}, stage2: {beta: 1.6, steps: 3}, seeds: [0, 1, 2]}
+  v1_0: {base_model: tiny, version: v1, recipe: single, single: {steps: 60}, seeds: [0, 1, 2]}
+  v1_2: {base_model: tiny, version: v1, recipe: single, single: {steps: 90}, seeds: [0, 1, 2]}
+  v2_0: {base_model: tiny, version: v2, recipe: single, single: {steps: 30}, seeds: [0, 1, 2]}
+  v2_1: {base_model: tiny, version: v2, recipe: single, single: {steps: 60}, prompt: TextDetailed}
+  v2_2: {base_model: tiny, version: v2, recipe: single, single: {steps: 60}, data_fraction: 0.5, seeds: [0, 1, 2]}
+  v3_0: {base_model: tiny, version: v2, recipe: single, single: {steps: 60}, prompt: TextDetailed, data_fraction: 0.5}
+  v3_1: {base_model: tiny, version: v3, recipe: single, single: {steps: 60}}
+  v3_2: {base_model: tiny, version: v4, recipe: single, single: {steps: 60}, seeds: [0, 1, 2]}
+  v4_0: {base_model: tiny, version: v3, recipe: two_stage, stage1: {beta: 0.5, steps: 30}, stage2: {beta: 1.0, steps: 30}}
+  v4_1: {base_model: tiny, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 30}, stage2: {beta: 1.0, steps: 30}}
+  v4_2: {base_model: tiny, version: v4, recipe: two_stage, stage1: {beta: 0.5, steps: 30}, stage2: {beta: 1.6, steps: 30}, seeds: [0, 1, 2]}
 
 
 # The base models the trainings fine-tune, one `base_model@<key>` stage each: overlays on
@@ -351,7 +355,7 @@ claims:
     claim: "The two-stage S2MS loss beats single-stage plain cross-entropy at equal steps (the best model)"
     a: v4_2
     b: v3_2
-    note: "Both 600 steps (here 6), v4 data; stage two's beta 1.6."
+    note: "Both 600 steps (here 60), v4 data; stage two's beta 1.6."
   grammar:
     claim: "Generating under the description grammar beats unconstrained sampling"
     a: v4_2

@@ -101,7 +101,7 @@ class TrainParams:
     seeds: tuple[int, ...] | None = field(default=None, metadata={
         "help": "train the row once per seed (replaces seed): the first into the row's folder, "
                 "the others into its seeds/<seed>/ (the spread over seeds of the tables and claims)"})
-    num_threads: int = field(default=2, metadata={"help": "torch CPU threads (the machine has 2 cores)"})
+    num_threads: int = field(default=1, metadata={"help": "torch CPU threads (one: two threads on two shared cores cost 4-12 times the CPU time)"})
     trust_remote_code: bool = field(default=False, metadata={"help": "run model code shipped in the model folder"})
     data_fraction: float = field(default=1.0, metadata={"help": "keep this share of the training records (a seeded draw)"})
     prompt: str | None = field(default=None, metadata={"help": "a prompt name of sketch2minsurf.prompts replacing the dataset's"})

@@ -34,7 +34,9 @@ Files are written atomically; a stage killed half-way leaves the previous output
 from __future__ import annotations
 
 import json
+import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -43,6 +45,7 @@ import numpy as np
 from sketch2minsurf.description import ParseResult, get_version, parse
 from sketch2minsurf.io import atomic_write_text
 from sketch2minsurf.metrics import METRIC_KEYS
+from sketch2minsurf.progress import ENV as PROGRESS_ENV
 from sketch2minsurf.scoring import score_sample
 
 from .params import BaselineParams, EvaluateParams, RowParams
@@ -214,7 +217,7 @@ def write_results(out_dir: str | Path, lines: Sequence[Mapping[str, Any]], metri
 def _finish(key: str, name: str, params: EvaluateParams, out_dir: Path, lines, tags: Mapping[str, str],
             run_params: Mapping[str, Any], images_per_set: int, samples: int, t0: float,
             seed_runs: Sequence[tuple[int, Sequence[Mapping[str, Any]]]] | None = None,
-            seed_seconds: Mapping[str, float] | None = None) -> dict[str, Any]:
+            seed_seconds: Mapping[str, float] | None = None, workers: int = 1) -> dict[str, Any]:
     """Steps 2-3 of the module docstring: files, the MLflow run, ``run.json``.
 
     ``seed_runs`` (a trained row): ``(seed, lines)`` per training seed, the first seed's lines
@@ -238,7 +241,7 @@ def _finish(key: str, name: str, params: EvaluateParams, out_dir: Path, lines, t
                          artifacts, started=t0)
     run = {"row": key, "name": name, "mlflow_run_id": logged["run_id"], "experiment": logged["experiment"],
            "tracking_uri": logged["tracking_uri"], "seconds": round(time.time() - t0, 3),
-           "images_per_set": images_per_set, "samples": samples}
+           "images_per_set": images_per_set, "samples": samples, "workers": workers}
     if seed_runs is not None:
         run["seeds"] = [seed for seed, _ in seed_runs]
     if seed_seconds:
@@ -252,6 +255,165 @@ def _images_per_set(sets: Mapping[str, list]) -> int:
     if len(set(counts.values())) != 1:
         raise ValueError(f"the test sets have different sizes {counts}; they must hold the same subjects (rebuild the dataset)")
     return next(iter(counts.values()))
+
+
+# ------------------------------------------------------------------------------ parts and workers
+@dataclass(frozen=True)
+class _Part:
+    """One training seed's model on one test set: the unit of work an evaluation is split into."""
+
+    row: str
+    version: str
+    seed: int
+    seed_index: int
+    base_model: Path
+    adapter: Path | None
+    set_index: int  # the test set's place in the evaluation: its sampling seed is evaluate.seed + set_index
+    test_set: str
+    records: Sequence
+    label: str
+
+
+@dataclass(frozen=True)
+class _PartSettings:
+    temperature: float
+    top_p: float
+    constrained: bool
+    grammar: Any
+    batch_size: int
+    max_new_tokens: int
+    samples: int
+    seed: int
+    progress: bool
+
+
+# The model (and grammar) of the process's current seed, kept from one part to the next: the
+# parts of a seed come in a row, so each process loads each seed's model once.
+_LOADED: dict[str, Any] = {}
+
+
+def _evaluate_part(part: _Part, how: _PartSettings, preloaded=None) -> tuple[list[dict[str, Any]], float]:
+    """The prediction lines of one part and the seconds it took (a model load included)."""
+    from .generate import generate_texts, load_model, token_grammar
+
+    t = time.time()
+    which = (str(part.base_model), str(part.adapter), part.seed_index)
+    if _LOADED.get("which") != which:
+        _LOADED.pop("pair", None)  # the previous seed's model goes before the next one loads
+        _LOADED["pair"] = preloaded if (preloaded is not None and part.seed_index == 0) else load_model(part.base_model,
+                                                                                                        part.adapter)
+        _LOADED["which"] = which
+    net, proc = _LOADED["pair"]
+    grammar = None
+    if how.constrained:
+        # One tokenizer for every seed, the first model's (the seeds share their base model).
+        if "grammar" not in _LOADED:
+            _LOADED["grammar"] = token_grammar(proc, part.version, how.grammar)
+        grammar = _LOADED["grammar"]
+    texts = generate_texts(net, proc, part.records, batch_size=how.batch_size, max_new_tokens=how.max_new_tokens,
+                           temperature=how.temperature, top_p=how.top_p, samples=how.samples,
+                           seed=how.seed + part.set_index, progress=how.progress, desc=part.label, grammar=grammar)
+    lines = score_predictions(part.row, part.test_set, part.records, [[(x, parse(x, part.version)) for x in ts] for ts in texts])
+    return lines, time.time() - t
+
+
+def _forget_model() -> None:
+    _LOADED.clear()
+
+
+def _worker_start(num_threads: int | None, progress_mode: str | None) -> None:
+    """A worker process's set-up: its torch threads, and progress as lines (two bars on one
+    terminal would overwrite each other)."""
+    import threading
+
+    from tqdm import tqdm
+
+    if progress_mode:
+        os.environ[PROGRESS_ENV] = progress_mode
+    from sketch2minsurf.progress import quiet_library_bars
+
+    quiet_library_bars()
+    # tqdm's default lock is a multiprocessing semaphore; a worker stopped after another's failure
+    # would leave it behind (a "leaked semaphore" warning at exit). One thread writes per worker.
+    tqdm.set_lock(threading.RLock())
+    if num_threads is not None:
+        import torch
+
+        torch.set_num_threads(num_threads)
+
+
+def run_in_workers(fn: Callable[..., Any], jobs: Sequence[tuple], workers: int, num_threads: int | None, *,
+                   names: Sequence[str], stage: str, meanwhile: Callable[[], None] | None = None,
+                   finished: Callable[[int], None] | None = None) -> list[Any]:
+    """``[fn(*job) for job in jobs]``, computed by ``workers`` worker processes of ``num_threads``
+    torch threads each (None: torch is not set up), in the order of ``jobs``; ``finished(i)`` is
+    called here as job ``i`` ends.
+
+    Workers are spawned (a fresh interpreter: forking a process that may hold torch's thread
+    pools can deadlock) and take the next job when they finish one, so unequal jobs balance
+    out. ``meanwhile`` runs in this process while they work. A job that raises stops the others
+    and raises its error here (with the worker's traceback as its cause); a worker that dies
+    (killed, out of memory) is one error line naming the job.
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    from sketch2minsurf.progress import line_mode, log_line
+
+    mode = "lines" if line_mode() == "bar" else None
+    threads = f" ({num_threads} thread(s) each)" if num_threads is not None else ""
+    log_line(f"{stage}: {len(jobs)} parts on {workers} worker processes{threads}")
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_worker_start, initargs=(num_threads, mode))
+    ok = False
+    try:
+        futures = [pool.submit(fn, *job) for job in jobs]
+        if meanwhile is not None:
+            meanwhile()
+        index = {f: i for i, f in enumerate(futures)}
+        for f in as_completed(futures):
+            e = f.exception()
+            if isinstance(e, BrokenProcessPool):
+                raise RuntimeError(f"{stage}: a worker process died while evaluating {names[index[f]]} ({e}); "
+                                   "rerun with evaluate.workers: 1 to see its error in one process") from e
+            if e is not None:
+                log_line(f"{stage}: {names[index[f]]} failed in its worker process; stopping the others")
+                raise e
+            if finished is not None:
+                finished(index[f])
+        out = [f.result() for f in futures]
+        ok = True
+        return out
+    finally:
+        _stop(pool, graceful=ok)
+
+
+def _stop(pool, graceful: bool) -> None:
+    """Shut ``pool`` down; after a failure without waiting for the jobs still running (their
+    processes are terminated: the error is known, their results would be thrown away)."""
+    if graceful:
+        pool.shutdown(wait=True)
+        return
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        if proc.is_alive():
+            proc.terminate()
+    for proc in procs:
+        proc.join(timeout=30)
+    pool.shutdown(wait=True)  # the pool's queues are closed once its manager thread has seen the ends
+
+
+def _warm_tracking(params: EvaluateParams) -> None:
+    """Import MLflow and open the store while the workers generate, so that logging the run at
+    the end does not wait for them (seconds of a stage's time)."""
+    from .provenance import rooted_tracking
+
+    from sketch2minsurf.training.tracking import ensure_experiment
+
+    t = rooted_tracking(params.tracking)
+    ensure_experiment(t.uri, t.experiment, t.artifacts)
 
 
 # ------------------------------------------------------------------------------ a model row
@@ -269,12 +431,9 @@ def evaluate_row(key: str, row: RowParams, params: EvaluateParams, train_dir: st
     training folder's base model and adapter are loaded. ``provenance`` (tags of
     :func:`~sketch2minsurf.evaluation.provenance.provenance_tags`) is added to the run's tags.
     """
-    import torch
-
-    from sketch2minsurf.models.load import load_model
     from sketch2minsurf.training.data import load_ground_truth, select_records
 
-    from .generate import generate_texts, load_training, token_grammar
+    from .generate import load_training
 
     t0 = time.time()
     info = load_training(train_dir)
@@ -288,28 +447,32 @@ def evaluate_row(key: str, row: RowParams, params: EvaluateParams, train_dir: st
                         renders_dir)
     n = _images_per_set(sets)
     sets = {name: select_records(recs, prompt=info.prompt) for name, recs in sets.items()}
-    torch.set_num_threads(params.num_threads)
     constrained = params.constrained if row.constrained is None else row.constrained
-    grammar = None
+    parts = [_Part(key, row.version, seed, i, training.base_model, training.adapter, k, name, recs,
+                   f"{key} {name}" if len(trainings) == 1 else f"{key} seed {seed} {name}")
+             for i, (seed, training) in enumerate(trainings) for k, (name, recs) in enumerate(sets.items())]
+    how = _PartSettings(row.temperature, row.top_p, constrained, params.grammar, params.batch_size, params.max_new_tokens,
+                        params.samples, params.seed, progress)
+    workers = 1 if model is not None else min(params.workers, len(parts))
+    if workers > 1:
+        done = run_in_workers(_evaluate_part, [(p, how) for p in parts], workers, params.num_threads,
+                              names=[p.label for p in parts], stage=f"evaluate {key}",
+                              meanwhile=lambda: _warm_tracking(params))
+    else:
+        import torch
+
+        torch.set_num_threads(params.num_threads)
+        try:
+            done = [_evaluate_part(p, how, preloaded=model) for p in parts]
+        finally:
+            _forget_model()
 
     seed_runs: list[tuple[int, list[dict[str, Any]]]] = []
     seconds: dict[str, float] = {}
-    for i, (seed, training) in enumerate(trainings):
-        t_seed = time.time()
-        pair = model if (i == 0 and model is not None) else load_model(training.base_model, training.adapter)
-        net, proc = pair
-        if constrained and grammar is None:  # one tokenizer for every seed: the base model's
-            grammar = token_grammar(proc, row.version, params.grammar)
-        lines: list[dict[str, Any]] = []
-        for k, (name, recs) in enumerate(sets.items()):
-            label = f"{key} {name}" if len(trainings) == 1 else f"{key} seed {seed} {name}"
-            texts = generate_texts(net, proc, recs, batch_size=params.batch_size, max_new_tokens=params.max_new_tokens,
-                                   temperature=row.temperature, top_p=row.top_p, samples=params.samples,
-                                   seed=params.seed + k, progress=progress, desc=label, grammar=grammar)
-            lines += score_predictions(key, name, recs, [[(t, parse(t, row.version)) for t in ts] for ts in texts])
-        seed_runs.append((seed, lines))
-        seconds[str(seed)] = time.time() - t_seed
-        del pair, net
+    for i, (seed, _) in enumerate(trainings):
+        mine = [(lines, secs) for p, (lines, secs) in zip(parts, done) if p.seed_index == i]
+        seed_runs.append((seed, [ln for lines, _ in mine for ln in lines]))
+        seconds[str(seed)] = sum(secs for _, secs in mine)
     lines = seed_runs[0][1]
 
     tags = {"s2ms.name": row.name, "s2ms.label": row.label, "s2ms.method": "model", "s2ms.tables": ",".join(row.tables),
@@ -325,7 +488,7 @@ def evaluate_row(key: str, row: RowParams, params: EvaluateParams, train_dir: st
         "training_seeds": ",".join(str(seed) for seed, _ in seed_runs),
     }
     return _finish(key, row.name, params, Path(out_dir), lines, tags, run_params, n, params.samples, t0,
-                   seed_runs=seed_runs, seed_seconds=seconds)
+                   seed_runs=seed_runs, seed_seconds=seconds, workers=workers)
 
 
 def seed_trainings(train_dir: str | Path, info=None) -> list[tuple[int, Any]]:
@@ -378,6 +541,16 @@ def classical_predictor(version: str) -> Callable[[Any], ParseResult]:
     return predict
 
 
+#: Images of a test set per job of the classical baseline's worker processes.
+BASELINE_CHUNK = 25
+
+
+def _classical_part(key: str, version: str, name: str, records: Sequence) -> list[dict[str, Any]]:
+    """The classical baseline's prediction lines of ``records`` of test set ``name``."""
+    predict = classical_predictor(version)
+    return score_predictions(key, name, records, [[(None, predict(r))] for r in records])
+
+
 def prior_predictor(version: str, train_skeletons: Sequence) -> Callable[[Any], ParseResult]:
     """Record -> the most common training skeleton (camera-frame skeletons in, version's frame out)."""
     from sketch2minsurf.baselines import most_common_skeleton
@@ -395,7 +568,7 @@ def evaluate_baseline(key: str, baseline: BaselineParams, params: EvaluateParams
 
     A baseline predicts a skeleton directly (``text`` is null) and once per image (``samples`` 1).
     """
-    from sketch2minsurf.progress import progress as progress_bar
+    from sketch2minsurf.progress import log_line, progress as progress_bar
 
     from sketch2minsurf.training.data import load_ground_truth, load_records
 
@@ -410,9 +583,25 @@ def evaluate_baseline(key: str, baseline: BaselineParams, params: EvaluateParams
         train = load_records(Path(dataset_dir) / "train.jsonl", gt, images_root=renders_dir)
         predict = prior_predictor(baseline.version, [r.gt for r in train])
     lines: list[dict[str, Any]] = []
-    for name, recs in sets.items():
-        preds = [[(None, predict(r))] for r in progress_bar(recs, desc=f"{key} {name}", unit="image", disable=not progress)]
-        lines += score_predictions(key, name, recs, preds)
+    chunks = [(name, recs[a:a + BASELINE_CHUNK]) for name, recs in sets.items() for a in range(0, len(recs), BASELINE_CHUNK)]
+    workers = min(params.workers, len(chunks)) if baseline.method == "classical" else 1
+    if workers > 1:  # the classical skeletonisation reads every drawing: a third of a second each
+        left = {name: sum(c == name for c, _ in chunks) for name in sets}
+
+        def finished(i: int) -> None:
+            name = chunks[i][0]
+            left[name] -= 1
+            if progress and not left[name]:
+                log_line(f"{key} {name}: done, {len(sets[name])} images")
+
+        for part in run_in_workers(_classical_part, [(key, baseline.version, name, recs) for name, recs in chunks], workers,
+                                   None, names=[f"{key} {name}" for name, _ in chunks], stage=f"baseline {key}",
+                                   meanwhile=lambda: _warm_tracking(params), finished=finished):
+            lines += part
+    else:
+        for name, recs in sets.items():
+            preds = [[(None, predict(r))] for r in progress_bar(recs, desc=f"{key} {name}", unit="image", disable=not progress)]
+            lines += score_predictions(key, name, recs, preds)
     tags = {"s2ms.name": baseline.name, "s2ms.label": baseline.label, "s2ms.method": baseline.method,
             "s2ms.tables": ",".join(baseline.tables), "s2ms.order": order, "s2ms.arch": "none", "s2ms.recipe": "none",
             "s2ms.training_runs": "", **dict(provenance or {})}
@@ -420,4 +609,4 @@ def evaluate_baseline(key: str, baseline: BaselineParams, params: EvaluateParams
                   "beta_stage2": 0.0, "temperature": "none", "top_p": "none", "samples": 1, "images_per_set": n,
                   "constrained": "none",
                   "data_fraction": 1.0, "prompt": "none", "base_model": "none"}
-    return _finish(key, baseline.name, params, Path(out_dir), lines, tags, run_params, n, 1, t0)
+    return _finish(key, baseline.name, params, Path(out_dir), lines, tags, run_params, n, 1, t0, workers=workers)

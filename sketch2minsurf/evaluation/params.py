@@ -65,7 +65,10 @@ class EvaluateParams:
     batch_size: int = field(default=100, metadata={"help": "images per generate() call (left-padded)"})
     max_new_tokens: int = field(default=320, metadata={"help": "generation budget per sample"})
     seed: int = field(default=0, metadata={"help": "torch seed of the sampling, per test set"})
-    num_threads: int = field(default=1, metadata={"help": "torch CPU threads"})
+    num_threads: int = field(default=1, metadata={"help": "torch CPU threads (of each worker process)"})
+    workers: int = field(default=2, metadata={
+        "help": "processes an evaluation splits its parts (training seed x test set) over, each with num_threads "
+                "threads; the predictions do not depend on it; 1: generate in the stage's own process"})
     constrained: bool = field(default=True, metadata={"help": "generate under the description grammar (a row may override)"})
     grammar: GrammarLimits = field(default_factory=GrammarLimits,
                                    metadata={"help": "bounds of the grammar: min_nodes, max_nodes, coordinate_limit, size_limit"})
@@ -80,7 +83,7 @@ class EvaluateParams:
         if both:
             raise ValueError(f"params evaluate.held_out: {both} also in evaluate.test_sets; a set is held out or not")
         _int("evaluate.max_images", self.max_images, 1, allow_none=True)
-        for k in ("samples", "batch_size", "max_new_tokens", "num_threads"):
+        for k in ("samples", "batch_size", "max_new_tokens", "num_threads", "workers"):
             _int(f"evaluate.{k}", getattr(self, k), 1)
         _int("evaluate.seed", self.seed, 0)
         if not isinstance(self.constrained, bool):

@@ -18,8 +18,7 @@ same way (docs/evaluation-contract.md):
    earlier runs (:mod:`.tracking`), and ``run.json`` records its id.
 
 A row whose training ran several seeds (``train.seeds``; :func:`sketch2minsurf.training.run.run_seeds`)
-is evaluated with every seed's adapter on the same images and sampling seeds, in this one
-process. ``predictions.jsonl`` and the per-test-set numbers stay the first seed's (what the
+is evaluated with every seed's adapter on the same images and sampling seeds. ``predictions.jsonl`` and the per-test-set numbers stay the first seed's (what the
 surfaces, the studio and the learning check read); ``seed_predictions.jsonl`` holds the other
 seeds' lines (each with its ``seed``), ``metrics.json`` the overall numbers of each seed
 (``seeds``) and their mean and spread (``score_seed_mean``, ``_min``, ``_max``, ``_std``).
@@ -27,6 +26,12 @@ Every row, baselines too, gets the ``evaluate.bootstrap`` interval of its score 
 (``score_ci_low``, ``score_ci_high``; for several seeds also that of the seed mean,
 ``score_seed_ci_low``, ``_high``) and ``image_scores.json``: each image's metrics per seed and
 test set, what the paired comparisons of the claims resample (:mod:`sketch2minsurf.report.claims`).
+
+The work is split into parts, one seed's model on one test set (the classical baseline: 25
+drawings of a test set), computed by ``evaluate.workers`` spawned worker processes of
+``evaluate.num_threads`` threads each (:func:`run_in_workers`); the files are byte-identical
+to those of one process (``workers: 1``, which generates here). This process meanwhile opens
+the MLflow store, and logs the run once the parts are back.
 
 Files are written atomically; a stage killed half-way leaves the previous outputs whole.
 """

@@ -5,9 +5,10 @@ Every evaluation run carries three tags (:func:`provenance_tags`):
 - ``s2ms.params_hash``: SHA-256 (first 16 hex digits) of the params sections that decide the
   row's numbers (:func:`row_params`): its ``rows`` (or ``baselines``) entry, its training's
   ``train_rows`` entry with the shared ``train`` section, its base model's sections, the data
-  sections of its dataset version, and ``evaluate`` without the tracking store. The report
-  computes the same hash from the params file it reads, so a run of an earlier state of the
-  pipeline (another profile, a changed row) is recognised as stale and left out;
+  sections of its dataset version, and ``evaluate`` without the tracking store and the worker
+  count (the predictions do not depend on it). The report computes the same hash from the
+  params file it reads, so a run of an earlier state of the pipeline (another profile, a
+  changed row) is recognised as stale and left out;
 - ``s2ms.git_commit``: ``git rev-parse HEAD`` of the working folder (``unknown`` outside git);
 - ``s2ms.dvc_exp``: the DVC experiment the stage ran in (``DVC_EXP_NAME``, which
   ``dvc exp run`` sets for its stages; empty in a plain ``dvc repro``).
@@ -27,6 +28,8 @@ __all__ = ["PARAMS_HASH", "GIT_COMMIT", "DVC_EXP", "row_params", "params_hash", 
 PARAMS_HASH, GIT_COMMIT, DVC_EXP = "s2ms.params_hash", "s2ms.git_commit", "s2ms.dvc_exp"
 # The data sections every row depends on through its dataset.
 _DATA = ("subjects", "renders")
+# The evaluate settings that change where the numbers go or how fast they come, not the numbers.
+_NOT_NUMBERS = ("tracking", "workers")
 
 
 def _section(data: Mapping[str, Any], *path: str) -> Any:
@@ -45,7 +48,7 @@ def row_params(data: Mapping[str, Any], key: str) -> dict[str, Any]:
     """
     rows = data.get("rows") or {}
     baselines = data.get("baselines") or {}
-    evaluate = {k: v for k, v in (data.get("evaluate") or {}).items() if k != "tracking"}
+    evaluate = {k: v for k, v in (data.get("evaluate") or {}).items() if k not in _NOT_NUMBERS}
     out: dict[str, Any] = {s: data.get(s) for s in _DATA}
     out["dataset.common"] = _section(data, "dataset", "common")
     out["evaluate"] = evaluate

@@ -58,7 +58,8 @@ def dataset_hash(dataset_dir: str | Path, lock_path: str | Path | None) -> str:
         return "untracked"
     import yaml
 
-    lock = yaml.safe_load(Path(lock_path).read_text()) or {}
+    # libyaml's loader when built in: the lock of a full pipeline is 0.4 MB, a second in Python's
+    lock = yaml.load(Path(lock_path).read_text(), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader)) or {}
     want = os.path.normpath(str(dataset_dir))
     for stage in (lock.get("stages") or {}).values():
         for out in stage.get("outs") or []:

@@ -92,12 +92,13 @@ def store(tmp_path_factory):
 
 
 def write_params(path: Path, store: Path, experiment: str = "eval-test", **evaluate) -> Path:
-    """A params file with two rows, two baselines and ``evaluate`` (overrides) on the store ``store``."""
+    """A params file with two rows, two baselines and ``evaluate`` (overrides) on the store ``store``;
+    one process unless ``workers`` says otherwise (a worker process costs seconds of imports)."""
     import yaml
 
     # No held-out set: the fixtures' datasets hold the five test sets only.
     ev = {"test_sets": list(TEST_SETS), "held_out": [], "max_images": 2, "samples": 1, "batch_size": 4, "max_new_tokens": 6,
-          "seed": 0, "num_threads": 1,
+          "seed": 0, "num_threads": 1, "workers": 1,
           "tracking": {"uri": f"sqlite:///{store}/mlflow.db", "artifacts": str(store / "artifacts"), "experiment": experiment}}
     ev.update(evaluate)
     data = {

@@ -111,3 +111,46 @@ def test_evaluation_scores_every_seed_on_the_same_images(seeded, eval_data, stor
     assert logged.data.metrics["seed5.score"] == pytest.approx(m["seeds"]["5"]["score"])
     assert logged.data.params["training_seeds"] == "3,5"
     assert {"image_scores.json", "seed_predictions.jsonl"} <= {a.path for a in c.list_artifacts(run["mlflow_run_id"])}
+
+
+@pytest.mark.slow
+def test_two_worker_processes_write_the_same_files_as_one(seeded, eval_data, store, tmp_path):
+    from tasks import evaluate as stage
+
+    train_dir, _, _ = seeded
+    ds, renders = eval_data
+    outs = {}
+    for workers in (1, 2):
+        params = write_params(tmp_path / f"params{workers}.yaml", store, "eval-workers", workers=workers, samples=2,
+                              max_new_tokens=12)
+        outs[workers] = tmp_path / f"w{workers}"
+        assert stage.main(["--params", str(params), "--row", "r1", "--train", str(train_dir), "--dataset", str(ds),
+                           "--renders", str(renders), "--out", str(outs[workers])]) == 0
+    for name in ("predictions.jsonl", "seed_predictions.jsonl", "metrics.json", "image_scores.json"):
+        assert (outs[1] / name).read_bytes() == (outs[2] / name).read_bytes(), name
+    texts = {json.loads(s)["text"] for s in (outs[2] / "seed_predictions.jsonl").read_text().splitlines()}
+    assert len(texts) > 1  # sampled texts: the comparison is of something
+    runs = [json.loads((outs[w] / "run.json").read_text()) for w in (1, 2)]
+    assert [r["workers"] for r in runs] == [1, 2] and set(runs[1]["seconds_per_seed"]) == {"3", "5"}
+
+
+@pytest.mark.slow
+def test_a_worker_s_error_fails_the_stage_with_that_error(seeded, eval_data, store, tmp_path, capsys):
+    import re
+    import shutil
+
+    from tasks import evaluate as stage
+
+    train_dir, _, _ = seeded
+    broken = tmp_path / "train"
+    shutil.copytree(train_dir, broken)
+    (broken / "seeds" / "5" / "single" / "adapter" / "adapter_model.safetensors").write_bytes(b"not weights")
+    ds, renders = eval_data
+    params = write_params(tmp_path / "params.yaml", store, "eval-workers-broken", workers=2)
+    with pytest.raises(Exception, match="(?i)header") as e:
+        stage.main(["--params", str(params), "--row", "r1", "--train", str(broken), "--dataset", str(ds),
+                    "--renders", str(renders), "--out", str(tmp_path / "out")])
+    assert "load_model" in str(e.value.__cause__)  # the worker's traceback comes with it
+    err = capsys.readouterr().err
+    assert re.search(r"r1 seed 5 \w+ failed in its worker process; stopping the others", err)
+    assert not (tmp_path / "out" / "metrics.json").exists()

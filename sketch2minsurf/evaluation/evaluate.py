@@ -398,7 +398,9 @@ def _stop(pool, graceful: bool) -> None:
     """Shut ``pool`` down; after a failure without waiting for the jobs still running (their
     processes are terminated: the error is known, their results would be thrown away)."""
     if graceful:
-        pool.shutdown(wait=True)
+        # Every result is in: the workers' interpreters wind down (a second each, torch's
+        # teardown) while this process writes the files and logs the run.
+        pool.shutdown(wait=False)
         return
     procs = list((getattr(pool, "_processes", None) or {}).values())
     pool.shutdown(wait=False, cancel_futures=True)

@@ -28,7 +28,7 @@ Every row, baselines too, gets the ``evaluate.bootstrap`` interval of its score 
 test set, what the paired comparisons of the claims resample (:mod:`sketch2minsurf.report.claims`).
 
 The work is split into parts, one seed's model on one test set (the classical baseline: 25
-drawings of a test set), computed by ``evaluate.workers`` spawned worker processes of
+drawings of a test set), computed by ``evaluate.workers`` worker processes of
 ``evaluate.num_threads`` threads each (:func:`run_in_workers`); the files are byte-identical
 to those of one process (``workers: 1``, which generates here). This process meanwhile opens
 the MLflow store, and logs the run once the parts are back.
@@ -354,9 +354,8 @@ def run_in_workers(fn: Callable[..., Any], jobs: Sequence[tuple], workers: int, 
     torch threads each (None: torch is not set up), in the order of ``jobs``; ``finished(i)`` is
     called here as job ``i`` ends.
 
-    Workers are spawned (a fresh interpreter: forking a process that may hold torch's thread
-    pools can deadlock) and take the next job when they finish one, so unequal jobs balance
-    out. ``meanwhile`` runs in this process while they work. A job that raises stops the others
+    Workers come from a fork server (a fresh interpreter that has imported torch and nothing
+    else ran in) and take the next job when they finish one, so unequal jobs balance out. ``meanwhile`` runs in this process while they work. A job that raises stops the others
     and raises its error here (with the worker's traceback as its cause); a worker that dies
     (killed, out of memory) is one error line naming the job.
     """
@@ -369,7 +368,16 @@ def run_in_workers(fn: Callable[..., Any], jobs: Sequence[tuple], workers: int, 
     mode = "lines" if line_mode() == "bar" else None
     threads = f" ({num_threads} thread(s) each)" if num_threads is not None else ""
     log_line(f"{stage}: {len(jobs)} parts on {workers} worker processes{threads}")
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        # One server process imports torch and this module once and forks every worker from it:
+        # the workers start at once and share those pages (two spawned interpreters importing
+        # them cost 6 CPU seconds more). A fork of this process instead could inherit torch's
+        # thread pools mid-use.
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["torch", "transformers", "peft", __name__] if num_threads is not None else [__name__])
+    else:
+        ctx = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
                                initializer=_worker_start, initargs=(num_threads, mode))
     ok = False
     try:

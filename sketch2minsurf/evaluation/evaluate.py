@@ -18,9 +18,9 @@ same way (docs/evaluation-contract.md):
    earlier runs (:mod:`.tracking`), and ``run.json`` records its id.
 
 A row whose training ran several seeds (``train.seeds``; :func:`sketch2minsurf.training.run.run_seeds`)
-is evaluated with every seed's adapter on the same images and sampling seeds. ``predictions.jsonl`` and the per-test-set numbers stay the first seed's (what the
-surfaces, the studio and the learning check read); ``seed_predictions.jsonl`` holds the other
-seeds' lines (each with its ``seed``), ``metrics.json`` the overall numbers of each seed
+is evaluated with every seed's adapter on the same images and sampling seeds.
+``predictions.jsonl`` and the per-test-set numbers stay the first seed's (what the surfaces,
+the studio and the learning check read); ``seed_predictions.jsonl`` holds the other seeds' lines (each with its ``seed``), ``metrics.json`` the overall numbers of each seed
 (``seeds``) and their mean and spread (``score_seed_mean``, ``_min``, ``_max``, ``_std``).
 Every row, baselines too, gets the ``evaluate.bootstrap`` interval of its score over the images
 (``score_ci_low``, ``score_ci_high``; for several seeds also that of the seed mean,
@@ -355,8 +355,9 @@ def run_in_workers(fn: Callable[..., Any], jobs: Sequence[tuple], workers: int, 
     called here as job ``i`` ends.
 
     Workers come from a fork server (a fresh interpreter that has imported torch and nothing
-    else ran in) and take the next job when they finish one, so unequal jobs balance out. ``meanwhile`` runs in this process while they work. A job that raises stops the others
-    and raises its error here (with the worker's traceback as its cause); a worker that dies
+    else ran in) and take the next job when they finish one, so unequal jobs balance out.
+    ``meanwhile`` runs in this process while they work. A job that raises stops the others and
+    raises its error here (with the worker's traceback as its cause); a worker that dies
     (killed, out of memory) is one error line naming the job.
     """
     import multiprocessing

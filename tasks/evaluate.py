@@ -5,7 +5,8 @@ and ``evaluate`` sections of the params mapping ``data`` and runs
 :func:`sketch2minsurf.evaluation.evaluate.evaluate_row`, which writes ``predictions.jsonl``,
 ``metrics.json`` (DVC metrics) and ``run.json`` (the MLflow run id) under ``out_dir`` and logs
 the row's run to the evaluation experiment, replacing the row's earlier runs
-(docs/evaluation-contract.md).
+(docs/evaluation-contract.md). The generation is split over ``evaluate.workers`` processes
+(default 2, one per core of a small machine; 1 generates in this process), with the same files.
 
 Run by ``dvc.yaml``::
 

@@ -218,6 +218,7 @@ stages:
         - sketch2minsurf/training/data.py
         - sketch2minsurf/training/params.py
         - sketch2minsurf/training/tracking.py
+        - sketch2minsurf/workers.py
         - data/train/${item.training}
         - data/datasets/${item.version}
         - data/renders/index.jsonl
@@ -300,6 +301,7 @@ stages:
         - sketch2minsurf/training/data.py
         - sketch2minsurf/training/params.py
         - sketch2minsurf/training/tracking.py
+        - sketch2minsurf/workers.py
         - data/datasets/${item.version}
         - data/renders/index.jsonl
       params:
@@ -367,6 +369,7 @@ stages:
         - sketch2minsurf/subjects.py
         - sketch2minsurf/training/__init__.py
         - sketch2minsurf/training/tracking.py
+        - sketch2minsurf/workers.py
         - data/eval/${key}/predictions.jsonl
         - data/eval/${key}/run.json
         - data/eval/${key}/metrics.json

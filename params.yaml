@@ -237,16 +237,18 @@ baselines:
 # row's version and its held-out ones, the first `max_images` images of each (null: all 100),
 # `samples` generations per image with the row's temperature and top-p. A whole test set is one
 # batch: each image is encoded once, and rows that have ended leave the batch between rounds of
-# generation. 20 images of each set keep the default `dvc repro` near its time budget on two
-# cores; null scores all 100 (about 10 more minutes for the 19 rows).
+# generation (21 images a second on one core, benchmarks/RESULTS-eval-speed.md). `workers`
+# processes of one thread each share a row's parts (a seed's model on a test set): the files
+# are the same as one process's.
 evaluate:
   test_sets: [line, overlay, sketch, sketch_overlay, scan]
   # Held-out test sets: scored and reported beside the test sets (count and score), but left
   # out of the overall means, which stay the paper's five. freehand is drawn by a pipeline of
   # its own that no training set uses (docs/descriptions.md).
   held_out: [freehand]
-  max_images: 20
+  max_images: null
   samples: 1
+  workers: 2
   batch_size: 100
   # The longest training description is 209 tokens of the tiny model's tokenizer (v3/v4).
   max_new_tokens: 320
@@ -279,6 +281,8 @@ decode_predictions:
   # test sets' in turn (the first distinct skeleton of each set, then the second, ...), so the
   # rates sample every test set alike. null decodes all.
   max_skeletons: 40
+  # Processes that decode side by side (each skeleton alone in one: the same lines as one process).
+  workers: 2
   sheet_count: 8
   decoder: {}
   # Repair skeletons the decoder refuses (fill missing sizes, shrink sizes that do not fit,

@@ -39,7 +39,6 @@ Files are written atomically; a stage killed half-way leaves the previous output
 from __future__ import annotations
 
 import json
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,10 +49,14 @@ import numpy as np
 from sketch2minsurf.description import ParseResult, get_version, parse
 from sketch2minsurf.io import atomic_write_text
 from sketch2minsurf.metrics import METRIC_KEYS
-from sketch2minsurf.progress import ENV as PROGRESS_ENV
 from sketch2minsurf.scoring import score_sample
 
+from sketch2minsurf.workers import run_in_workers
+
 from .params import BaselineParams, EvaluateParams, RowParams
+
+#: What the workers' fork server imports once for generation.
+TORCH_MODULES = ("torch", "transformers", "peft")
 
 __all__ = ["evaluate_row", "evaluate_baseline", "test_records", "score_predictions", "summarise", "write_results",
            "classical_predictor", "prior_predictor"]
@@ -326,101 +329,6 @@ def _forget_model() -> None:
     _LOADED.clear()
 
 
-def _worker_start(num_threads: int | None, progress_mode: str | None) -> None:
-    """A worker process's set-up: its torch threads, and progress as lines (two bars on one
-    terminal would overwrite each other)."""
-    import threading
-
-    from tqdm import tqdm
-
-    if progress_mode:
-        os.environ[PROGRESS_ENV] = progress_mode
-    from sketch2minsurf.progress import quiet_library_bars
-
-    quiet_library_bars()
-    # tqdm's default lock is a multiprocessing semaphore; a worker stopped after another's failure
-    # would leave it behind (a "leaked semaphore" warning at exit). One thread writes per worker.
-    tqdm.set_lock(threading.RLock())
-    if num_threads is not None:
-        import torch
-
-        torch.set_num_threads(num_threads)
-
-
-def run_in_workers(fn: Callable[..., Any], jobs: Sequence[tuple], workers: int, num_threads: int | None, *,
-                   names: Sequence[str], stage: str, meanwhile: Callable[[], None] | None = None,
-                   finished: Callable[[int], None] | None = None) -> list[Any]:
-    """``[fn(*job) for job in jobs]``, computed by ``workers`` worker processes of ``num_threads``
-    torch threads each (None: torch is not set up), in the order of ``jobs``; ``finished(i)`` is
-    called here as job ``i`` ends.
-
-    Workers come from a fork server (a fresh interpreter that has imported torch and nothing
-    else ran in) and take the next job when they finish one, so unequal jobs balance out.
-    ``meanwhile`` runs in this process while they work. A job that raises stops the others and
-    raises its error here (with the worker's traceback as its cause); a worker that dies
-    (killed, out of memory) is one error line naming the job.
-    """
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    from concurrent.futures.process import BrokenProcessPool
-
-    from sketch2minsurf.progress import line_mode, log_line
-
-    mode = "lines" if line_mode() == "bar" else None
-    threads = f" ({num_threads} thread(s) each)" if num_threads is not None else ""
-    log_line(f"{stage}: {len(jobs)} parts on {workers} worker processes{threads}")
-    if "forkserver" in multiprocessing.get_all_start_methods():
-        # One server process imports torch and this module once and forks every worker from it:
-        # the workers start at once and share those pages (two spawned interpreters importing
-        # them cost 6 CPU seconds more). A fork of this process instead could inherit torch's
-        # thread pools mid-use.
-        ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["torch", "transformers", "peft", __name__] if num_threads is not None else [__name__])
-    else:
-        ctx = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                               initializer=_worker_start, initargs=(num_threads, mode))
-    ok = False
-    try:
-        futures = [pool.submit(fn, *job) for job in jobs]
-        if meanwhile is not None:
-            meanwhile()
-        index = {f: i for i, f in enumerate(futures)}
-        for f in as_completed(futures):
-            e = f.exception()
-            if isinstance(e, BrokenProcessPool):
-                raise RuntimeError(f"{stage}: a worker process died while evaluating {names[index[f]]} ({e}); "
-                                   "rerun with evaluate.workers: 1 to see its error in one process") from e
-            if e is not None:
-                log_line(f"{stage}: {names[index[f]]} failed in its worker process; stopping the others")
-                raise e
-            if finished is not None:
-                finished(index[f])
-        out = [f.result() for f in futures]
-        ok = True
-        return out
-    finally:
-        _stop(pool, graceful=ok)
-
-
-def _stop(pool, graceful: bool) -> None:
-    """Shut ``pool`` down; after a failure without waiting for the jobs still running (their
-    processes are terminated: the error is known, their results would be thrown away)."""
-    if graceful:
-        # Every result is in: the workers' interpreters wind down (a second each, torch's
-        # teardown) while this process writes the files and logs the run.
-        pool.shutdown(wait=False)
-        return
-    procs = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for proc in procs:
-        if proc.is_alive():
-            proc.terminate()
-    for proc in procs:
-        proc.join(timeout=30)
-    pool.shutdown(wait=True)  # the pool's queues are closed once its manager thread has seen the ends
-
-
 def _warm_tracking(params: EvaluateParams) -> None:
     """Import MLflow and open the store while the workers generate, so that logging the run at
     the end does not wait for them (seconds of a stage's time)."""
@@ -473,7 +381,8 @@ def evaluate_row(key: str, row: RowParams, params: EvaluateParams, train_dir: st
     if workers > 1:
         done = run_in_workers(_evaluate_part, [(p, how) for p in parts], workers, params.num_threads,
                               names=[p.label for p in parts], stage=f"evaluate {key}",
-                              meanwhile=lambda: _warm_tracking(params))
+                              meanwhile=lambda: _warm_tracking(params), preload=TORCH_MODULES,
+                              setting="evaluate.workers")
     else:
         import torch
 
@@ -612,7 +521,8 @@ def evaluate_baseline(key: str, baseline: BaselineParams, params: EvaluateParams
 
         for part in run_in_workers(_classical_part, [(key, baseline.version, name, recs) for name, recs in chunks], workers,
                                    None, names=[f"{key} {name}" for name, _ in chunks], stage=f"baseline {key}",
-                                   meanwhile=lambda: _warm_tracking(params), finished=finished):
+                                   meanwhile=lambda: _warm_tracking(params), finished=finished,
+                                   setting="evaluate.workers"):
             lines += part
     else:
         for name, recs in sets.items():

@@ -60,7 +60,7 @@ class EvaluateParams:
     held_out: tuple[str, ...] = field(default=("freehand",), metadata={
         "help": "held-out test files test_<name>.jsonl (drawing styles no training saw): scored and reported, "
                 "left out of the overall means"})
-    max_images: int | None = field(default=20, metadata={"help": "first N images of each test set (null: all)"})
+    max_images: int | None = field(default=None, metadata={"help": "first N images of each test set (null: all)"})
     samples: int = field(default=1, metadata={"help": "generations per image (the sampling spread needs > 1)"})
     batch_size: int = field(default=100, metadata={"help": "images per generate() call (left-padded)"})
     max_new_tokens: int = field(default=320, metadata={"help": "generation budget per sample"})

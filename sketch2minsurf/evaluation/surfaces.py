@@ -113,6 +113,10 @@ class DecodePredictionsParams:
         metadata={"help": "size for predictions without sizes, x median edge length (null: decode failure)"},
     )
 
+    workers: int = field(
+        default=2,
+        metadata={"help": "processes that decode the skeletons side by side (1: one at a time in the stage's process)"},
+    )
     retry_default: bool = field(
         default=True,
         metadata={"help": "decode again with the decoder's defaults where the fast settings give no manifold, watertight result"},
@@ -134,6 +138,8 @@ class DecodePredictionsParams:
             raise ValueError(f"params decode_predictions.sheet_count = {p.sheet_count!r}: an integer >= 0")
         if p.missing_size is not None and not (isinstance(p.missing_size, (int, float)) and p.missing_size > 0):
             raise ValueError(f"params decode_predictions.missing_size = {p.missing_size!r}: a number > 0 or null")
+        if not (isinstance(p.workers, int) and not isinstance(p.workers, bool) and p.workers >= 1):
+            raise ValueError(f"params decode_predictions.workers = {p.workers!r}: an integer >= 1")
         if not isinstance(p.retry_default, bool):
             raise ValueError(f"params decode_predictions.retry_default = {p.retry_default!r}: true or false")
         if not isinstance(p.repair, bool):
@@ -354,6 +360,21 @@ def _grid_for_radius(sk: Skeleton, config, fallback):
     return wider
 
 
+def _decode_job(sk: Skeleton, params: DecodePredictionsParams, keep_mesh: bool, config=None,
+                one_thread: bool = False) -> tuple[dict[str, Any], Any]:
+    """:func:`decode_skeleton`, with the surface only where it is kept (a worker sends back less).
+    ``one_thread``: native thread pools at one thread, so that workers side by side do not
+    oversubscribe the cores."""
+    if one_thread:
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(1):
+            fields, mesh = decode_skeleton(sk, params, config)
+    else:
+        fields, mesh = decode_skeleton(sk, params, config)
+    return fields, (mesh if keep_mesh else None)
+
+
 def _good(fields: Mapping[str, Any]) -> bool:
     return fields.get("error") is None and bool(fields.get("edge_manifold")) and bool(fields.get("watertight"))
 
@@ -488,16 +509,32 @@ def decode_row(eval_dir: str | Path, out_dir: str | Path, params: Any = None, *,
         order = order[: p.max_skeletons]
     results: dict[str, dict[str, Any]] = {}
     meshes: dict[str, Any] = {}
-    for h in progress_bar(order, desc=f"decode {run_info.get('row') or row or eval_dir.name}", unit="skeleton",
-                  disable=not progress, file=sys.stderr):
-        sk = skeletons[h]
-        if sk is None:
+    for h in order:
+        if skeletons[h] is None:
             results[h] = {"edge_manifold": False, "watertight": False, "genus": None, "boundary_loops": None,
                           "error": load_errors[h], "seconds": 0.0}
-            continue
-        results[h], mesh = decode_skeleton(sk, p, config)
-        if mesh is not None and h in sheet_hashes:
+    todo = [h for h in order if h not in results]
+    desc = f"decode {run_info.get('row') or row or eval_dir.name}"
+    workers = min(p.workers, len(todo))
+    if workers > 1:
+        # Each skeleton decodes alone in one process, so the lines are those of one process.
+        from sketch2minsurf.workers import run_in_workers
+
+        bar = progress_bar(total=len(todo), desc=desc, unit="skeleton", disable=not progress, file=sys.stderr)
+        try:
+            done = run_in_workers(_decode_job, [(skeletons[h], p, h in sheet_hashes, None, True) for h in todo], workers, None,
+                                  names=[f"skeleton {h}" for h in todo], stage=desc, finished=lambda i: bar.update(1),
+                                  setting="decode_predictions.workers")
+        finally:
+            bar.close()
+    else:
+        done = [_decode_job(skeletons[h], p, h in sheet_hashes, config)
+                for h in progress_bar(todo, desc=desc, unit="skeleton", disable=not progress, file=sys.stderr)]
+    for h, (fields, mesh) in zip(todo, done):
+        results[h] = fields
+        if mesh is not None:
             meshes[h] = mesh
+    results = {h: results[h] for h in order}
 
     # 3. Files: surfaces.jsonl, summary.json, the sheet's meshes, the sheet.
     out.mkdir(parents=True, exist_ok=True)

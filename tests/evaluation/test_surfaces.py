@@ -208,6 +208,30 @@ def test_a_cap_takes_the_test_sets_in_turn(tmp_path):
     assert (s["distinct"], s["attempted"], s["rated"]) == (3, 2, 3)  # the tube twice, the ring once
 
 
+def test_two_decoder_workers_write_what_one_process_writes(tmp_path):
+    from sketch2minsurf.evaluation.surfaces import decode_row
+
+    ev = _eval_dir(tmp_path, None, None)
+    got = {}
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}"
+        s = decode_row(ev, out, {"max_skeletons": None, "sheet_count": 3, "workers": workers,
+                                 "decoder": {"max_iterations": 3}}, progress=False, log_mlflow=False)
+        lines = [json.loads(x) for x in (out / "surfaces.jsonl").read_text().splitlines()]
+        meshes = {f.name: f.read_bytes() for f in sorted((out / "meshes").iterdir())}
+        got[workers] = ([{k: v for k, v in d.items() if k != "seconds"} for d in lines], meshes,
+                        {k: v for k, v in s.items() if k in ("manifold_rate", "watertight_rate", "attempted", "decoded")})
+    assert got[1] == got[2] and len(got[1][0]) == 3 and got[1][1]
+
+
+def test_bad_decoder_workers_is_a_one_line_error():
+    from sketch2minsurf.evaluation.surfaces import DecodePredictionsParams
+
+    for bad in (0, -1, 1.5, "2", True):
+        with pytest.raises(ValueError, match=r"decode_predictions.workers = .*an integer >= 1"):
+            DecodePredictionsParams.from_dict({"workers": bad})
+
+
 def test_cli_missing_eval_exits_2_with_the_fix(tmp_path, capsys):
     from tasks.decode_predictions import main
 

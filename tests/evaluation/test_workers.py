@@ -11,7 +11,7 @@ import os
 
 import pytest
 
-from sketch2minsurf.evaluation.evaluate import run_in_workers
+from sketch2minsurf.workers import run_in_workers
 from sketch2minsurf.evaluation.params import EvaluateParams
 
 
@@ -51,9 +51,10 @@ def test_a_failing_job_raises_its_error_here_and_names_the_part(capsys):
     assert "t: part 3 failed in its worker process; stopping the others" in capsys.readouterr().err
 
 
-def test_a_worker_that_dies_is_one_error_naming_the_part():
-    with pytest.raises(RuntimeError, match=r"t: a worker process died while evaluating part 1 .*evaluate\.workers: 1"):
-        run_in_workers(_die, [(i,) for i in range(4)], 2, None, names=[f"part {i}" for i in range(4)], stage="t")
+def test_a_worker_that_dies_is_one_error_naming_the_unfinished_parts():
+    with pytest.raises(RuntimeError, match=r"t: a worker process died \(.*\) with (part \d, )*part 1(, part \d)* unfinished; .*evaluate\.workers: 1"):
+        run_in_workers(_die, [(i,) for i in range(4)], 2, None, names=[f"part {i}" for i in range(4)], stage="t",
+                       setting="evaluate.workers")
 
 
 @pytest.mark.slow

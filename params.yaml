@@ -116,7 +116,7 @@ base_model:
     conv_depth: 2                 # fast_vlm only: basic blocks per stage (2: a wider view per token, counts right 0.35 -> 0.42)
   pretrain:
     # First the tower alone on the dense targets (vision_steps), then the language model on the
-    # descriptions with the tower frozen: 12 to 15 minutes of this machine's two cores. The budget
+    # descriptions with the tower frozen: 8.5 minutes of this machine's two cores when quiet. The budget
     # is the steps; max_minutes is only a safety stop, far above the time the steps take: when it
     # fires the stage fails and writes no model (raise it on a very busy machine).
     steps: 800

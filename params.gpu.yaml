@@ -40,6 +40,8 @@ train_rows:
 evaluate:
   max_images: null
   samples: 3
+  # One process: two workers would each hold the model on the one GPU.
+  workers: 1
   batch_size: 8
   max_new_tokens: 2048
   num_threads: 8

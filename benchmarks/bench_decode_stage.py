@@ -108,7 +108,7 @@ def _good(line: dict) -> bool:
 
 def _stats(xs: list[float]) -> dict[str, float]:
     xs = sorted(xs)
-    q = lambda f: xs[min(len(xs) - 1, int(f * len(xs)))]  # noqa: E731 - same rule as the lead's figures
+    q = lambda f: xs[min(len(xs) - 1, int(f * len(xs)))]  # noqa: E731 - nearest rank: each figure is a time some skeleton took
     return {"sum": sum(xs), "median": q(0.5), "p90": q(0.9), "max": xs[-1]}
 
 
@@ -191,8 +191,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"- {h}: before {'good' if _good(b) else 'bad'} ({b.get('error') or b.get('retried') or ''}) -> after "
               f"{'good' if _good(n) else 'bad'} ({n.get('error') or n.get('retried') or ''})")
     if a.json:
-        a.json.write_text(json.dumps({"before": a.before, "pick": pick, "recorded": {h: recorded[h] for h in pick},
-                                      "results": results}, indent=1, default=str))
+        from sketch2minsurf.io import atomic_write_text
+
+        atomic_write_text(a.json, json.dumps({"before": a.before, "pick": pick, "recorded": {h: recorded[h] for h in pick},
+                                              "results": results}, indent=1, default=str))
     return 0
 
 

@@ -78,12 +78,11 @@ def main(argv: list[str] | None = None) -> int:
     for name, s in sorted(got["stages"].items(), key=lambda kv: -kv[1])[: a.slowest]:
         print(f"  {name:<40} {s:>8.1f} s")
     if a.json:
-        a.json.parent.mkdir(parents=True, exist_ok=True)
-        tmp = a.json.with_name(a.json.name + ".tmp")
-        tmp.write_text(json.dumps({"log": str(a.log), "total_s": got["total"], "stages": got["stages"],
-                                   "parts": {k: {"stages": n, "seconds": s} for k, (n, s) in by_part.items()}},
-                                  indent=2) + "\n")
-        tmp.replace(a.json)
+        from sketch2minsurf.io import atomic_write_text
+
+        atomic_write_text(a.json, json.dumps({"log": str(a.log), "total_s": got["total"], "stages": got["stages"],
+                                              "parts": {k: {"stages": n, "seconds": s} for k, (n, s) in by_part.items()}},
+                                             indent=2) + "\n")
     return 0
 
 

@@ -6,7 +6,8 @@
    valid skeleton;
 2. **score against the best blind answer**: the model's mean score, and the mean score of the
    one training skeleton that scores best when given for every image (and, for both, the share
-   of right node counts, the score's factor)
+   of right node counts, the score's factor, and for the model, per true count, the counts it
+   wrote: ``node_count_table``)
    (:func:`sketch2minsurf.baselines.best_blind_skeleton`, chosen on the training set, in the
    version's frame); a model that ignores its input cannot beat it;
 3. **true against shuffled images**: the teacher-forced target loss with each record's own
@@ -27,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["learning_check", "judge", "pass_rule", "teacher_forced_loss", "generate_descriptions", "test_files_of"]
+__all__ = ["learning_check", "judge", "count_table", "pass_rule", "teacher_forced_loss", "generate_descriptions", "test_files_of"]
 
 
 def teacher_forced_loss(model, proc, records, image_override=None, batch_size: int = 4, max_length: int = 4096) -> float:
@@ -92,6 +93,21 @@ def _matched(results, test) -> list[np.ndarray]:
     return [matched_position_errors(pr.skeleton, to_frame(r.gt, pr.frame)) for pr, r in zip(results, test) if pr.ok]
 
 
+def count_table(predicted: list[int | None], truth: list[int]) -> dict[str, dict[str, Any]]:
+    """Per true node count: how many images, the share read right, and the counts written for
+    them (``"none"`` where a description did not parse). A model that recognises a shape family
+    rather than counting writes only that family's usual counts, which the overall accuracy hides."""
+    table: dict[str, dict[str, Any]] = {}
+    for n in sorted(set(truth)):
+        got = [p for p, t in zip(predicted, truth) if t == n]
+        hist: dict[str, int] = {}
+        for p in sorted(got, key=lambda v: (v is None, v or 0)):
+            key = "none" if p is None else str(p)
+            hist[key] = hist.get(key, 0) + 1
+        table[str(n)] = {"images": len(got), "right": float(np.mean([p == n for p in got])), "predicted": hist}
+    return table
+
+
 def judge(texts, test, train, version: str, *, loss_true: float, loss_shuffled: float, seed: int = 0,
           score_margin: float = 0.02, loss_margin: float = 0.02, blind=None) -> dict[str, Any]:
     """Measurements 1 and 2 of generated ``texts`` (one per ``test`` record, whose ``gt`` is the
@@ -123,6 +139,7 @@ def judge(texts, test, train, version: str, *, loss_true: float, loss_shuffled: 
         # The score's factor: a wrong node count scores 0, so this is what the model must read.
         "node_num_acc": float(np.mean([m["node_num_acc"] for m in metrics])),
         "blind_node_num_acc": float(np.mean([m["node_num_acc"] for m in blind_metrics])),
+        "node_count_table": count_table([pr.skeleton.n_nodes if pr.ok else None for pr in results], [r.gt.n_nodes for r in test]),
         "position_error_median": _position_medians(_matched(results, test)),
         "blind_position_error_median": _position_medians(_matched([blind_pr] * len(test), test)),
         "loss_true_images": loss_true, "loss_shuffled_images": loss_shuffled,

@@ -121,6 +121,7 @@ stages:
         - sketch2minsurf/training/__init__.py
         - sketch2minsurf/training/augment.py
         - sketch2minsurf/training/data.py
+        - sketch2minsurf/training/heatmap.py
         - sketch2minsurf/training/pretrain.py
         - data/datasets/v1
         - data/datasets/v2

@@ -9,11 +9,12 @@ overrides of ``params.yaml``'s ``base_model``, then reads on every v4 test set:
 
 - ``class``: the count class of the image tokens (:func:`~sketch2minsurf.training.pretrain.dense_counts`),
   what the language model can read;
-- with ``--heatmap``: a node heatmap at stride 8 (the ResNet's second stage, 28 x 28 cells at
-  224 pixels), trained beside the dense loss with CenterNet's focal loss on a Gaussian around
-  every node; the count is the number of its peaks (3 x 3 local maxima) above a threshold
-  chosen on the validation set. The heatmap is not part of the model: it measures what a
-  detection target at a finer scale can count, and what it does to the image tokens' count.
+- with ``--heatmap``: the node heatmap of :mod:`sketch2minsurf.training.heatmap` (stride 8,
+  the ResNet's second stage, 28 x 28 cells at 224 pixels), trained beside the dense loss with
+  weight 1 (``base_model.pretrain.heatmap_weight: 1`` does the same in pretraining); the count is
+  the number of its peaks (3 x 3 local maxima) above a threshold chosen on the validation set.
+  It measures what a detection target at a finer scale can count, and what it does to the
+  image tokens' count.
 
 Per set: accuracy, mean absolute error, the share within one node, and the counts written per
 true count (:func:`~sketch2minsurf.evaluation.learning_check.count_table`).
@@ -31,42 +32,10 @@ from typing import Any
 
 import numpy as np
 
-#: Cells per side of the heatmap (stride 8 at 224 pixels) and its Gaussian's width in cells.
-HEAT_GRID, HEAT_SIGMA = 28, 0.8
+from sketch2minsurf.training.heatmap import focal_loss, heat_stage, heat_target, make_heat_head, peak_counts
+
 THRESHOLDS = (0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6)
 SETS = ("line", "overlay", "sketch", "sketch_overlay", "scan", "freehand")
-
-
-def heat_target(gt, grid: int = HEAT_GRID, sigma: float = HEAT_SIGMA) -> np.ndarray:
-    """``(grid, grid)``: the max of a Gaussian around every node (camera frame), 1 at each node's cell."""
-    t = np.zeros((grid, grid), np.float32)
-    if gt is None:
-        return t
-    yy, xx = np.mgrid[0:grid, 0:grid].astype(np.float32) + 0.5
-    for x, y in np.asarray(gt.positions)[:, :2]:
-        c, r = (x + 1.0) / 2.0 * grid, (1.0 - y) / 2.0 * grid
-        t = np.maximum(t, np.exp(-((xx - c) ** 2 + (yy - r) ** 2) / (2 * sigma ** 2)))
-        t[min(max(int(r), 0), grid - 1), min(max(int(c), 0), grid - 1)] = 1.0
-    return t
-
-
-def focal_loss(logit, target):
-    """CenterNet's penalty-reduced focal loss, per node."""
-    import torch
-
-    p = torch.sigmoid(logit).clamp(1e-4, 1 - 1e-4)
-    pos = target >= 1.0
-    loss_pos = -((1 - p) ** 2 * torch.log(p))[pos].sum()
-    loss_neg = -(((1 - target) ** 4) * p ** 2 * torch.log(1 - p))[~pos].sum()
-    return (loss_pos + loss_neg) / pos.sum().clamp(min=1)
-
-
-def peak_counts(heat, thresholds=THRESHOLDS) -> dict[float, list[int]]:
-    """Per threshold, the number of 3 x 3 local maxima above it in each ``(images, 1, H, W)`` heatmap."""
-    import torch.nn.functional as F
-
-    peak = heat == F.max_pool2d(heat, 3, 1, 1)
-    return {th: ((heat > th) & peak).flatten(1).sum(1).tolist() for th in thresholds}
 
 
 def _summary(pred, truth) -> dict[str, Any]:
@@ -93,8 +62,6 @@ def run(params_file: str, data: Path, model_over: dict, pretrain_over: dict, hea
     section = yaml.safe_load(Path(params_file).read_text())["base_model"]
     params = BaseModelParams.from_dict(overlay(section, {"model": model_over, "pretrain": pretrain_over}))
     p, cfg = params.pretrain, params.model
-    if heatmap and (cfg.arch != "fast_vlm" or cfg.image_size // 8 != HEAT_GRID):
-        raise SystemExit(f"--heatmap reads the ResNet's stride-8 stage: needs arch fast_vlm at image_size {HEAT_GRID * 8}")
     torch.set_num_threads(p.num_threads)
     torch.manual_seed(p.seed)
     rng = np.random.default_rng(p.seed)
@@ -116,11 +83,9 @@ def run(params_file: str, data: Path, model_over: dict, pretrain_over: dict, hea
     extra: list = []
     heat_head = None
     if heatmap:
-        stage = model.model.vision_tower.encoder.stages[1]
+        stage, channels, heat_grid = heat_stage(model, cfg)
         stage.register_forward_hook(lambda m, i, o: extra.append(o))
-        width = cfg.conv_widths[1]
-        heat_head = torch.nn.Sequential(torch.nn.Conv2d(width, width, 3, padding=1), torch.nn.ReLU(), torch.nn.Conv2d(width, 1, 1))
-        torch.nn.init.constant_(heat_head[2].bias, -2.2)  # a prior of about 0.1 per cell, as CenterNet starts
+        heat_head = make_heat_head(channels)
     trained = [x for m in vision_modules(model) for x in m.parameters()] + list(head.parameters())
     if heat_head is not None:
         trained += list(heat_head.parameters())
@@ -139,7 +104,7 @@ def run(params_file: str, data: Path, model_over: dict, pretrain_over: dict, hea
         target = torch.cat([torch.from_numpy(dense_targets(records[i].gt, grid)) for i in idx for _ in records[i].images])
         loss, parts = dense_loss(head(captured[0]), target, p.count_class_weight, p.presence_weight)
         if heat_head is not None:
-            heat = torch.cat([torch.from_numpy(heat_target(records[i].gt))[None] for i in idx for _ in records[i].images])
+            heat = torch.cat([torch.from_numpy(heat_target(records[i].gt, heat_grid))[None] for i in idx for _ in records[i].images])
             hl = focal_loss(heat_head(extra[0])[:, 0], heat)
             loss = loss + hl
             parts["heatmap"] = float(hl.detach())
@@ -167,7 +132,7 @@ def run(params_file: str, data: Path, model_over: dict, pretrain_over: dict, hea
                 out["truth"] += [r.gt.n_nodes for r in chunk]
                 out["class"] += dense_counts(head(captured[0]), grid * grid)[0].tolist()
                 if heat_head is not None:
-                    for th, counts in peak_counts(torch.sigmoid(heat_head(extra[0]))).items():
+                    for th, counts in peak_counts(torch.sigmoid(heat_head(extra[0])), THRESHOLDS).items():
                         out.setdefault(f"peaks@{th:g}", []).extend(counts)
             read[name] = out
     result: dict[str, Any] = {"model": model_over, "pretrain": pretrain_over, "heatmap": heatmap, "train_seconds": round(seconds, 1),

@@ -79,6 +79,8 @@ _CLASSES = slice(10, 10 + COUNT_CLASSES)
 _OFFSETS = slice(10 + COUNT_CLASSES, 12 + COUNT_CLASSES)
 #: The dense head's weights, written beside the model (which does not load them).
 DENSE_HEAD = "dense_head.safetensors"
+#: The stride-8 heatmap head (``heatmap_weight``), written beside the model likewise.
+HEAT_HEAD = "heat_head.safetensors"
 
 
 class PretrainCapError(RuntimeError):
@@ -110,6 +112,7 @@ class PretrainParams:
     vision_lr_scale: float = field(default=0.0, metadata={"help": "the vision tower's learning rate in the joint phase, relative"})
     count_weight: float = field(default=4.0, metadata={"help": "weight of the answer's first token (it holds the node count) in the LM loss"})
     count_class_weight: float = field(default=1.0, metadata={"help": "weight of the node-count class (every image token) in the dense loss"})
+    heatmap_weight: float = field(default=0.0, metadata={"help": "weight of a node heatmap at stride 8 (training/heatmap.py) in the vision phase; 0: none"})
     presence_weight: float = field(default=4.0, metadata={"help": "weight of a node cell's presence in the dense loss (empty cells weigh 1)"})
     pointer_weight: float = field(default=0.0, metadata={"help": "weight of the pointer loss: one attention head per layer of pointer_layers looks at the image token of the node whose number comes next"})
     pointer_layers: int = field(default=2, metadata={"help": "the last this many language-model layers have a pointer head (head 0)"})
@@ -127,6 +130,8 @@ class PretrainParams:
             raise ValueError("params base_model.pretrain: vision_steps >= 0, vision_batch_size >= 1, vision_lr_scale >= 0, count_class_weight >= 0 needed")
         if not 0.0 <= self.augment <= 1.0:
             raise ValueError(f"params base_model.pretrain.augment: {self.augment} must lie in [0, 1] (a share of the pictures)")
+        if self.heatmap_weight < 0:
+            raise ValueError(f"params base_model.pretrain.heatmap_weight: {self.heatmap_weight} must be >= 0 (0 turns it off)")
         if self.number_sigma < 0:
             raise ValueError(f"params base_model.pretrain.number_sigma: {self.number_sigma} must be >= 0 (0 turns it off)")
 
@@ -379,6 +384,13 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     captured: list[torch.Tensor] = []
     vis_module, vis_rows = vision_tokens_module(model)
     hook = vis_module.register_forward_hook(lambda m, i, o: captured.append(vis_rows(o)))
+    heat_head, heat_hook, heat_grid, early = None, None, 0, []
+    if p.heatmap_weight > 0 and p.vision_steps:
+        from .heatmap import heat_stage, make_heat_head
+
+        stage, channels, heat_grid = heat_stage(model, params.model)
+        heat_head = make_heat_head(channels)
+        heat_hook = stage.register_forward_hook(lambda m, i, o: early.append(o))
     vision_params = [x for m in vision_modules(model) for x in m.parameters()]
     vision_ids = {id(x) for x in vision_params}
     other_params = [x for x in model.parameters() if id(x) not in vision_ids]
@@ -396,7 +408,8 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     # 3. The vision tower alone on the dense task.
     vision_done = 0
     if p.vision_steps:
-        opt = torch.optim.AdamW(vision_params + list(head.parameters()), lr=p.learning_rate, weight_decay=p.weight_decay)
+        heads = list(head.parameters()) + (list(heat_head.parameters()) if heat_head is not None else [])
+        opt = torch.optim.AdamW(vision_params + heads, lr=p.learning_rate, weight_decay=p.weight_decay)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _cosine(s, p.warmup_steps, p.vision_steps))
         batches = _Batches(len(records), rng)
         bar = progress_bar(range(p.vision_steps), desc="pretrain vision", unit="step", disable=not progress)
@@ -404,8 +417,16 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
             idx = batches.take(min(p.vision_batch_size, len(records)))
             pixels = [collate.encode(records[i])["extra"] for i in idx]
             captured.clear()
+            early.clear()
             image_features(model, {k: torch.cat([px[k] for px in pixels]) for k in pixels[0]})
             dense, parts = dense_loss(head(captured[0]), dense_of(idx), p.count_class_weight, p.presence_weight)
+            if heat_head is not None:
+                from .heatmap import focal_loss, heat_target
+
+                heat = torch.cat([torch.from_numpy(heat_target(records[i].gt, heat_grid))[None] for i in idx for _ in records[i].images])
+                focal = focal_loss(heat_head(early[0])[:, 0], heat)
+                dense = dense + p.heatmap_weight * focal
+                parts["heatmap"] = float(focal.detach())
             opt.zero_grad(set_to_none=True)
             dense.backward()
             torch.nn.utils.clip_grad_norm_(vision_params, 1.0)
@@ -417,6 +438,8 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
                             "seconds": round(time.time() - t0, 2)})
                 bar.set_postfix(dense=f"{float(dense.detach()):.4f}")
             _check_cap(p, t0, "vision", step + 1, p.vision_steps)
+    if heat_hook is not None:  # the heatmap trains the tower in the vision phase only
+        heat_hook.remove()
     # 4. Everything together: LM cross-entropy + dense loss. With
     #    vision_lr_scale 0 the vision tower stays as phase 3 left it (no backward through it,
     #    which makes a joint step about a quarter cheaper) and the dense loss is not computed.
@@ -488,5 +511,7 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     from safetensors.torch import save_file
 
     save_file({k: v.detach().contiguous() for k, v in head.state_dict().items()}, str(Path(out_dir) / DENSE_HEAD))
+    if heat_head is not None:
+        save_file({k: v.detach().contiguous() for k, v in heat_head.state_dict().items()}, str(Path(out_dir) / HEAT_HEAD))
     atomic_write_text(Path(out_dir) / "pretrain.json", json.dumps(summary, indent=2) + "\n")
     return summary

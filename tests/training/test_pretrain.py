@@ -152,6 +152,31 @@ def test_vision_phase_trains_the_dense_head_first(tiny_data, tmp_path):
 
 
 @pytest.mark.slow
+def test_the_heatmap_trains_the_tower_beside_the_dense_loss_and_stays_out_of_the_model(tiny_data, tmp_path):
+    from safetensors.torch import load_file
+
+    from sketch2minsurf.training.pretrain import HEAT_HEAD, pretrain_tiny
+
+    ds, renders = tiny_data
+    recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
+    model = tiny_model("fast_vlm")
+    pre = {"steps": 1, "vision_steps": 4, "vision_batch_size": 4, "batch_size": 2, "log_every": 1, "warmup_steps": 1}
+    with_heat = pretrain_tiny(BaseModelParams.from_dict({"model": model, "pretrain": {**pre, "heatmap_weight": 1.0}}),
+                              recs, tmp_path / "heat", progress=False)
+    without = pretrain_tiny(BaseModelParams.from_dict({"model": model, "pretrain": pre}), recs, tmp_path / "plain", progress=False)
+    vision = [x for x in with_heat["log"] if x["phase"] == "vision"]
+    assert all(x["heatmap"] > 0 for x in vision) and not any("heatmap" in x for x in without["log"])
+    assert load_file(str(tmp_path / "heat" / HEAT_HEAD))["2.weight"].shape[0] == 1
+    assert not (tmp_path / "plain" / HEAT_HEAD).exists()
+    # The saved model is the plain architecture either way: the same tensors, other values.
+    a, b = (load_file(str(tmp_path / d / "model.safetensors")) for d in ("heat", "plain"))
+    assert a.keys() == b.keys() and any(not torch.equal(a[k], b[k]) for k in a if "vision_tower" in k)
+    with pytest.raises(ValueError, match="heatmap_weight needs arch fast_vlm"):
+        pretrain_tiny(BaseModelParams.from_dict({"model": {**TINY_MODEL, "arch": "llava"}, "pretrain": {**pre, "heatmap_weight": 1.0}}),
+                      recs, tmp_path / "llava", progress=False)
+
+
+@pytest.mark.slow
 def test_pretraining_gives_the_same_model_with_a_cpu_hog_beside_it(tiny_data, tmp_path):
     """Both phases of the default recipe, with the augmentation and the number loss on: the saved
     weights are the same bytes when other work competes for the cores."""

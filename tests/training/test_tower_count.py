@@ -1,4 +1,4 @@
-"""benchmarks/tower_count.py: its heatmap target and peak counting, and the ceiling count on ground truth."""
+"""The stride-8 node heatmap (training/heatmap.py, benchmarks/tower_count.py) and benchmarks/count_ceiling.py."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from benchmarks.count_ceiling import through_node_bends
-from benchmarks.tower_count import focal_loss, heat_target, peak_counts
+from sketch2minsurf.training.heatmap import focal_loss, heat_target, peak_counts
 from sketch2minsurf.skeleton import SOLID, Skeleton
 
 
@@ -18,7 +18,7 @@ def _chain(xy, sizes=None):
 
 def test_the_heatmap_of_the_truth_has_one_peak_per_node_and_the_least_loss():
     gt = _chain([[-0.6, 0.5], [0.0, -0.2], [0.55, 0.4]])
-    target = torch.from_numpy(heat_target(gt))[None, None]
+    target = torch.from_numpy(heat_target(gt, 28))[None, None]
     assert target.max() == 1.0 and int((target == 1.0).sum()) == 3
     assert peak_counts(target, (0.5,))[0.5] == [3]
     assert peak_counts(torch.zeros_like(target), (0.5,))[0.5] == [0]

@@ -18,6 +18,9 @@ What this module does about it:
   from the ground-truth skeleton through the camera frame (docs/frames.md). The head is
   thrown away afterwards (the saved model is the plain architecture; its weights are kept
   beside it for diagnostics, :func:`dense_head_of`).
+- **Optionally, a finer detection target** (``heatmap_weight``, off by default): a node heatmap on
+  the ResNet's stride-8 stage with CenterNet's focal loss, beside the dense loss in the vision
+  phase (:mod:`sketch2minsurf.training.heatmap`); its head is saved beside the model too.
 - **The vision tower first.** ``vision_steps`` steps train the tower and the head on the dense
   task alone (no language model forward, so they are cheap), so that the image tokens already
   differ from picture to picture when the language model starts.

@@ -135,6 +135,8 @@ def run(params_file: str, data: Path, model_over: dict, pretrain_over: dict, hea
                     for th, counts in peak_counts(torch.sigmoid(heat_head(extra[0])), THRESHOLDS).items():
                         out.setdefault(f"peaks@{th:g}", []).extend(counts)
             read[name] = out
+            if progress:
+                print(f"tower_count: read {name} ({len(recs)} pictures)", flush=True)
     result: dict[str, Any] = {"model": model_over, "pretrain": pretrain_over, "heatmap": heatmap, "train_seconds": round(seconds, 1),
                               "log": log[-3:], "sets": {}}
     if heat_head is not None:
@@ -160,7 +162,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pretrain", default="{}", help="JSON overrides of base_model.pretrain, e.g. '{\"vision_batch_size\": 32}'")
     ap.add_argument("--heatmap", action="store_true", help="also train and read the stride-8 node heatmap")
     a = ap.parse_args(argv)
-    result = run(a.params, Path(a.data), json.loads(a.model), json.loads(a.pretrain), a.heatmap)
+    overrides = {}
+    for flag in ("model", "pretrain"):
+        try:
+            overrides[flag] = json.loads(getattr(a, flag))
+        except json.JSONDecodeError as e:
+            raise SystemExit(f"--{flag} {getattr(a, flag)!r}: not JSON ({e.msg}); give an object, e.g. '{{\"vision_steps\": 100}}'")
+        if not isinstance(overrides[flag], dict):
+            raise SystemExit(f"--{flag} {getattr(a, flag)!r}: give a JSON object of base_model.{flag} keys")
+    result = run(a.params, Path(a.data), overrides["model"], overrides["pretrain"], a.heatmap)
     atomic_write_text(a.out, json.dumps(result, indent=1) + "\n")
     for name, entry in result["sets"].items():
         line = f"{name:15s} class {entry['class']['acc']:.2f} (within 1: {entry['class']['within1']:.2f})"

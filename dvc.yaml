@@ -111,6 +111,7 @@ stages:
         - sketch2minsurf/models/__init__.py
         - sketch2minsurf/models/hub.py
         - sketch2minsurf/models/load.py
+        - sketch2minsurf/models/node_tokens.py
         - sketch2minsurf/models/processor.py
         - sketch2minsurf/models/tiny.py
         - sketch2minsurf/models/tokenizer.py
@@ -153,6 +154,7 @@ stages:
         - sketch2minsurf/models/__init__.py
         - sketch2minsurf/models/hub.py
         - sketch2minsurf/models/load.py
+        - sketch2minsurf/models/node_tokens.py
         - sketch2minsurf/models/processor.py
         - sketch2minsurf/models/tiny.py
         - sketch2minsurf/models/tokenizer.py
@@ -164,6 +166,7 @@ stages:
         - sketch2minsurf/training/__init__.py
         - sketch2minsurf/training/callback.py
         - sketch2minsurf/training/data.py
+        - sketch2minsurf/training/heatmap.py
         - sketch2minsurf/training/params.py
         - sketch2minsurf/training/run.py
         - sketch2minsurf/training/s2ms_config.py
@@ -207,6 +210,7 @@ stages:
         - sketch2minsurf/models/__init__.py
         - sketch2minsurf/models/hub.py
         - sketch2minsurf/models/load.py
+        - sketch2minsurf/models/node_tokens.py
         - sketch2minsurf/models/processor.py
         - sketch2minsurf/models/tiny.py
         - sketch2minsurf/models/tokenizer.py
@@ -217,6 +221,7 @@ stages:
         - sketch2minsurf/skeleton.py
         - sketch2minsurf/training/__init__.py
         - sketch2minsurf/training/data.py
+        - sketch2minsurf/training/heatmap.py
         - sketch2minsurf/training/params.py
         - sketch2minsurf/training/tracking.py
         - sketch2minsurf/workers.py
@@ -283,6 +288,7 @@ stages:
         - sketch2minsurf/models/__init__.py
         - sketch2minsurf/models/hub.py
         - sketch2minsurf/models/load.py
+        - sketch2minsurf/models/node_tokens.py
         - sketch2minsurf/models/processor.py
         - sketch2minsurf/models/tiny.py
         - sketch2minsurf/models/tokenizer.py
@@ -300,6 +306,7 @@ stages:
         - sketch2minsurf/subjects.py
         - sketch2minsurf/training/__init__.py
         - sketch2minsurf/training/data.py
+        - sketch2minsurf/training/heatmap.py
         - sketch2minsurf/training/params.py
         - sketch2minsurf/training/tracking.py
         - sketch2minsurf/workers.py

@@ -100,7 +100,7 @@ dataset:
 base_model:
   model:
     arch: fast_vlm                # or qwen2_vl, qwen2_5_vl, llava (the architecture comparison)
-    image_size: 224               # fast_vlm: 7 x 7 = 49 image tokens; Qwen: 8 x 8 = 64
+    image_size: 224               # fast_vlm: 7 x 7 = 49 image tokens (and the node tokens); Qwen: 8 x 8 = 64
     vocab_size: 2048
     hidden_size: 128
     layers: 4
@@ -114,6 +114,8 @@ base_model:
     conv_stem: 16                 # fast_vlm only: ResNet stem channels (7 x 7 conv, stride 2, max-pool)
     conv_widths: [32, 48, 64, 96] # fast_vlm only: stage widths; stride 4 x 2^(stages - 1) = 32, 7 x 7 tokens at 224 px
     conv_depth: 2                 # fast_vlm only: basic blocks per stage (2: a wider view per token, counts right 0.35 -> 0.42)
+    node_tokens: 16               # fast_vlm only: one more image token per node the stride-8 heatmap finds (base model's count on overlay 0.56 -> 0.63)
+    node_threshold: 0.4           # fast_vlm only: the heat above which a peak is a node
   pretrain:
     # First the tower alone on the dense targets (vision_steps), then the language model on the
     # descriptions with the tower frozen: 8.5 minutes of this machine's two cores when quiet. The budget
@@ -130,6 +132,7 @@ base_model:
     vision_lr_scale: 0.0          # vision tower's lr in the joint phase, relative; 0 freezes it
     count_weight: 4.0             # CE weight of the answer's first token (it holds node_count)
     count_class_weight: 1.0       # node count as a class in every image token (dense loss)
+    heatmap_weight: 1.0           # the node heatmap at stride 8 (node_tokens reads its peaks; alone, the base model's count on overlay 0.41 -> 0.56)
     presence_weight: 4.0          # a node cell's presence in the dense loss (empty cells weigh 1)
     pointer_weight: 0.0           # attention supervision: head 0 of the last pointer_layers layers looks at the next number's node
     pointer_layers: 2

@@ -79,6 +79,20 @@ def _resolve_link(p: Path) -> Path:
     return p
 
 
+def _model_class(p: Path, auto):
+    """``auto``, or the node-token FastVLM for a folder whose vision config asks for node tokens
+    (``models/node_tokens.py``; its tower is no stock class)."""
+    try:
+        vision = json.loads((p / "config.json").read_text()).get("vision_config") or {}
+    except (json.JSONDecodeError, AttributeError) as e:
+        raise ValueError(f"{p / 'config.json'}: not a JSON object ({e}); rebuild the model folder (dvc repro base_model)") from e
+    if isinstance(vision, dict) and vision.get("s2ms_node_tokens"):
+        from .node_tokens import node_token_model_class
+
+        return node_token_model_class()
+    return auto
+
+
 def load_vlm(path: str | Path, *, dtype: str = "auto", device: str | None = None, trust_remote_code: bool = False,
              attn_implementation: str | None = None):
     """``(model, processor)`` from the local folder ``path``."""
@@ -96,7 +110,7 @@ def load_vlm(path: str | Path, *, dtype: str = "auto", device: str | None = None
         kwargs["attn_implementation"] = attn_implementation
     if device and device.startswith("cuda"):
         kwargs["device_map"] = device
-    model = AutoModelForImageTextToText.from_pretrained(p, **kwargs)
+    model = _model_class(p, AutoModelForImageTextToText).from_pretrained(p, **kwargs)
     info = read_model_info(p)
     if "processor_class" in info:  # a folder written before they were hub-shaped
         processor = processor_class(info["processor_class"], p / "s2ms_model.json").from_pretrained(p, local_files_only=True)

@@ -35,7 +35,7 @@ from typing import Any, Mapping
 from ..settings import reject_unknown_keys
 
 __all__ = ["ARCHITECTURES", "TinyModelConfig", "build_tiny", "make_processor", "save_tiny", "MODEL_INFO", "vision_modules",
-           "image_features", "vision_tokens_module", "token_grid", "token_stride", "processor_for"]
+           "image_features", "vision_tokens_module", "token_grid", "token_stride", "processor_for", "node_token_count"]
 
 ARCHITECTURES = ("qwen2_vl", "qwen2_5_vl", "llava", "fast_vlm")
 #: Written beside the weights: which processor class to load, and how the model was made.
@@ -61,6 +61,8 @@ class TinyModelConfig:
     conv_stem: int = field(default=16, metadata={"help": "fast_vlm: channels of the ResNet stem (7 x 7 conv, stride 2, max-pool)"})
     conv_widths: tuple[int, ...] = field(default=(32, 48, 64, 96), metadata={"help": "fast_vlm: ResNet stage widths; each stage after the first halves the grid"})
     conv_depth: int = field(default=2, metadata={"help": "fast_vlm: basic blocks (two 3 x 3 convs) per stage"})
+    node_tokens: int = field(default=16, metadata={"help": "fast_vlm: this many node tokens after the grid tokens, one per detected node (models/node_tokens.py); 0: none"})
+    node_threshold: float = field(default=0.4, metadata={"help": "fast_vlm with node_tokens: the heat above which a peak is a node"})
 
     def __post_init__(self) -> None:
         if self.arch not in ARCHITECTURES:
@@ -82,6 +84,11 @@ class TinyModelConfig:
         if self.arch == "fast_vlm" and self.image_size % token_stride(self):
             raise ValueError(f"base_model.model: fast_vlm's ResNet has stride {token_stride(self)} (4 x 2 per stage after the first); "
                              f"image_size {self.image_size} must be a multiple of it (e.g. 224 with 4 stages) or change conv_widths")
+        if not 0 <= self.node_tokens <= 16 or (self.arch == "fast_vlm" and self.node_tokens and len(self.conv_widths) < 2):
+            raise ValueError(f"base_model.model.node_tokens: {self.node_tokens} must be 0 to 16 (the node count's classes end at 16) "
+                             "and needs two or more conv_widths (the heatmap reads the stride-8 stage); 0 gives the plain grid tokens")
+        if not 0.0 < self.node_threshold < 1.0:
+            raise ValueError(f"base_model.model.node_threshold: {self.node_threshold} must lie in (0, 1) (a heat)")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | None) -> "TinyModelConfig":
@@ -94,6 +101,11 @@ def token_stride(cfg: TinyModelConfig) -> int:
     """Pixels per image token on a side: 28 (Qwen's 14-pixel patches merged 2 x 2, LLaVA's 28-pixel
     patches), or fast_vlm's ResNet stride (the stem's 4, then 2 per stage after the first)."""
     return 4 * 2 ** (len(cfg.conv_widths) - 1) if cfg.arch == "fast_vlm" else 28
+
+
+def node_token_count(cfg: TinyModelConfig) -> int:
+    """Node tokens per picture: ``node_tokens`` for fast_vlm (the only tower with the heatmap), 0 for the others."""
+    return cfg.node_tokens if cfg.arch == "fast_vlm" else 0
 
 
 def token_grid(cfg: TinyModelConfig) -> int:
@@ -159,11 +171,17 @@ def build_tiny(cfg: TinyModelConfig, tokenizer, seed: int = 0):
         vision = ResNetConfig(
             num_channels=3, embedding_size=cfg.conv_stem, hidden_sizes=list(cfg.conv_widths), depths=[cfg.conv_depth] * len(cfg.conv_widths),
             layer_type="basic", downsample_in_first_stage=False, hidden_size=cfg.conv_widths[-1],
+            **({"s2ms_node_tokens": cfg.node_tokens, "s2ms_node_threshold": cfg.node_threshold} if cfg.node_tokens else {}),
         )
         plain_rope = {**text, "rope_parameters": {"rope_type": "default", "rope_theta": 10000.0}}
         config = FastVlmConfig(vision_config=vision, text_config=Qwen2Config(**plain_rope), image_token_id=ids["<|image_pad|>"],
-                               image_seq_length=token_grid(cfg) ** 2, tie_word_embeddings=False)
-        model = FastVlmForConditionalGeneration(config)
+                               image_seq_length=token_grid(cfg) ** 2 + cfg.node_tokens, tie_word_embeddings=False)
+        if cfg.node_tokens:
+            from .node_tokens import node_token_model_class
+
+            model = node_token_model_class()(config)
+        else:
+            model = FastVlmForConditionalGeneration(config)
     elif cfg.arch == "llava":
         from transformers import CLIPVisionConfig, LlavaConfig, LlavaForConditionalGeneration, Qwen2Config
 
@@ -190,18 +208,20 @@ def build_tiny(cfg: TinyModelConfig, tokenizer, seed: int = 0):
     return model
 
 
-def make_processor(tokenizer, image_size: int, arch: str = "qwen2_vl", coordinate_channels: bool = False, stride: int = 32):
+def make_processor(tokenizer, image_size: int, arch: str = "qwen2_vl", coordinate_channels: bool = False, stride: int = 32,
+                   node_tokens: int = 0):
     """The architecture's processor, resizing every image to ``image_size`` square; the Qwen ones
     optionally with coordinate channels (LLaVA's CLIP tower has absolute position embeddings).
-    ``stride``: fast_vlm's pixels per token (:func:`token_stride`)."""
+    ``stride``: fast_vlm's pixels per token (:func:`token_stride`); ``node_tokens``: fast_vlm's
+    node tokens after the grid's."""
     if arch == "fast_vlm":
         from transformers import LlavaProcessor
         from transformers.models.clip.image_processing_pil_clip import CLIPImageProcessorPil
 
         ip = CLIPImageProcessorPil(size={"height": image_size, "width": image_size}, do_center_crop=False)
-        # The whole feature map, no class token: (image_size / stride) ** 2 tokens.
+        # The whole feature map, no class token: (image_size / stride) ** 2 tokens, then the node tokens.
         return LlavaProcessor(image_processor=ip, tokenizer=tokenizer, patch_size=stride, vision_feature_select_strategy="full",
-                              num_additional_image_tokens=0, chat_template=tokenizer.chat_template)
+                              num_additional_image_tokens=node_tokens, chat_template=tokenizer.chat_template)
     if arch == "llava":
         from transformers import LlavaProcessor
         from transformers.models.clip.image_processing_pil_clip import CLIPImageProcessorPil
@@ -222,7 +242,8 @@ def make_processor(tokenizer, image_size: int, arch: str = "qwen2_vl", coordinat
 def processor_for(cfg: TinyModelConfig, tokenizer):
     """:func:`make_processor` for the model ``cfg`` describes; the Qwen ones with coordinate
     channels, since their vision towers have no absolute position embedding."""
-    return make_processor(tokenizer, cfg.image_size, cfg.arch, coordinate_channels=True, stride=token_stride(cfg))
+    return make_processor(tokenizer, cfg.image_size, cfg.arch, coordinate_channels=True, stride=token_stride(cfg),
+                          node_tokens=node_token_count(cfg))
 
 
 def save_tiny(model, processor, out_dir: str | Path, info: Mapping[str, Any]) -> None:
@@ -250,7 +271,11 @@ def vision_tokens_module(model):
     inner = model.model
     if hasattr(inner, "visual"):  # Qwen: the patch merger's output, as pooler_output
         return inner.visual, lambda out: out.pooler_output
-    return inner.multi_modal_projector, lambda out: out.reshape(-1, out.shape[-1])  # LLaVA, FastVLM: (images, tokens, hidden)
+    from .node_tokens import node_tokens_of
+
+    nodes = node_tokens_of(model.config)
+    # LLaVA, FastVLM: (images, tokens, hidden); the grid's tokens only, without the node tokens.
+    return inner.multi_modal_projector, lambda out: out[:, :out.shape[1] - nodes].reshape(-1, out.shape[-1])
 
 
 def vision_modules(model) -> list:

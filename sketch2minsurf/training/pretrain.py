@@ -21,6 +21,10 @@ What this module does about it:
 - **Optionally, a finer detection target** (``heatmap_weight``, off by default): a node heatmap on
   the ResNet's stride-8 stage with CenterNet's focal loss, beside the dense loss in the vision
   phase (:mod:`sketch2minsurf.training.heatmap`); its head is saved beside the model too.
+  With ``model.node_tokens`` the heatmap head is the tower's own: its peaks become one image
+  token per node (:mod:`sketch2minsurf.models.node_tokens`), whose linear map learns in the
+  joint phase while the rest of the tower stays frozen, and the pointer loss (``pointer_weight``)
+  then points each number at its node's token.
 - **The vision tower first.** ``vision_steps`` steps train the tower and the head on the dense
   task alone (no language model forward, so they are cheap), so that the image tokens already
   differ from picture to picture when the language model starts.
@@ -115,7 +119,7 @@ class PretrainParams:
     vision_lr_scale: float = field(default=0.0, metadata={"help": "the vision tower's learning rate in the joint phase, relative"})
     count_weight: float = field(default=4.0, metadata={"help": "weight of the answer's first token (it holds the node count) in the LM loss"})
     count_class_weight: float = field(default=1.0, metadata={"help": "weight of the node-count class (every image token) in the dense loss"})
-    heatmap_weight: float = field(default=0.0, metadata={"help": "weight of a node heatmap at stride 8 (training/heatmap.py) in the vision phase; 0: none"})
+    heatmap_weight: float = field(default=1.0, metadata={"help": "fast_vlm: weight of the node heatmap at stride 8 (training/heatmap.py) in the vision phase; 0: none"})
     presence_weight: float = field(default=4.0, metadata={"help": "weight of a node cell's presence in the dense loss (empty cells weigh 1)"})
     pointer_weight: float = field(default=0.0, metadata={"help": "weight of the pointer loss: one attention head per layer of pointer_layers looks at the image token of the node whose number comes next"})
     pointer_layers: int = field(default=2, metadata={"help": "the last this many language-model layers have a pointer head (head 0)"})
@@ -307,10 +311,12 @@ def pointer_pairs(tokenizer, target: str) -> list[tuple[int, int]]:
     return out
 
 
-def _pointer_loss(attentions, batch_ids, labels, records, tokenizer, image_token_id: int, grid: int, layers: int):
+def _pointer_loss(attentions, batch_ids, labels, records, tokenizer, image_token_id: int, grid: int, layers: int, nodes: int = 0):
     """Mean ``-log`` attention of head 0 in the last ``layers`` layers, from the position that
     predicts a node's number to the image token (of the first image) whose cell holds that node,
-    over every number of the batch's answers. Nodes are in reading order in the descriptions."""
+    over every number of the batch's answers; with ``nodes`` node tokens after the grid's
+    (models/node_tokens.py), to the node token of the same place in the reading order. Nodes are
+    in reading order in the descriptions."""
     import torch
 
     from sketch2minsurf.frames import reading_order
@@ -319,9 +325,9 @@ def _pointer_loss(attentions, batch_ids, labels, records, tokenizer, image_token
     for b, rec in enumerate(records):
         if rec.gt is None:
             continue
-        image_pos = (batch_ids[b] == image_token_id).nonzero().flatten()[: grid * grid]
+        image_pos = (batch_ids[b] == image_token_id).nonzero().flatten()[: grid * grid + nodes]
         answer = (labels[b] != -100).nonzero().flatten()
-        if len(image_pos) < grid * grid or not len(answer):
+        if len(image_pos) < grid * grid + nodes or not len(answer):
             continue
         order = reading_order(rec.gt.positions)
         pos = rec.gt.positions[order]
@@ -330,9 +336,9 @@ def _pointer_loss(attentions, batch_ids, labels, records, tokenizer, image_token
         start = int(answer[0])
         for i, k in pointer_pairs(tokenizer, rec.target):
             q = start + i - 1
-            if k < len(order) and start <= q + 1 < labels.shape[1]:
+            if k < len(order) and start <= q + 1 < labels.shape[1] and (not nodes or k < nodes):
                 queries.append(q)
-                keys.append(int(image_pos[row[k] * grid + col[k]]))
+                keys.append(int(image_pos[grid * grid + k] if nodes else image_pos[row[k] * grid + col[k]]))
                 rows.append(b)
     if not queries:
         return torch.zeros(())
@@ -362,8 +368,8 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     from sketch2minsurf.progress import progress as progress_bar
 
     from sketch2minsurf.io import atomic_write_text
-    from sketch2minsurf.models.tiny import (build_tiny, image_features, processor_for, save_tiny, token_grid, vision_modules,
-                                            vision_tokens_module)
+    from sketch2minsurf.models.tiny import (build_tiny, image_features, node_token_count, processor_for, save_tiny, token_grid,
+                                            vision_modules, vision_tokens_module)
     from sketch2minsurf.models.tokenizer import train_tokenizer
 
     from .data import S2MSCollator
@@ -388,13 +394,25 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     vis_module, vis_rows = vision_tokens_module(model)
     hook = vis_module.register_forward_hook(lambda m, i, o: captured.append(vis_rows(o)))
     heat_head, heat_hook, heat_grid, early = None, None, 0, []
-    if p.heatmap_weight > 0 and p.vision_steps:
+    nodes = node_token_count(params.model)
+    # The heatmap reads fast_vlm's ResNet; the other towers have no stride-8 stage, and skip it.
+    heating = p.heatmap_weight > 0 and p.vision_steps > 0 and params.model.arch == "fast_vlm"
+    if nodes and not heating:
+        raise ValueError("params base_model.model.node_tokens needs base_model.pretrain.heatmap_weight > 0 and vision_steps > 0 "
+                         "(the node tokens are the heatmap's peaks): set both, or node_tokens to 0")
+    if heating:
         from .heatmap import heat_stage, make_heat_head
 
         stage, channels, heat_grid = heat_stage(model, params.model)
-        heat_head = make_heat_head(channels)
-        heat_hook = stage.register_forward_hook(lambda m, i, o: early.append(o))
-    vision_params = [x for m in vision_modules(model) for x in m.parameters()]
+        if nodes:  # the model's own heat head, whose peaks become the node tokens
+            tower = model.model.vision_tower
+            heat_hook = tower.heat_head.register_forward_hook(lambda m, i, o: early.append(o))
+        else:
+            heat_head = make_heat_head(channels)
+            heat_hook = stage.register_forward_hook(lambda m, i, o: early.append(o))
+    # The node tokens' linear map learns in the joint phase, from the language model's loss.
+    late = {id(x) for x in model.model.vision_tower.node_proj.parameters()} if nodes else set()
+    vision_params = [x for m in vision_modules(model) for x in m.parameters() if id(x) not in late]
     vision_ids = {id(x) for x in vision_params}
     other_params = [x for x in model.parameters() if id(x) not in vision_ids]
     targets: dict[int, torch.Tensor] = {}
@@ -423,11 +441,11 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
             early.clear()
             image_features(model, {k: torch.cat([px[k] for px in pixels]) for k in pixels[0]})
             dense, parts = dense_loss(head(captured[0]), dense_of(idx), p.count_class_weight, p.presence_weight)
-            if heat_head is not None:
+            if heat_hook is not None:
                 from .heatmap import focal_loss, heat_target
 
                 heat = torch.cat([torch.from_numpy(heat_target(records[i].gt, heat_grid))[None] for i in idx for _ in records[i].images])
-                focal = focal_loss(heat_head(early[0])[:, 0], heat)
+                focal = focal_loss((early[0] if nodes else heat_head(early[0]))[:, 0], heat)
                 dense = dense + p.heatmap_weight * focal
                 parts["heatmap"] = float(focal.detach())
             opt.zero_grad(set_to_none=True)
@@ -480,7 +498,8 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
         loss = lm
         pointer = torch.zeros(())
         if pointing:
-            pointer = _pointer_loss(out.attentions, batch["input_ids"], labels, batch_recs, tok, image_token_id, grid, p.pointer_layers)
+            pointer = _pointer_loss(out.attentions, batch["input_ids"], labels, batch_recs, tok, image_token_id, grid, p.pointer_layers,
+                                    nodes)
             loss = loss + p.pointer_weight * pointer
         dense, parts = torch.zeros(()), {}
         if captured and not frozen:

@@ -100,12 +100,13 @@ def test_bad_model_config_names_the_fix():
 
 
 def test_fast_vlm_is_a_resnet_tower_with_a_qwen2_language_model(tmp_path):
-    """The default fast_vlm: a stride-32 ResNet whose 7 x 7 feature map is the 49 image tokens;
+    """fast_vlm without node tokens: a stride-32 ResNet whose 7 x 7 feature map is the 49 image tokens;
     LoRA (all-linear) reaches the projector and the language model, not the convolutions."""
     from peft import LoraConfig, get_peft_model
 
     tok = train_tokenizer(['{"node_count":3,"x":[0.1,-0.2]}'] * 4, 300)
-    cfg = TinyModelConfig.from_dict({**TINY_MODEL, "image_size": 224, "arch": "fast_vlm", "conv_widths": [32, 48, 64, 96]})
+    cfg = TinyModelConfig.from_dict({**TINY_MODEL, "image_size": 224, "arch": "fast_vlm", "conv_widths": [32, 48, 64, 96],
+                                     "node_tokens": 0})
     model = build_tiny(cfg, tok).eval()
     assert type(model.model.vision_tower).__name__ == "ResNetModel" and type(model.model.language_model).__name__ == "Qwen2Model"
     assert model.model.multi_modal_projector.linear_1.in_features == 96

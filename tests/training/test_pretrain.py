@@ -163,7 +163,8 @@ def test_the_heatmap_trains_the_tower_beside_the_dense_loss_and_stays_out_of_the
     pre = {"steps": 1, "vision_steps": 4, "vision_batch_size": 4, "batch_size": 2, "log_every": 1, "warmup_steps": 1}
     with_heat = pretrain_tiny(BaseModelParams.from_dict({"model": model, "pretrain": {**pre, "heatmap_weight": 1.0}}),
                               recs, tmp_path / "heat", progress=False)
-    without = pretrain_tiny(BaseModelParams.from_dict({"model": model, "pretrain": pre}), recs, tmp_path / "plain", progress=False)
+    without = pretrain_tiny(BaseModelParams.from_dict({"model": model, "pretrain": {**pre, "heatmap_weight": 0.0}}), recs,
+                            tmp_path / "plain", progress=False)
     vision = [x for x in with_heat["log"] if x["phase"] == "vision"]
     assert all(x["heatmap"] > 0 for x in vision) and not any("heatmap" in x for x in without["log"])
     assert load_file(str(tmp_path / "heat" / HEAT_HEAD))["2.weight"].shape[0] == 1
@@ -171,9 +172,10 @@ def test_the_heatmap_trains_the_tower_beside_the_dense_loss_and_stays_out_of_the
     # The saved model is the plain architecture either way: the same tensors, other values.
     a, b = (load_file(str(tmp_path / d / "model.safetensors")) for d in ("heat", "plain"))
     assert a.keys() == b.keys() and any(not torch.equal(a[k], b[k]) for k in a if "vision_tower" in k)
-    with pytest.raises(ValueError, match="heatmap_weight needs arch fast_vlm"):
-        pretrain_tiny(BaseModelParams.from_dict({"model": {**TINY_MODEL, "arch": "llava"}, "pretrain": {**pre, "heatmap_weight": 1.0}}),
-                      recs, tmp_path / "llava", progress=False)
+    # The other towers have no stride-8 stage: they skip the heatmap.
+    llava = pretrain_tiny(BaseModelParams.from_dict({"model": {**TINY_MODEL, "arch": "llava"}, "pretrain": {**pre, "heatmap_weight": 1.0}}),
+                          recs, tmp_path / "llava", progress=False)
+    assert not any("heatmap" in x for x in llava["log"]) and not (tmp_path / "llava" / HEAT_HEAD).exists()
 
 
 @pytest.mark.slow

@@ -14,8 +14,9 @@ from sketch2minsurf.skeleton import Skeleton
 
 TINY_MODEL = dict(arch="qwen2_vl", image_size=56, vocab_size=320, hidden_size=32, layers=2, heads=2, kv_heads=1,
                   intermediate_size=64, vision_width=32, vision_layers=1, vision_heads=2)
-#: fast_vlm's ResNet for the tests: two stages, stride 8, so a 56-pixel picture is 7 x 7 tokens.
-TINY_CONV = dict(conv_stem=4, conv_widths=(8, 16))
+#: fast_vlm's ResNet for the tests: two stages, stride 8, so a 56-pixel picture is 7 x 7 tokens;
+#: the plain grid tokens (tests/training/test_node_tokens.py turns the node tokens on).
+TINY_CONV = dict(conv_stem=4, conv_widths=(8, 16), node_tokens=0)
 
 
 def tiny_model(arch: str = "qwen2_vl") -> dict:

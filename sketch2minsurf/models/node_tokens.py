@@ -1,0 +1,147 @@
+"""Image tokens that are the detected nodes: fast_vlm's ResNet with a node heatmap and one token per node.
+
+The default tower's image tokens are the cells of its last stage (7 x 7 at 224 pixels). From them
+the language model has to find out how many nodes there are and where the k-th one lies, and it
+does neither well: it writes the node counts the tower's shapes suggest and coordinates near the
+training mean (docs/learning-check.md). A node heatmap on the ResNet's stride-8 stage counts
+better than the cells and places every node to a fraction of its 8-pixel cell.
+
+``model.node_tokens = K`` (``K > 0``) makes the tower emit, after the usual grid tokens, ``K``
+node tokens: the heatmap's ``K`` strongest local maxima, those above ``node_threshold`` first and
+in the description's reading order (:func:`sketch2minsurf.frames.reading_order` on their
+positions), the rest marked absent. Each node token is a linear map of
+
+- the stride-8 and the last stage's features at the peak (what the node looks like, where its
+  tubes go),
+- its camera x and y (the cell centre moved by the heat's centroid over the 3 x 3 cells around
+  the peak) with sine and cosine features of them,
+- its heat and whether it is present,
+- the number of present nodes as a one-hot (the same in every node token) and the token's own
+  place in the reading order as a one-hot,
+
+so the language model's node count is the count the heatmap found, and the ``i``-th node it writes
+is the ``i``-th node token. The architecture stays transformers' ``FastVlmForConditionalGeneration``
+(the tower is a ``ResNetModel`` subclass whose output has ``grid ** 2 + K`` token columns), with
+``s2ms_node_tokens`` and ``s2ms_node_threshold`` in the vision config; plain ``transformers``
+cannot load such a folder (its stock ResNet has no node tokens), :func:`~.load.load_vlm` can.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["NODE_COUNT_CLASSES", "HEAT_STAGE", "node_tokens_of", "node_token_model_class", "NodeTokenResNet"]
+
+#: One-hot classes of the node count in every node token (0 .. 16; more are clipped to 16).
+NODE_COUNT_CLASSES = 17
+#: Index into the ResNet encoder's hidden states of the stride-8 stage (embedding, stage 1, stage 2, ...).
+HEAT_STAGE = 2
+_FREQS = (1.0, 2.0, 4.0, 8.0)
+
+
+def node_tokens_of(config) -> int:
+    """``K`` of a FastVLM config (0 for every other model)."""
+    vision = getattr(config, "vision_config", None)
+    return int(getattr(vision, "s2ms_node_tokens", 0) or 0)
+
+
+def _make_classes():
+    import torch
+    import torch.nn.functional as F
+    from transformers import FastVlmForConditionalGeneration, ResNetModel
+    from transformers.modeling_outputs import BaseModelOutputWithPoolingAndNoAttention
+
+    from sketch2minsurf.frames import reading_order
+    from sketch2minsurf.training.heatmap import make_heat_head
+
+    class NodeTokenResNet(ResNetModel):
+        """The ResNet tower plus its heatmap head and the node tokens (module docstring)."""
+
+        def __init__(self, config):
+            super().__init__(config)
+            self.node_tokens = int(config.s2ms_node_tokens)
+            self.node_threshold = float(getattr(config, "s2ms_node_threshold", 0.4))
+            fine, last = config.hidden_sizes[1], config.hidden_sizes[-1]
+            self.heat_head = make_heat_head(fine)
+            width = fine + last + 2 + 4 * len(_FREQS) + 2 + NODE_COUNT_CLASSES + self.node_tokens
+            self.node_proj = torch.nn.Linear(width, last)
+
+        def forward(self, pixel_values, output_hidden_states=None, return_dict=None, **kwargs):
+            encoded = self.encoder(self.embedder(pixel_values), output_hidden_states=True, return_dict=True)
+            grid = encoded.last_hidden_state
+            fine = encoded.hidden_states[HEAT_STAGE]
+            self.heat_logits = self.heat_head(fine)
+            nodes = self.node_features(self.heat_logits, fine, grid)
+            tokens = torch.cat([grid.flatten(2), self.node_proj(nodes).transpose(1, 2)], dim=2)[:, :, None, :]
+            return BaseModelOutputWithPoolingAndNoAttention(
+                last_hidden_state=tokens, pooler_output=self.pooler(grid),
+                hidden_states=encoded.hidden_states if output_hidden_states else None)
+
+        def detect(self, heat_logits):
+            """``(x, y, heat, present, cell)``, each ``(images, K)``: the peaks, present ones first in reading order."""
+            heat = torch.sigmoid(heat_logits.detach())
+            b, _, h, w = heat.shape
+            k = min(self.node_tokens, h * w)
+            peaks = heat * (heat == F.max_pool2d(heat, 3, 1, 1))
+            score, cell = peaks.flatten(1).topk(k, dim=1)
+            near = F.unfold(heat, 3, padding=1).gather(2, cell[:, None, :].expand(-1, 9, -1))
+            step = torch.tensor([-1.0, 0.0, 1.0])
+            total = near.sum(1).clamp_min(1e-6)
+            d_row = (near * step.repeat_interleave(3)[:, None]).sum(1) / total
+            d_col = (near * step.repeat(3)[:, None]).sum(1) / total
+            x = ((cell % w).float() + 0.5 + d_col) / w * 2.0 - 1.0
+            y = 1.0 - ((cell // w).float() + 0.5 + d_row) / h * 2.0
+            present = score > self.node_threshold
+            order = []
+            for i in range(b):
+                on = torch.nonzero(present[i]).flatten().tolist()
+                pos = np.stack([x[i, on].numpy(), y[i, on].numpy(), np.zeros(len(on))], 1) if on else np.zeros((0, 3))
+                order.append([on[j] for j in reading_order(pos)] + torch.nonzero(~present[i]).flatten().tolist())
+            order = torch.tensor(order, dtype=torch.long)
+            return tuple(t.gather(1, order) for t in (x, y, score, present, cell))
+
+        def node_features(self, heat_logits, fine, grid):
+            x, y, score, present, cell = self.detect(heat_logits)
+            b, k = x.shape
+            on = present.float()[..., None]
+            at_fine = fine.flatten(2).gather(2, cell[:, None, :].expand(-1, fine.shape[1], -1)).transpose(1, 2)
+            h, w = fine.shape[-2:]
+            gh, gw = grid.shape[-2:]
+            coarse = (cell // w) * gh // h * gw + (cell % w) * gw // w
+            at_grid = grid.flatten(2).gather(2, coarse[:, None, :].expand(-1, grid.shape[1], -1)).transpose(1, 2)
+            waves = [f(np.pi * q * v) for q in _FREQS for v in (x, y) for f in (torch.sin, torch.cos)]
+            where = torch.stack([x, y, *waves], dim=2)
+            count = F.one_hot(present.sum(1).clamp(max=NODE_COUNT_CLASSES - 1), NODE_COUNT_CLASSES).float()
+            place = torch.eye(k)[None].expand(b, -1, -1)
+            parts = [at_fine * on, at_grid * on, where * on, score[..., None] * on, on, count[:, None, :].expand(-1, k, -1), place]
+            return torch.cat(parts, dim=2)
+
+    class NodeTokenFastVlm(FastVlmForConditionalGeneration):
+        """FastVLM with :class:`NodeTokenResNet` as its vision tower."""
+
+        def __init__(self, config):
+            super().__init__(config)
+            self.model.vision_tower = NodeTokenResNet(config.vision_config)
+
+    return NodeTokenResNet, NodeTokenFastVlm
+
+
+_CLASSES: tuple | None = None
+
+
+def _classes():
+    global _CLASSES
+    if _CLASSES is None:
+        _CLASSES = _make_classes()
+    return _CLASSES
+
+
+def node_token_model_class():
+    """The ``FastVlmForConditionalGeneration`` subclass whose tower emits node tokens."""
+    return _classes()[1]
+
+
+def __getattr__(name):
+    if name == "NodeTokenResNet":
+        return _classes()[0]
+    raise AttributeError(name)

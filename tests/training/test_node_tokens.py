@@ -1,0 +1,129 @@
+"""Node tokens: fast_vlm's tower emits one image token per detected node, in reading order."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from sketch2minsurf.training.data import load_ground_truth, load_records
+from sketch2minsurf.training.pretrain import BaseModelParams
+
+from tiny_fixtures import tiny_model
+
+
+def _tower(tokens: int = 4, threshold: float = 0.4):
+    from transformers import ResNetConfig
+
+    from sketch2minsurf.models.node_tokens import _classes
+
+    cfg = ResNetConfig(num_channels=3, embedding_size=4, hidden_sizes=[8, 16, 16], depths=[1, 1, 1], layer_type="basic",
+                       downsample_in_first_stage=False, hidden_size=16, s2ms_node_tokens=tokens, s2ms_node_threshold=threshold)
+    return _classes()[0](cfg)
+
+
+def test_detect_finds_the_peaks_above_the_threshold_in_reading_order():
+    tower = _tower(tokens=4)
+    logits = torch.full((1, 1, 8, 8), -6.0)
+    # Three nodes (heat 0.9) and a weak peak (0.2); the bottom one is the strongest.
+    for (r, c), heat in {(6, 1): 0.95, (1, 5): 0.9, (1, 2): 0.9, (4, 6): 0.2}.items():
+        logits[0, 0, r, c] = torch.logit(torch.tensor(heat))
+    x, y, score, present, cell = tower.detect(logits)
+    assert present.tolist() == [[True, True, True, False]]
+    # Reading order: the top row first (largest y), left to right, then downwards; the absent peak last.
+    assert cell.tolist() == [[1 * 8 + 2, 1 * 8 + 5, 6 * 8 + 1, 4 * 8 + 6]]
+    # A lone peak sits at its cell's centre: column 2 of 8 is x = (2.5 / 8) * 2 - 1.
+    assert x[0, 0].item() == pytest.approx(2.5 / 8 * 2 - 1, abs=1e-3)
+    assert y[0, 0].item() == pytest.approx(1 - 1.5 / 8 * 2, abs=1e-3)
+    # The heat's centroid moves a peak towards its brighter neighbour.
+    logits[0, 0, 1, 3] = torch.logit(torch.tensor(0.5))
+    x2, *_ = tower.detect(logits)
+    assert x2[0, 0] > x[0, 0]
+
+
+def test_the_tower_emits_grid_tokens_then_node_tokens_that_carry_the_count():
+    tower = _tower(tokens=4).eval()
+    out = tower(torch.rand(2, 3, 64, 64))
+    assert out.last_hidden_state.shape == (2, 16, 1, 16 + 4)  # a 4 x 4 grid at stride 16, then 4 node tokens
+    nodes = tower.node_features(torch.full((1, 1, 8, 8), -6.0), torch.zeros(1, 16, 8, 8), torch.zeros(1, 16, 2, 2))
+    # No peak above the threshold: the count one-hot says 0 in every node token, and every token knows its place.
+    count = nodes[0, :, -(17 + 4):-4]
+    assert count[:, 0].tolist() == [1.0] * 4 and count[:, 1:].sum() == 0
+    assert torch.equal(nodes[0, :, -4:], torch.eye(4))
+
+
+def test_bad_node_token_settings_name_the_fix():
+    from sketch2minsurf.models.tiny import TinyModelConfig
+
+    from sketch2minsurf.models.tiny import node_token_count
+
+    with pytest.raises(ValueError, match="node_tokens: 20 must be 0 to 16"):
+        TinyModelConfig(node_tokens=20)
+    with pytest.raises(ValueError, match="needs two or more conv_widths"):
+        TinyModelConfig(conv_widths=(32,), image_size=224, node_tokens=4)
+    # Like the conv_* settings, the node tokens are fast_vlm's: the other towers have none.
+    assert node_token_count(TinyModelConfig(arch="llava")) == 0 and node_token_count(TinyModelConfig()) == 16
+    with pytest.raises(ValueError, match="node_threshold"):
+        TinyModelConfig(node_tokens=4, node_threshold=1.5)
+
+
+@pytest.mark.slow
+def test_pretraining_with_node_tokens_saves_a_model_that_loads_and_reads_them(tiny_data, tmp_path):
+    from safetensors.torch import load_file
+
+    from sketch2minsurf.models.load import load_model
+    from sketch2minsurf.training.pretrain import pretrain_tiny
+
+    ds, renders = tiny_data
+    recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
+    model = {**tiny_model("fast_vlm"), "node_tokens": 5}
+    pre = {"steps": 2, "vision_steps": 3, "vision_batch_size": 4, "batch_size": 2, "log_every": 1, "warmup_steps": 1}
+    with pytest.raises(ValueError, match="node_tokens needs base_model.pretrain.heatmap_weight > 0"):
+        pretrain_tiny(BaseModelParams.from_dict({"model": model, "pretrain": {**pre, "heatmap_weight": 0.0}}), recs, tmp_path / "no_heat",
+                      progress=False)
+    assert not (tmp_path / "no_heat").exists()
+    summary = pretrain_tiny(BaseModelParams.from_dict({"model": model, "pretrain": pre}), recs, tmp_path / "nodes", progress=False)
+    assert all(x["heatmap"] > 0 for x in summary["log"] if x["phase"] == "vision")
+    weights = load_file(str(tmp_path / "nodes" / "model.safetensors"))
+    assert {"model.vision_tower.heat_head.2.weight", "model.vision_tower.node_proj.weight"} <= weights.keys()
+    loaded, processor = load_model(tmp_path / "nodes")
+    assert type(loaded.model.vision_tower).__name__ == "NodeTokenResNet"
+    for k, v in loaded.state_dict().items():
+        assert torch.equal(v, weights[k]), k
+    # The processor's prompt holds the grid's 7 x 7 tokens and the 5 node tokens.
+    text = processor.apply_chat_template([{"role": "user", "content": [{"type": "image"}, {"type": "text", "text": "x"}]}],
+                                         add_generation_prompt=True)
+    from PIL import Image
+
+    enc = processor(images=[Image.new("RGB", (56, 56), "white")], text=[text], return_tensors="pt")
+    image_id = loaded.config.image_token_id
+    assert int((enc["input_ids"] == image_id).sum()) == 49 + 5 == loaded.config.image_seq_length
+    with torch.no_grad():
+        out = loaded(**enc)
+    assert torch.isfinite(out.logits).all()
+    # The tower alone on the test sets (benchmarks/node_detection.py).
+    import json
+
+    from benchmarks.node_detection import main
+
+    assert main(["--model", str(tmp_path / "nodes"), "--dataset", str(ds), "--renders", str(renders), "--limit", "3",
+                 "--file", "train.jsonl", "--out", str(tmp_path / "found.json")]) == 0
+    assert main(["--model", str(tmp_path / "nodes"), "--dataset", str(ds), "--renders", str(renders)]) == 2  # no test sets there
+    found = json.loads((tmp_path / "found.json").read_text())
+    assert found and all(v["images"] == 3 and 0 <= v["count_right"] <= v["within_one"] <= 1 for v in found.values())
+
+
+@pytest.mark.slow
+def test_the_pointer_loss_points_each_number_at_its_node_token(tiny_data, tmp_path):
+    import numpy as np
+
+    from sketch2minsurf.training.pretrain import pretrain_tiny
+
+    ds, renders = tiny_data
+    recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
+    model = {**tiny_model("fast_vlm"), "node_tokens": 5}
+    pre = {"steps": 12, "vision_steps": 2, "vision_batch_size": 4, "batch_size": 2, "log_every": 1, "warmup_steps": 1,
+           "heatmap_weight": 1.0, "pointer_weight": 1.0, "learning_rate": 1e-2}
+    log = pretrain_tiny(BaseModelParams.from_dict({"model": model, "pretrain": pre}), recs, tmp_path / "m", progress=False)["log"]
+    pointer = [e["pointer_loss"] for e in log if e["phase"] == "joint"]
+    assert all(np.isfinite(pointer)) and pointer[0] > 0
+    assert np.mean(pointer[-3:]) < pointer[0]  # the supervised heads learn to look at the node tokens

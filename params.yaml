@@ -118,7 +118,7 @@ base_model:
     node_threshold: 0.4           # fast_vlm only: the heat above which a peak is a node
   pretrain:
     # First the tower alone on the dense targets (vision_steps), then the language model on the
-    # descriptions with the tower frozen: 8.5 minutes of this machine's two cores when quiet. The budget
+    # descriptions with the tower frozen (but the node tokens' map): 11.5 minutes of this machine's two cores. The budget
     # is the steps; max_minutes is only a safety stop, far above the time the steps take: when it
     # fires the stage fails and writes no model (raise it on a very busy machine).
     steps: 800

@@ -180,8 +180,8 @@ def test_the_heatmap_trains_the_tower_beside_the_dense_loss_and_stays_out_of_the
 
 @pytest.mark.slow
 def test_pretraining_gives_the_same_model_with_a_cpu_hog_beside_it(tiny_data, tmp_path):
-    """Both phases of the default recipe, with the augmentation and the number loss on: the saved
-    weights are the same bytes when other work competes for the cores."""
+    """Both phases of the default recipe, with the augmentation, the number loss, the heatmap and
+    the node tokens on: the saved weights are the same bytes when other work competes for the cores."""
     import subprocess
     import sys
 
@@ -189,8 +189,8 @@ def test_pretraining_gives_the_same_model_with_a_cpu_hog_beside_it(tiny_data, tm
 
     ds, renders = tiny_data
     recs = load_records(ds / "train.jsonl", load_ground_truth(renders))
-    params = BaseModelParams.from_dict({"model": {**TINY_MODEL, **TINY_CONV, "arch": "fast_vlm"},
-                                        "pretrain": {"steps": 3, "vision_steps": 3, "vision_batch_size": 4, "batch_size": 2,
+    params = BaseModelParams.from_dict({"model": {**TINY_MODEL, **TINY_CONV, "arch": "fast_vlm", "node_tokens": 16},
+                                        "pretrain": {"steps": 3, "vision_steps": 3, "vision_batch_size": 4, "batch_size": 2, "heatmap_weight": 1.0,
                                                      "augment": 1.0, "number_sigma": 0.05, "num_threads": 2, "log_every": 1}})
     pretrain_tiny(params, recs, tmp_path / "quiet", progress=False)
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]

@@ -166,7 +166,6 @@ stages:
         - sketch2minsurf/training/__init__.py
         - sketch2minsurf/training/callback.py
         - sketch2minsurf/training/data.py
-        - sketch2minsurf/training/heatmap.py
         - sketch2minsurf/training/params.py
         - sketch2minsurf/training/run.py
         - sketch2minsurf/training/s2ms_config.py
@@ -221,7 +220,6 @@ stages:
         - sketch2minsurf/skeleton.py
         - sketch2minsurf/training/__init__.py
         - sketch2minsurf/training/data.py
-        - sketch2minsurf/training/heatmap.py
         - sketch2minsurf/training/params.py
         - sketch2minsurf/training/tracking.py
         - sketch2minsurf/workers.py
@@ -306,7 +304,6 @@ stages:
         - sketch2minsurf/subjects.py
         - sketch2minsurf/training/__init__.py
         - sketch2minsurf/training/data.py
-        - sketch2minsurf/training/heatmap.py
         - sketch2minsurf/training/params.py
         - sketch2minsurf/training/tracking.py
         - sketch2minsurf/workers.py

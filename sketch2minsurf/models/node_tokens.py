@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["NODE_COUNT_CLASSES", "HEAT_STAGE", "node_tokens_of", "node_token_model_class", "NodeTokenResNet"]
+__all__ = ["NODE_COUNT_CLASSES", "HEAT_STAGE", "node_tokens_of", "node_token_model_class", "NodeTokenResNet", "make_heat_head"]
 
 #: One-hot classes of the node count in every node token (0 .. 16; more are clipped to 16).
 NODE_COUNT_CLASSES = 17
@@ -45,6 +45,15 @@ def node_tokens_of(config) -> int:
     return int(getattr(vision, "s2ms_node_tokens", 0) or 0)
 
 
+def make_heat_head(channels: int):
+    """3 x 3 conv, ReLU, 1 x 1 conv to one logit per cell, starting at a prior of about 0.1 (CenterNet's start)."""
+    import torch
+
+    head = torch.nn.Sequential(torch.nn.Conv2d(channels, channels, 3, padding=1), torch.nn.ReLU(), torch.nn.Conv2d(channels, 1, 1))
+    torch.nn.init.constant_(head[2].bias, -2.2)
+    return head
+
+
 def _make_classes():
     import torch
     import torch.nn.functional as F
@@ -52,7 +61,6 @@ def _make_classes():
     from transformers.modeling_outputs import BaseModelOutputWithPoolingAndNoAttention
 
     from sketch2minsurf.frames import reading_order
-    from sketch2minsurf.training.heatmap import make_heat_head
 
     class NodeTokenResNet(ResNetModel):
         """The ResNet tower plus its heatmap head and the node tokens (module docstring)."""

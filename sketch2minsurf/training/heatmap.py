@@ -61,9 +61,7 @@ def heat_stage(model, cfg):
 
 
 def make_heat_head(channels: int):
-    """3 x 3 conv, ReLU, 1 x 1 conv to one logit per cell, starting at a prior of about 0.1 (CenterNet's start)."""
-    import torch
+    """The heatmap head (:func:`sketch2minsurf.models.node_tokens.make_heat_head`: the node-token tower owns one)."""
+    from sketch2minsurf.models.node_tokens import make_heat_head as make
 
-    head = torch.nn.Sequential(torch.nn.Conv2d(channels, channels, 3, padding=1), torch.nn.ReLU(), torch.nn.Conv2d(channels, 1, 1))
-    torch.nn.init.constant_(head[2].bias, -2.2)
-    return head
+    return make(channels)

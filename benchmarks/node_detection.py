@@ -24,7 +24,6 @@ def detect_records(model, processor, records, image_size: int) -> list[tuple[int
     """Per record: the number of present node tokens and their camera (x, y), in token order."""
     import torch
 
-    from sketch2minsurf.models.node_tokens import HEAT_STAGE
     from sketch2minsurf.training.data import S2MSCollator
 
     tower = model.model.vision_tower
@@ -33,8 +32,8 @@ def detect_records(model, processor, records, image_size: int) -> list[tuple[int
     for rec in records:
         pixels = collate.encode(rec)["extra"]["pixel_values"][:1]
         with torch.no_grad():
-            fine = tower.encoder(tower.embedder(pixels), output_hidden_states=True, return_dict=True).hidden_states[HEAT_STAGE]
-            x, y, _, present, _ = tower.detect(tower.heat_head(fine))
+            tower(pixels)  # keeps its heat logits
+            x, y, _, present, _ = tower.detect(tower.heat_logits)
         n = int(present.sum())
         out.append((n, np.stack([x[0, :n].numpy(), y[0, :n].numpy()], axis=1)))
     return out

@@ -28,6 +28,8 @@ cannot load such a folder (its stock ResNet has no node tokens), :func:`~.load.l
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 __all__ = ["NODE_COUNT_CLASSES", "HEAT_STAGE", "node_tokens_of", "node_token_model_class", "NodeTokenResNet", "make_heat_head"]
@@ -134,14 +136,9 @@ def _make_classes():
     return NodeTokenResNet, NodeTokenFastVlm
 
 
-_CLASSES: tuple | None = None
-
-
+@functools.cache
 def _classes():
-    global _CLASSES
-    if _CLASSES is None:
-        _CLASSES = _make_classes()
-    return _CLASSES
+    return _make_classes()
 
 
 def node_token_model_class():

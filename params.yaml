@@ -116,6 +116,7 @@ base_model:
     conv_depth: 2                 # fast_vlm only: basic blocks per stage (2: a wider view per token, counts right 0.35 -> 0.42)
     node_tokens: 16               # fast_vlm only: one more image token per node the stride-8 heatmap finds (base model's count on overlay 0.56 -> 0.63)
     node_threshold: 0.4           # fast_vlm only: the heat above which a peak is a node
+    node_copy: true               # fast_vlm with node tokens: the output layer can copy a node token's x or y into a number
   pretrain:
     # First the tower alone on the dense targets (vision_steps), then the language model on the
     # descriptions with the tower frozen (but the node tokens' map): 11.5 minutes of this machine's two cores. The budget
@@ -136,6 +137,7 @@ base_model:
     presence_weight: 4.0          # a node cell's presence in the dense loss (empty cells weigh 1)
     pointer_weight: 0.0           # attention supervision: head 0 of the last pointer_layers layers looks at the next number's node
     pointer_layers: 2
+    copy_weight: 1.0              # with node_copy: supervision of the copy head (which node token; x, y or neither)
     augment: 0.5                  # half the pictures on other paper, in other ink, noisier (counts right on scans: 0.10 -> 0.36)
     number_sigma: 0.05            # a number's target spread over its neighbours (the base model's x error: 0.30 -> 0.17)
     max_length: 1024

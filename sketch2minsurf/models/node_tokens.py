@@ -24,6 +24,20 @@ is the ``i``-th node token. The architecture stays transformers' ``FastVlmForCon
 (the tower is a ``ResNetModel`` subclass whose output has ``grid ** 2 + K`` token columns), with
 ``s2ms_node_tokens`` and ``s2ms_node_threshold`` in the vision config; plain ``transformers``
 cannot load such a folder (its stock ResNet has no node tokens), :func:`~.load.load_vlm` can.
+
+**The copy head** (``model.node_copy``, ``s2ms_node_copy``). The node tokens hold every node's
+x and y to a fraction of a cell, and the language model, left to itself, still writes
+coordinates near the training mean: attending to the right node token is easy (a pointer loss
+learns it), turning its features into the right one of some 400 number tokens is what fails.
+So the output layer gets a pointer-generator's copy path (See et al., 2017): at every position a
+query from the language model's last hidden state attends over the present node tokens (keys
+from their features, which include their place in the reading order), a 3-way selector says
+whether the next token is that node's x, its y or neither, and every number token's logit is
+lowered by ``scale * (selected weight) * (its value - the attended coordinate)^2``. Numbers are
+single tokens (the tokenizer isolates them), so the copy is one token: the nearest value to the
+attended coordinate. Query, key, selector and scale learn end to end from the language model's
+loss; the picture's nodes are kept from the prefill, so generation (with its cache) copies at
+every step. z and size are the language model's own.
 """
 
 from __future__ import annotations
@@ -32,19 +46,31 @@ import functools
 
 import numpy as np
 
-__all__ = ["NODE_COUNT_CLASSES", "HEAT_STAGE", "node_tokens_of", "node_token_model_class", "NodeTokenResNet", "make_heat_head"]
+__all__ = ["NODE_COUNT_CLASSES", "HEAT_STAGE", "COPY_DIM", "node_tokens_of", "node_copy_of", "node_token_model_class", "NodeTokenResNet",
+           "make_heat_head"]
 
 #: One-hot classes of the node count in every node token (0 .. 16; more are clipped to 16).
 NODE_COUNT_CLASSES = 17
 #: Index into the ResNet encoder's hidden states of the stride-8 stage (embedding, stage 1, stage 2, ...).
 HEAT_STAGE = 2
 _FREQS = (1.0, 2.0, 4.0, 8.0)
+#: Width of the copy head's queries and keys.
+COPY_DIM = 32
+#: The copy head's starting sharpness, ``1 / (2 sigma^2)`` with sigma = 0.03: a candidate 0.1
+#: from the copied coordinate starts 5.6 logits down, so the copy outweighs the language model's
+#: own preference for the commonest values as soon as the head points at the right node.
+_COPY_SCALE = 1.0 / (2 * 0.03 ** 2)
 
 
 def node_tokens_of(config) -> int:
     """``K`` of a FastVLM config (0 for every other model)."""
     vision = getattr(config, "vision_config", None)
     return int(getattr(vision, "s2ms_node_tokens", 0) or 0)
+
+
+def node_copy_of(config) -> bool:
+    """Whether a FastVLM config's model copies node token coordinates into its numbers (``s2ms_node_copy``)."""
+    return bool(node_tokens_of(config) and getattr(config.vision_config, "s2ms_node_copy", False))
 
 
 def make_heat_head(channels: int):
@@ -82,6 +108,8 @@ def _make_classes():
             fine = encoded.hidden_states[HEAT_STAGE]
             self.heat_logits = self.heat_head(fine)
             nodes = self.node_features(self.heat_logits, fine, grid)
+            # What the copy head reads at every later step of a generation (the picture is seen once).
+            self.copy_nodes = (nodes, self.node_x, self.node_y, self.node_present)
             tokens = torch.cat([grid.flatten(2), self.node_proj(nodes).transpose(1, 2)], dim=2)[:, :, None, :]
             return BaseModelOutputWithPoolingAndNoAttention(
                 last_hidden_state=tokens, pooler_output=self.pooler(grid),
@@ -112,6 +140,7 @@ def _make_classes():
 
         def node_features(self, heat_logits, fine, grid):
             x, y, score, present, cell = self.detect(heat_logits)
+            self.node_x, self.node_y, self.node_present = x, y, present
             b, k = x.shape
             on = present.float()[..., None]
             at_fine = fine.flatten(2).gather(2, cell[:, None, :].expand(-1, fine.shape[1], -1)).transpose(1, 2)
@@ -127,11 +156,69 @@ def _make_classes():
             return torch.cat(parts, dim=2)
 
     class NodeTokenFastVlm(FastVlmForConditionalGeneration):
-        """FastVLM with :class:`NodeTokenResNet` as its vision tower."""
+        """FastVLM with :class:`NodeTokenResNet` as its vision tower and, with ``s2ms_node_copy``,
+        the copy head on its output layer (module docstring)."""
 
         def __init__(self, config):
             super().__init__(config)
-            self.model.vision_tower = NodeTokenResNet(config.vision_config)
+            tower = NodeTokenResNet(config.vision_config)
+            self.model.vision_tower = tower
+            self.node_copy = node_copy_of(config)
+            if self.node_copy:
+                width = config.text_config.hidden_size
+                self.copy_query = torch.nn.Linear(width, COPY_DIM)
+                self.copy_key = torch.nn.Linear(tower.node_proj.in_features, COPY_DIM)
+                self.copy_select = torch.nn.Linear(width, 3)
+                with torch.no_grad():  # "neither" at first: the copy path opens as its supervision says where
+                    self.copy_select.bias.copy_(torch.tensor([-4.0, -4.0, 0.0]))
+                self.copy_log_scale = torch.nn.Parameter(torch.tensor(float(np.log(_COPY_SCALE))))
+                # The value of every vocabulary token that is one decimal number, 0 elsewhere, and
+                # which ones those are: written with the weights, since they follow the tokenizer.
+                vocab = config.text_config.vocab_size
+                self.register_buffer("copy_values", torch.zeros(vocab))
+                self.register_buffer("copy_is_number", torch.zeros(vocab))
+                self.lm_head.register_forward_hook(self._add_copy)
+
+        def set_number_values(self, values):
+            """``values``: ``(vocabulary,)``, each token's decimal value, NaN for the other tokens."""
+            with torch.no_grad():
+                number = ~torch.isnan(values)
+                self.copy_values.copy_(torch.where(number, values, 0.0))
+                self.copy_is_number.copy_(number.float())
+
+        def forward(self, input_ids=None, pixel_values=None, **kwargs):
+            if self.node_copy and pixel_values is not None:
+                # A record may hold several pictures (a line drawing beside its shaded view, one
+                # camera): its numbers copy from its first. Kept for the cached steps that follow.
+                self.copy_first_image = None
+                if input_ids is not None:
+                    per_image = self.config.image_seq_length
+                    images = (input_ids == self.config.image_token_id).sum(1) // per_image
+                    self.copy_first_image = (images.cumsum(0) - images, images > 0)
+            return super().forward(input_ids=input_ids, pixel_values=pixel_values, **kwargs)
+
+        def copy_bias(self, hidden):
+            """``(batch, positions, vocabulary)`` added to the logits, or None without a picture in view."""
+            nodes = getattr(self.model.vision_tower, "copy_nodes", None)
+            first = getattr(self, "copy_first_image", None)
+            if nodes is None or first is None or len(first[0]) != hidden.shape[0]:
+                return None
+            index, seen = first
+            feats, x, y, present = (t[index.clamp(max=len(t) - 1)] for t in nodes)
+            present = present & seen[:, None]
+            scores = self.copy_query(hidden) @ self.copy_key(feats).transpose(1, 2) / COPY_DIM ** 0.5
+            # Kept for the pretraining's copy loss (training/pretrain.py), which supervises both.
+            self.copy_scores = scores.masked_fill(~present[:, None, :], float("-inf"))
+            self.copy_select_logits = self.copy_select(hidden)
+            att = torch.softmax(self.copy_scores, dim=-1).nan_to_num(0.0)
+            selection = torch.softmax(self.copy_select_logits, dim=-1)
+            values = self.copy_values
+            far = sum(selection[..., i, None] * (values - (att @ c[..., None].to(att.dtype))) ** 2 for i, c in enumerate((x, y)))
+            return -self.copy_log_scale.exp() * far * self.copy_is_number
+
+        def _add_copy(self, module, inputs, logits):
+            bias = self.copy_bias(inputs[0])
+            return logits if bias is None else logits + bias.to(logits.dtype)
 
     return NodeTokenResNet, NodeTokenFastVlm
 

@@ -63,6 +63,7 @@ class TinyModelConfig:
     conv_depth: int = field(default=2, metadata={"help": "fast_vlm: basic blocks (two 3 x 3 convs) per stage"})
     node_tokens: int = field(default=16, metadata={"help": "fast_vlm: this many node tokens after the grid tokens, one per detected node (models/node_tokens.py); 0: none"})
     node_threshold: float = field(default=0.4, metadata={"help": "fast_vlm with node_tokens: the heat above which a peak is a node"})
+    node_copy: bool = field(default=True, metadata={"help": "fast_vlm with node_tokens (no effect without them): the output layer can copy a node token's x or y into a number (models/node_tokens.py)"})
 
     def __post_init__(self) -> None:
         if self.arch not in ARCHITECTURES:
@@ -171,7 +172,8 @@ def build_tiny(cfg: TinyModelConfig, tokenizer, seed: int = 0):
         vision = ResNetConfig(
             num_channels=3, embedding_size=cfg.conv_stem, hidden_sizes=list(cfg.conv_widths), depths=[cfg.conv_depth] * len(cfg.conv_widths),
             layer_type="basic", downsample_in_first_stage=False, hidden_size=cfg.conv_widths[-1],
-            **({"s2ms_node_tokens": cfg.node_tokens, "s2ms_node_threshold": cfg.node_threshold} if cfg.node_tokens else {}),
+            **({"s2ms_node_tokens": cfg.node_tokens, "s2ms_node_threshold": cfg.node_threshold, "s2ms_node_copy": cfg.node_copy}
+               if cfg.node_tokens else {}),
         )
         plain_rope = {**text, "rope_parameters": {"rope_type": "default", "rope_theta": 10000.0}}
         config = FastVlmConfig(vision_config=vision, text_config=Qwen2Config(**plain_rope), image_token_id=ids["<|image_pad|>"],
@@ -180,6 +182,10 @@ def build_tiny(cfg: TinyModelConfig, tokenizer, seed: int = 0):
             from .node_tokens import node_token_model_class
 
             model = node_token_model_class()(config)
+            if cfg.node_copy:
+                from .tokenizer import number_values
+
+                model.set_number_values(number_values(tokenizer))
         else:
             model = FastVlmForConditionalGeneration(config)
     elif cfg.arch == "llava":

@@ -12,9 +12,10 @@ and vision markers, so the tiny model reads the same sequence layout as a real Q
 
 from __future__ import annotations
 
+import re
 from typing import Iterable
 
-__all__ = ["SPECIAL_TOKENS", "CHAT_TEMPLATE", "train_tokenizer"]
+__all__ = ["SPECIAL_TOKENS", "CHAT_TEMPLATE", "train_tokenizer", "number_values"]
 
 # Numbers, and adjacency entries in runs of up to four; see the module docstring.
 _PIECES = r"-?\d+\.\d+|(?:[0-2],){1,4}"
@@ -72,3 +73,19 @@ def train_tokenizer(texts: Iterable[str], vocab_size: int = 2048):
     fast.chat_template = CHAT_TEMPLATE
     fast.model_max_length = 4096
     return fast
+
+
+_DECIMAL = re.compile(r"-?\d+\.\d+")
+
+
+def number_values(tokenizer):
+    """``(vocabulary,)`` float tensor: the value of every token that is one decimal number
+    (``0.47``, ``-0.6``), NaN for the others."""
+    import torch
+
+    vals = torch.full((len(tokenizer),), float("nan"))
+    for token, i in tokenizer.get_vocab().items():
+        text = tokenizer.convert_tokens_to_string([token])
+        if _DECIMAL.fullmatch(text):
+            vals[i] = float(text)
+    return vals

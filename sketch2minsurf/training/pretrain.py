@@ -61,6 +61,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from sketch2minsurf.models.tiny import TinyModelConfig
+from sketch2minsurf.models.tokenizer import number_values
 from sketch2minsurf.settings import from_mapping
 
 __all__ = ["PretrainParams", "BaseModelParams", "PretrainCapError", "dense_targets", "dense_loss", "dense_counts", "dense_head_of", "COUNT_CLASSES", "pretrain_tiny", "DENSE_CHANNELS",
@@ -122,6 +123,7 @@ class PretrainParams:
     heatmap_weight: float = field(default=1.0, metadata={"help": "fast_vlm: weight of the node heatmap at stride 8 (training/heatmap.py) in the vision phase; 0: none"})
     presence_weight: float = field(default=4.0, metadata={"help": "weight of a node cell's presence in the dense loss (empty cells weigh 1)"})
     pointer_weight: float = field(default=0.0, metadata={"help": "weight of the pointer loss: one attention head per layer of pointer_layers looks at the image token of the node whose number comes next"})
+    copy_weight: float = field(default=1.0, metadata={"help": "with model.node_copy: weight of the copy head's supervision (which node token, x or y or neither) in the joint phase"})
     pointer_layers: int = field(default=2, metadata={"help": "the last this many language-model layers have a pointer head (head 0)"})
     augment: float = field(default=0.5, metadata={"help": "share of training pictures given other paper, ink, noise and blur (training/augment.py); 0: none"})
     number_sigma: float = field(default=0.05, metadata={"help": "a loss that knows numbers: a number token's target spread over the number tokens by a Gaussian of this width (0: plain one-hot)"})
@@ -139,6 +141,8 @@ class PretrainParams:
             raise ValueError(f"params base_model.pretrain.augment: {self.augment} must lie in [0, 1] (a share of the pictures)")
         if self.heatmap_weight < 0:
             raise ValueError(f"params base_model.pretrain.heatmap_weight: {self.heatmap_weight} must be >= 0 (0 turns it off)")
+        if self.copy_weight < 0:
+            raise ValueError(f"params base_model.pretrain.copy_weight: {self.copy_weight} must be >= 0 (0 leaves the copy head to the language model's loss)")
         if self.number_sigma < 0:
             raise ValueError(f"params base_model.pretrain.number_sigma: {self.number_sigma} must be >= 0 (0 turns it off)")
 
@@ -240,22 +244,6 @@ def _texts(records) -> list[str]:
     return [r.target for r in records] + [r.prompt for r in records]
 
 
-_DECIMAL = re.compile(r"-?\d+\.\d+")
-
-
-def number_values(tokenizer):
-    """``(vocabulary,)`` float tensor: the value of every token that is one decimal number
-    (``0.47``, ``-0.6``), NaN for the others."""
-    import torch
-
-    vals = torch.full((len(tokenizer),), float("nan"))
-    for token, i in tokenizer.get_vocab().items():
-        text = tokenizer.convert_tokens_to_string([token])
-        if _DECIMAL.fullmatch(text):
-            vals[i] = float(text)
-    return vals
-
-
 def _lm_loss(logits, labels, first_weight: float = 1.0, numbers=None, sigma: float = 0.0):
     """Token-mean next-token cross-entropy over the answer span, its first token weighted ``first_weight``.
 
@@ -296,19 +284,70 @@ _LISTS = re.compile(r'"(x|y|z|size)":\[([^\]]*)\]')
 _NUMBER = re.compile(r"-?\d+(?:\.\d+)?")
 
 
-def pointer_pairs(tokenizer, target: str) -> list[tuple[int, int]]:
-    """``(answer token index, node k)`` for the first token of every number of the target's
-    ``x``, ``y``, ``z`` and ``size`` lists: the k-th number of each list is node k's."""
+def list_numbers(tokenizer, target: str) -> list[tuple[int, int, str, float]]:
+    """``(answer token index, node k, list, value)`` for the first token of every number of the
+    target's ``x``, ``y``, ``z`` and ``size`` lists: the k-th number of each list is node k's."""
     offsets = tokenizer(target, add_special_tokens=False, return_offsets_mapping=True)["offset_mapping"]
     starts = np.array([a for a, _ in offsets])
-    out: list[tuple[int, int]] = []
+    out: list[tuple[int, int, str, float]] = []
     for m in _LISTS.finditer(target):
         for k, num in enumerate(_NUMBER.finditer(m.group(2))):
             at = m.start(2) + num.start()
             i = int(np.searchsorted(starts, at, side="right")) - 1
             if i >= 0 and offsets[i][0] <= at < max(offsets[i][1], offsets[i][0] + 1):
-                out.append((i, k))
+                out.append((i, k, m.group(1), float(num.group())))
     return out
+
+
+def pointer_pairs(tokenizer, target: str) -> list[tuple[int, int]]:
+    """``(answer token index, node k)`` of :func:`list_numbers`."""
+    return [(i, k) for i, k, _, _ in list_numbers(tokenizer, target)]
+
+
+#: A true node and the node token the copy loss points its numbers at lie at most this far apart
+#: (camera units; the heatmap's cell is 0.07): a node the tower missed is the language model's to write.
+COPY_MATCH = 0.1
+
+
+def _copy_loss(model, labels, records, tokenizer):
+    """The copy head's supervision (models/node_tokens.py): at every answer position its selector's
+    cross-entropy against "x", "y" (the next token is the first of an x or y number whose node the
+    tower found, within ``COPY_MATCH``) or "neither" (every other token, z and size, a node the
+    tower missed), plus at those x and y numbers its attention's cross-entropy against the found
+    node's token. Without it the copy path, which starts pointing at the nodes' mean, is switched
+    off by the selector before its attention has learnt anything. Labelling only the number
+    positions (the copy moves number tokens only) was measured worse (docs/learning-check.md)."""
+    import torch
+    import torch.nn.functional as F
+
+    index, seen = model.copy_first_image
+    tower = model.model.vision_tower
+    found_x, found_y, found = tower.node_x[index], tower.node_y[index], tower.node_present[index] & seen[:, None]
+    select = torch.full(labels.shape, -100, dtype=torch.long)
+    rows, queries, keys = [], [], []
+    for b, rec in enumerate(records):
+        answer = (labels[b] != -100).nonzero().flatten()
+        if not len(answer):
+            continue
+        start = int(answer[0])
+        select[b, start - 1:int(answer[-1])] = 2
+        numbers = list_numbers(tokenizer, rec.target)
+        truth = {(name, k): v for _, k, name, v in numbers}
+        on = found[b].nonzero().flatten()
+        for i, k, name, _ in numbers:
+            q = start + i - 1
+            if name not in ("x", "y") or not len(on) or ("x", k) not in truth or ("y", k) not in truth or q + 1 >= labels.shape[1]:
+                continue
+            d = torch.hypot(found_x[b, on] - truth["x", k], found_y[b, on] - truth["y", k])
+            j = int(d.argmin())
+            if float(d[j]) <= COPY_MATCH:
+                select[b, q] = 0 if name == "x" else 1
+                rows.append(b), queries.append(q), keys.append(int(on[j]))
+    loss = F.cross_entropy(model.copy_select_logits.float().transpose(1, 2), select, ignore_index=-100)
+    if rows:
+        scores = model.copy_scores[torch.tensor(rows), torch.tensor(queries)].float()
+        loss = loss + F.cross_entropy(scores, torch.tensor(keys))
+    return loss
 
 
 def _pointer_loss(attentions, batch_ids, labels, records, tokenizer, image_token_id: int, grid: int, layers: int, nodes: int = 0):
@@ -484,6 +523,7 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
         language.set_attn_implementation("eager")
     image_token_id = tok.convert_tokens_to_ids("<|image_pad|>")
     numbers = number_values(tok) if p.number_sigma > 0 else None
+    copying = p.copy_weight > 0 and getattr(model, "node_copy", False)
     bar = progress_bar(range(p.steps), desc="pretrain", unit="step", disable=not progress)
     step = -1
     for step in bar:
@@ -501,6 +541,10 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
             pointer = _pointer_loss(out.attentions, batch["input_ids"], labels, batch_recs, tok, image_token_id, grid, p.pointer_layers,
                                     nodes)
             loss = loss + p.pointer_weight * pointer
+        copy = torch.zeros(())
+        if copying:
+            copy = _copy_loss(model, labels, batch_recs, tok)
+            loss = loss + p.copy_weight * copy
         dense, parts = torch.zeros(()), {}
         if captured and not frozen:
             dense, parts = dense_loss(head(captured[0]), dense_of(idx), p.count_class_weight, p.presence_weight)
@@ -512,9 +556,9 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
         sched.step()
         if step % p.log_every == 0 or step == p.steps - 1:
             log.append({"phase": "joint", "step": step, "lm_loss": float(lm.detach()), "dense_loss": float(dense.detach()),
-                        "pointer_loss": float(pointer.detach()), **parts,
+                        "pointer_loss": float(pointer.detach()), "copy_loss": float(copy.detach()), **parts,
                         "lr": sched.get_last_lr()[0], "seconds": round(time.time() - t0, 2)})
-            bar.set_postfix(lm=f"{float(lm.detach()):.3f}", dense=f"{float(dense.detach()):.4f}")
+            bar.set_postfix(lm=f"{float(lm.detach()):.3f}", dense=f"{float(dense.detach()):.4f}", **({"copy": f"{float(copy.detach()):.3f}"} if copying else {}))
         _check_cap(p, t0, "joint", step + 1, p.steps)
     hook.remove()
     if pointing:

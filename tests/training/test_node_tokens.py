@@ -66,6 +66,44 @@ def test_bad_node_token_settings_name_the_fix():
         TinyModelConfig(node_tokens=4, node_threshold=1.5)
 
 
+def test_the_copy_head_makes_the_attended_node_coordinate_the_likeliest_number():
+    from sketch2minsurf.models.tiny import TinyModelConfig, build_tiny
+    from sketch2minsurf.models.tokenizer import number_values, train_tokenizer
+
+    texts = ['{"x":[%s]}' % ",".join(f"{v / 100:.2f}" for v in range(-100, 101, 3))] * 5
+    tok = train_tokenizer(texts, 400)
+    cfg = TinyModelConfig.from_dict({**tiny_model("fast_vlm"), "node_tokens": 4, "vocab_size": 400})
+    model = build_tiny(cfg, tok).eval()
+    values = number_values(tok)
+    assert torch.equal(model.copy_is_number.bool(), ~torch.isnan(values))
+    hidden = torch.zeros(1, 3, cfg.hidden_size)
+    assert model.copy_bias(hidden) is None  # no picture seen yet: nothing to copy
+    feats = torch.zeros(1, 4, model.copy_key.in_features)
+    x, y = torch.tensor([[0.5, -0.35, 0.0, 0.0]]), torch.tensor([[0.2, 0.7, 0.0, 0.0]])
+    present = torch.tensor([[False, True, False, False]])  # one node found: every query attends to it
+    model.model.vision_tower.copy_nodes = (feats, x, y, present)
+    model.copy_first_image = (torch.tensor([0]), torch.tensor([True]))
+    with torch.no_grad():
+        model.copy_select.weight.zero_()
+        model.copy_select.bias.copy_(torch.tensor([20.0, -20.0, -20.0]))  # "the next token is an x"
+        bias = model.copy_bias(hidden)
+    number = ~torch.isnan(values)
+    best = values[number][bias[0, 0][number].argmax()]
+    assert best.item() == pytest.approx(-0.35, abs=0.015)  # the value nearest the node's x
+    assert bias[0, 0][~number].abs().max() == 0  # the other tokens are left to the language model
+    with torch.no_grad():
+        model.copy_select.bias.copy_(torch.tensor([-20.0, -20.0, 20.0]))  # "neither"
+        assert model.copy_bias(hidden).abs().max() < 1e-3
+    # A record with two pictures (a line drawing and its shaded view) copies from its first: the
+    # second record's nodes are those of the third picture.
+    per_image = model.config.image_seq_length
+    image, text = model.config.image_token_id, int(tok.convert_tokens_to_ids("<|im_end|>"))
+    ids = torch.tensor([[image] * (2 * per_image) + [text] * 3, [text] * per_image + [image] * per_image + [text] * 3])
+    with torch.no_grad():
+        out = model(input_ids=ids, pixel_values=torch.rand(3, 3, cfg.image_size, cfg.image_size))
+    assert model.copy_first_image[0].tolist() == [0, 2] and torch.isfinite(out.logits).all()
+
+
 @pytest.mark.slow
 def test_pretraining_with_node_tokens_saves_a_model_that_loads_and_reads_them(tiny_data, tmp_path):
     from safetensors.torch import load_file
@@ -84,7 +122,7 @@ def test_pretraining_with_node_tokens_saves_a_model_that_loads_and_reads_them(ti
     summary = pretrain_tiny(BaseModelParams.from_dict({"model": model, "pretrain": pre}), recs, tmp_path / "nodes", progress=False)
     assert all(x["heatmap"] > 0 for x in summary["log"] if x["phase"] == "vision")
     weights = load_file(str(tmp_path / "nodes" / "model.safetensors"))
-    assert {"model.vision_tower.heat_head.2.weight", "model.vision_tower.node_proj.weight"} <= weights.keys()
+    assert {"model.vision_tower.heat_head.2.weight", "model.vision_tower.node_proj.weight", "copy_query.weight", "copy_values"} <= weights.keys()
     loaded, processor = load_model(tmp_path / "nodes")
     assert type(loaded.model.vision_tower).__name__ == "NodeTokenResNet"
     for k, v in loaded.state_dict().items():

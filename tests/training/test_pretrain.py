@@ -77,7 +77,7 @@ def test_number_loss_knows_how_near_a_number_was():
 def test_number_values_reads_the_decimal_tokens(tiny_model_dir):
     from transformers import AutoTokenizer
 
-    from sketch2minsurf.training.pretrain import number_values
+    from sketch2minsurf.models.tokenizer import number_values
 
     tok = AutoTokenizer.from_pretrained(tiny_model_dir)
     vals = number_values(tok)

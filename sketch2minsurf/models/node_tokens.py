@@ -35,9 +35,12 @@ from their features, which include their place in the reading order), a 3-way se
 whether the next token is that node's x, its y or neither, and every number token's logit is
 lowered by ``scale * (selected weight) * (its value - the attended coordinate)^2``. Numbers are
 single tokens (the tokenizer isolates them), so the copy is one token: the nearest value to the
-attended coordinate. Query, key, selector and scale learn end to end from the language model's
-loss; the picture's nodes are kept from the prefill, so generation (with its cache) copies at
-every step. z and size are the language model's own.
+attended coordinate. Query, key, selector and scale learn from the language model's loss and,
+in pretraining, from a loss that tells the selector where an x or a y comes and the attention
+which node token holds it (``_copy_loss`` in :mod:`sketch2minsurf.training.pretrain`; without
+it the selector shuts the copy off before the attention has learnt anything). The picture's
+nodes are kept from the prefill, so generation (with its cache) copies at every step. z and
+size are the language model's own.
 """
 
 from __future__ import annotations

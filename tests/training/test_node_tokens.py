@@ -104,6 +104,42 @@ def test_the_copy_head_makes_the_attended_node_coordinate_the_likeliest_number()
     assert model.copy_first_image[0].tolist() == [0, 2] and torch.isfinite(out.logits).all()
 
 
+def test_the_copy_loss_points_each_x_and_y_at_the_nearest_found_node_and_the_rest_at_neither():
+    from types import SimpleNamespace
+
+    from sketch2minsurf.models.tokenizer import train_tokenizer
+    from sketch2minsurf.training.pretrain import _copy_loss, list_numbers
+
+    target = '{"node_count":3,"x":[-0.5,0.3,0.9],"y":[0.2,-0.4,0.9],"z":[0.0,0.1,0.2],"size":[0.1,0.1,0.1]}'
+    tok = train_tokenizer([target] * 3, 300)
+    answer = tok(target, add_special_tokens=False)["input_ids"]
+    prompt = 2
+    labels = torch.tensor([[-100] * prompt + answer])
+    # Found: node 1 first, then node 0 (a little off); node 2 (0.9, 0.9) was missed; one token absent.
+    tower = SimpleNamespace(node_x=torch.tensor([[0.3, -0.48, 0.0, -0.9]]), node_y=torch.tensor([[-0.41, 0.22, 0.0, 0.9]]),
+                            node_present=torch.tensor([[True, True, False, False]]))
+    want_select = torch.full(labels.shape, 2)
+    want_token = {}
+    for i, k, name, _ in list_numbers(tok, target):
+        if name in ("x", "y") and k < 2:
+            want_select[0, prompt + i - 1] = 0 if name == "x" else 1
+            want_token[prompt + i - 1] = 1 - k
+    assert len(want_token) == 4  # node 2 has no node token within reach: the language model writes it
+
+    def loss(tokens):
+        select = torch.nn.functional.one_hot(want_select, 3).float() * 30
+        scores = torch.full((1, labels.shape[1], 4), -30.0)
+        scores[..., 2:] = float("-inf")
+        for q, j in tokens.items():
+            scores[0, q, j] = 30.0
+        model = SimpleNamespace(model=SimpleNamespace(vision_tower=tower), copy_first_image=(torch.tensor([0]), torch.tensor([True])),
+                                copy_select_logits=select, copy_scores=scores)
+        return float(_copy_loss(model, labels, [SimpleNamespace(target=target)], tok))
+
+    assert loss(want_token) < 1e-3
+    assert loss({q: 1 - j for q, j in want_token.items()}) > 10  # pointing at the other node costs
+
+
 @pytest.mark.slow
 def test_pretraining_with_node_tokens_saves_a_model_that_loads_and_reads_them(tiny_data, tmp_path):
     from safetensors.torch import load_file

@@ -119,7 +119,7 @@ base_model:
     node_copy: true               # fast_vlm with node tokens: the output layer can copy a node token's x or y into a number
   pretrain:
     # First the tower alone on the dense targets (vision_steps), then the language model on the
-    # descriptions with the tower frozen (but the node tokens' map): 11.5 minutes of this machine's two cores. The budget
+    # descriptions with the tower frozen (but the node tokens' map), with the copy head: 12-15 minutes of this machine's two cores. The budget
     # is the steps; max_minutes is only a safety stop, far above the time the steps take: when it
     # fires the stage fails and writes no model (raise it on a very busy machine).
     steps: 800

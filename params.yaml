@@ -117,6 +117,7 @@ base_model:
     node_tokens: 16               # fast_vlm only: one more image token per node the stride-8 heatmap finds (base model's count on overlay 0.56 -> 0.63)
     node_threshold: 0.4           # fast_vlm only: the heat above which a peak is a node
     node_copy: true               # fast_vlm with node tokens: the output layer can copy a node token's x or y into a number
+    heat_context: true            # fast_vlm with node tokens: the heatmap also reads the last stage (the tower's count on sketches 0.44 -> 0.52, scans 0.38 -> 0.46)
   pretrain:
     # First the tower alone on the dense targets (vision_steps), then the language model on the
     # descriptions with the tower frozen (but the node tokens' map), with the copy head: 12-15 minutes of this machine's two cores. The budget

@@ -375,9 +375,11 @@ def generate_texts(model, proc, records: Sequence, *, batch_size: int = 16, max_
                 processors.append(SeededSampler(uniforms_for(batch, max_new_tokens, seed), temperature, top_p))
             if processors:
                 kw["logits_processor"] = LogitsProcessorList(processors)
-            # Plain-position models continue in rounds without the rows that have ended; Qwen's
-            # M-RoPE offsets are kept per batch row inside the model, so its batch stays whole.
-            step = ROUND_TOKENS if encoder is not None else max_new_tokens
+            # Plain-position models continue in rounds without the rows that have ended (a model
+            # with per-row state of its own, the node-token FastVLM's copy head, drops it with
+            # select_rows); Qwen's M-RoPE offsets are kept per batch row inside the model, so its
+            # batch stays whole.
+            step = ROUND_TOKENS if encoder is not None or hasattr(model, "select_rows") else max_new_tokens
             new = _generate_in_rounds(model, enc, kw, processors, max_new_tokens, step, _eos_ids(model, kw))
             for (i, k), row in zip(batch, proc.tokenizer.batch_decode(new, skip_special_tokens=True)):
                 out[i][k] = row
@@ -427,6 +429,8 @@ def _generate_in_rounds(model, enc, kw, processors, max_new_tokens: int, step: i
         cache = res.cache
         if keep.numel() < len(rows):
             cache.batch_select_indices(keep)
+            if hasattr(model, "select_rows"):
+                model.select_rows(keep)
             for p in processors:
                 p.select(keep.tolist())
             rows = [rows[j] for j in keep.tolist()]

@@ -25,6 +25,12 @@ is the ``i``-th node token. The architecture stays transformers' ``FastVlmForCon
 ``s2ms_node_tokens`` and ``s2ms_node_threshold`` in the vision config; plain ``transformers``
 cannot load such a folder (its stock ResNet has no node tokens), :func:`~.load.load_vlm` can.
 
+Whether a point along a tube is a node (a junction, an end, a kink in a loop) depends on the
+whole tube, and the stride-8 stage sees about a quarter of the picture. With
+``model.heat_context`` (``s2ms_heat_context``) the heatmap head reads the stride-8 features plus
+the last stage's, projected by a 1 x 1 convolution and upsampled: a feature pyramid's top-down
+path (the tower's own count on sketches 0.44 -> 0.52, on scans 0.38 -> 0.46, docs/learning-check.md).
+
 **The copy head** (``model.node_copy``, ``s2ms_node_copy``). The node tokens hold every node's
 x and y to a fraction of a cell, and the language model, left to itself, still writes
 coordinates near the training mean: attending to the right node token is easy (a pointer loss
@@ -41,6 +47,18 @@ which node token holds it (``_copy_loss`` in :mod:`sketch2minsurf.training.pretr
 it the selector shuts the copy off before the attention has learnt anything). The picture's
 nodes are kept from the prefill, so generation (with its cache) copies at every step. z and
 size are the language model's own.
+
+Which list a number belongs to and its place in that list are not left to the language model's
+hidden state either. A tiny language model that has just written a comma does not know reliably
+whether it is inside ``"x"``, ``"y"`` or ``"z"``: supervised, its selector said "x" with 0.1-0.5
+after an x list's first entry (the commas of the other lists, labelled "neither", outnumber the
+x list's), and the copied x stayed 0.075 off where y reached 0.03. The head therefore also reads
+the description's own structure from the tokens written so far: the key of the list in progress
+(``"x"``, ``"y"``, another key or none yet, from ``copy_key_codes``, each token's last key) with
+whether the current token is a number adds a learnt row of selector logits, and the number of
+numbers written since that key (the index of the next entry) a learnt vector to the query, which
+the node tokens' place one-hots in the keys can match. Both are counted by the same cumulative
+sums over the training sequence and carried from step to step in generation.
 """
 
 from __future__ import annotations
@@ -49,7 +67,7 @@ import functools
 
 import numpy as np
 
-__all__ = ["NODE_COUNT_CLASSES", "HEAT_STAGE", "COPY_DIM", "node_tokens_of", "node_copy_of", "node_token_model_class", "NodeTokenResNet",
+__all__ = ["NODE_COUNT_CLASSES", "HEAT_STAGE", "COPY_DIM", "COPY_KEY_CODES", "node_tokens_of", "node_copy_of", "node_token_model_class", "NodeTokenResNet",
            "make_heat_head"]
 
 #: One-hot classes of the node count in every node token (0 .. 16; more are clipped to 16).
@@ -59,6 +77,14 @@ HEAT_STAGE = 2
 _FREQS = (1.0, 2.0, 4.0, 8.0)
 #: Width of the copy head's queries and keys.
 COPY_DIM = 32
+#: How much the list context's embeddings are scaled up. Adam moves every weight by about the
+#: learning rate a step, so in the joint phase's 800 steps an embedding row alone reaches about
+#: one logit (measured: 0.3-0.5 at the gain of 1, and the selector's "x" stayed at 0.1); the
+#: selector needs several.
+_CONTEXT_GAIN = 8.0
+#: The list keys the copy head tells apart (:func:`sketch2minsurf.models.tokenizer.list_key_codes`):
+#: 0 none yet, 1 ``"x"``, 2 ``"y"``, 3 any other key.
+COPY_KEY_CODES = 4
 #: The copy head's starting sharpness, ``1 / (2 sigma^2)`` with sigma = 0.03: a candidate 0.1
 #: from the copied coordinate starts 5.6 logits down, so the copy outweighs the language model's
 #: own preference for the commonest values as soon as the head points at the right node.
@@ -102,6 +128,8 @@ def _make_classes():
             self.node_threshold = float(getattr(config, "s2ms_node_threshold", 0.4))
             fine, last = config.hidden_sizes[1], config.hidden_sizes[-1]
             self.heat_head = make_heat_head(fine)
+            # What is a node along a tube depends on the whole tube; the stride-8 stage sees ~1/4 of the picture.
+            self.heat_context = torch.nn.Conv2d(last, fine, 1) if getattr(config, "s2ms_heat_context", False) else None
             width = fine + last + 2 + 4 * len(_FREQS) + 2 + NODE_COUNT_CLASSES + self.node_tokens
             self.node_proj = torch.nn.Linear(width, last)
 
@@ -109,7 +137,10 @@ def _make_classes():
             encoded = self.encoder(self.embedder(pixel_values), output_hidden_states=True, return_dict=True)
             grid = encoded.last_hidden_state
             fine = encoded.hidden_states[HEAT_STAGE]
-            self.heat_logits = self.heat_head(fine)
+            if self.heat_context is None:
+                self.heat_logits = self.heat_head(fine)
+            else:
+                self.heat_logits = self.heat_head(fine + F.interpolate(self.heat_context(grid), size=fine.shape[-2:], mode="nearest"))
             nodes = self.node_features(self.heat_logits, fine, grid)
             # What the copy head reads at every later step of a generation (the picture is seen once).
             self.copy_nodes = (nodes, self.node_x, self.node_y, self.node_present)
@@ -180,14 +211,53 @@ def _make_classes():
                 vocab = config.text_config.vocab_size
                 self.register_buffer("copy_values", torch.zeros(vocab))
                 self.register_buffer("copy_is_number", torch.zeros(vocab))
+                # Folders saved before the list context existed have no s2ms_copy_context (nor its weights).
+                self.list_aware = bool(getattr(config.vision_config, "s2ms_copy_context", False))
+                if self.list_aware:
+                    self.register_buffer("copy_key_codes", torch.zeros(vocab, dtype=torch.long))
+                    # Start at no effect: the structure adds what the copy loss finds it worth.
+                    self.copy_list_select = torch.nn.Embedding(2 * COPY_KEY_CODES, 3)
+                    self.copy_index = torch.nn.Embedding(tower.node_tokens + 1, COPY_DIM)
+                    torch.nn.init.zeros_(self.copy_list_select.weight)
+                    torch.nn.init.zeros_(self.copy_index.weight)
                 self.lm_head.register_forward_hook(self._add_copy)
 
-        def set_number_values(self, values):
-            """``values``: ``(vocabulary,)``, each token's decimal value, NaN for the other tokens."""
+        def set_number_values(self, values, key_codes=None):
+            """``values``: ``(vocabulary,)``, each token's decimal value, NaN for the other tokens;
+            ``key_codes``: each token's list key (:func:`~sketch2minsurf.models.tokenizer.list_key_codes`)."""
             with torch.no_grad():
                 number = ~torch.isnan(values)
                 self.copy_values.copy_(torch.where(number, values, 0.0))
                 self.copy_is_number.copy_(number.float())
+                if key_codes is not None and self.list_aware:
+                    self.copy_key_codes.copy_(key_codes)
+
+        def select_rows(self, keep):
+            """Keep the copy state of batch rows ``keep`` only, as generation does with its cache
+            when the rows that have ended leave the batch (the pictures' nodes stay: rows index them)."""
+            keep = torch.as_tensor(keep, dtype=torch.long)
+            for name in ("copy_first_image", "copy_carry"):
+                state = getattr(self, name, None)
+                if state is not None:
+                    setattr(self, name, tuple(t[keep] for t in state))
+
+        def list_context(self, input_ids, fresh: bool):
+            """``(key, is_number, index)``, each ``(batch, positions)``: the key of the list each
+            position is in, whether its token is a number, and how many numbers that list holds up
+            to it; continued from the last call's end unless ``fresh`` (a new sequence)."""
+            b, t = input_ids.shape
+            carry = getattr(self, "copy_carry", None)
+            if fresh or carry is None or len(carry[0]) != b:
+                carry = (torch.zeros(b, dtype=torch.long, device=input_ids.device),) * 2
+            codes = torch.cat([carry[0][:, None], self.copy_key_codes[input_ids]], 1)
+            number = self.copy_is_number[input_ids] > 0
+            steps = torch.arange(t + 1, device=input_ids.device).expand(b, -1)
+            last = torch.where(codes != 0, steps, 0).cummax(1).values
+            key = codes.gather(1, last)
+            seen = torch.cat([carry[1][:, None], number.long()], 1).cumsum(1)
+            index = seen - torch.where(last > 0, seen.gather(1, last), 0)
+            self.copy_carry = (key[:, -1], index[:, -1])
+            return key[:, 1:], number, index[:, 1:]
 
         def forward(self, input_ids=None, pixel_values=None, **kwargs):
             if self.node_copy and pixel_values is not None:
@@ -198,6 +268,10 @@ def _make_classes():
                     per_image = self.config.image_seq_length
                     images = (input_ids == self.config.image_token_id).sum(1) // per_image
                     self.copy_first_image = (images.cumsum(0) - images, images > 0)
+            if self.node_copy and self.list_aware and input_ids is not None:
+                cache = kwargs.get("cache", kwargs.get("past_key_values"))
+                fresh = pixel_values is not None or cache is None or not cache.get_seq_length()
+                self.copy_context = self.list_context(input_ids, fresh)
             return super().forward(input_ids=input_ids, pixel_values=pixel_values, **kwargs)
 
         def copy_bias(self, hidden):
@@ -209,10 +283,17 @@ def _make_classes():
             index, seen = first
             feats, x, y, present = (t[index.clamp(max=len(t) - 1)] for t in nodes)
             present = present & seen[:, None]
-            scores = self.copy_query(hidden) @ self.copy_key(feats).transpose(1, 2) / COPY_DIM ** 0.5
+            query, select = self.copy_query(hidden), self.copy_select(hidden)
+            context = getattr(self, "copy_context", None)
+            # generate's prefill computes the logits of the last position only (logits_to_keep).
+            if context is not None and context[0].shape[0] == hidden.shape[0] and context[0].shape[1] >= hidden.shape[1]:
+                key, number, index = (c[:, c.shape[1] - hidden.shape[1]:] for c in context)
+                select = select + _CONTEXT_GAIN * self.copy_list_select(2 * key + number.long())
+                query = query + _CONTEXT_GAIN * self.copy_index(index.clamp(max=self.copy_index.num_embeddings - 1))
+            scores = query @ self.copy_key(feats).transpose(1, 2) / COPY_DIM ** 0.5
             # Kept for the pretraining's copy loss (training/pretrain.py), which supervises both.
             self.copy_scores = scores.masked_fill(~present[:, None, :], float("-inf"))
-            self.copy_select_logits = self.copy_select(hidden)
+            self.copy_select_logits = select
             att = torch.softmax(self.copy_scores, dim=-1).nan_to_num(0.0)
             selection = torch.softmax(self.copy_select_logits, dim=-1)
             values = self.copy_values

@@ -64,6 +64,7 @@ class TinyModelConfig:
     node_tokens: int = field(default=16, metadata={"help": "fast_vlm: this many node tokens after the grid tokens, one per detected node (models/node_tokens.py); 0: none"})
     node_threshold: float = field(default=0.4, metadata={"help": "fast_vlm with node_tokens: the heat above which a peak is a node"})
     node_copy: bool = field(default=True, metadata={"help": "fast_vlm with node_tokens (no effect without them): the output layer can copy a node token's x or y into a number (models/node_tokens.py)"})
+    heat_context: bool = field(default=True, metadata={"help": "fast_vlm with node_tokens: the heatmap head also reads the last stage, upsampled (a feature pyramid's top-down path; the tower's count on sketches 0.44 -> 0.52)"})
 
     def __post_init__(self) -> None:
         if self.arch not in ARCHITECTURES:
@@ -172,7 +173,8 @@ def build_tiny(cfg: TinyModelConfig, tokenizer, seed: int = 0):
         vision = ResNetConfig(
             num_channels=3, embedding_size=cfg.conv_stem, hidden_sizes=list(cfg.conv_widths), depths=[cfg.conv_depth] * len(cfg.conv_widths),
             layer_type="basic", downsample_in_first_stage=False, hidden_size=cfg.conv_widths[-1],
-            **({"s2ms_node_tokens": cfg.node_tokens, "s2ms_node_threshold": cfg.node_threshold, "s2ms_node_copy": cfg.node_copy}
+            **({"s2ms_node_tokens": cfg.node_tokens, "s2ms_node_threshold": cfg.node_threshold, "s2ms_node_copy": cfg.node_copy,
+                "s2ms_copy_context": cfg.node_copy, "s2ms_heat_context": cfg.heat_context}
                if cfg.node_tokens else {}),
         )
         plain_rope = {**text, "rope_parameters": {"rope_type": "default", "rope_theta": 10000.0}}
@@ -183,9 +185,9 @@ def build_tiny(cfg: TinyModelConfig, tokenizer, seed: int = 0):
 
             model = node_token_model_class()(config)
             if cfg.node_copy:
-                from .tokenizer import number_values
+                from .tokenizer import list_key_codes, number_values
 
-                model.set_number_values(number_values(tokenizer))
+                model.set_number_values(number_values(tokenizer), list_key_codes(tokenizer))
         else:
             model = FastVlmForConditionalGeneration(config)
     elif cfg.arch == "llava":

@@ -15,7 +15,7 @@ from __future__ import annotations
 import re
 from typing import Iterable
 
-__all__ = ["SPECIAL_TOKENS", "CHAT_TEMPLATE", "train_tokenizer", "number_values"]
+__all__ = ["SPECIAL_TOKENS", "CHAT_TEMPLATE", "train_tokenizer", "number_values", "list_key_codes"]
 
 # Numbers, and adjacency entries in runs of up to four; see the module docstring.
 _PIECES = r"-?\d+\.\d+|(?:[0-2],){1,4}"
@@ -89,3 +89,21 @@ def number_values(tokenizer):
         if _DECIMAL.fullmatch(text):
             vals[i] = float(text)
     return vals
+
+
+# A key and its colon; the opening quote may sit in the token before.
+_KEY = re.compile(r'"?([A-Za-z_][A-Za-z_0-9]*)"\s*:')
+
+
+def list_key_codes(tokenizer):
+    """``(vocabulary,)`` long tensor: the last description key a token's text holds
+    (``],"x":[`` -> 1, ``"y"`` -> 2, any other key -> 3), 0 for tokens without one; the copy head
+    reads the list in progress from it (``COPY_KEY_CODES`` in :mod:`.node_tokens`)."""
+    import torch
+
+    codes = torch.zeros(len(tokenizer), dtype=torch.long)
+    for token, i in tokenizer.get_vocab().items():
+        names = _KEY.findall(tokenizer.convert_tokens_to_string([token]))
+        if names:
+            codes[i] = {"x": 1, "y": 2}.get(names[-1], 3)
+    return codes

@@ -7,6 +7,9 @@ import json
 import pytest
 from PIL import Image
 
+import torch
+from transformers import LogitsProcessorList
+
 from sketch2minsurf.evaluation.generate import generate_texts, load_model, load_training
 from sketch2minsurf.training.data import conversation, load_records
 
@@ -100,3 +103,75 @@ def test_fast_vlm_encodes_each_image_once_and_samples_do_not_depend_on_the_batch
     finally:
         gen.ROUND_TOKENS = old_round
     assert generate_texts(net, proc, records, batch_size=4, **{**kw, "seed": 3}) != wide
+
+
+class _ListOfNumbers:
+    """A logits processor for a row writing a list of numbers: a number, then a comma, in turn
+    (every number then is the copy head's choice); row ``b`` ends after ``ends[b]`` new tokens.
+    ``select`` drops rows as generation's rounds do."""
+
+    def __init__(self, number, comma: int, eos: int, ends):
+        self.number, self.comma, self.eos, self.ends, self.start = number, comma, eos, list(ends), None
+
+    def select(self, rows) -> None:
+        self.ends = [self.ends[r] for r in rows]
+
+    def __call__(self, input_ids, scores):
+        if self.start is None:
+            self.start = input_ids.shape[1]
+        out = torch.full_like(scores, float("-inf"))
+        for b, end in enumerate(self.ends):
+            if input_ids.shape[1] - self.start >= end:
+                out[b, self.eos] = 0.0
+            elif self.number[input_ids[b, -1]]:
+                out[b, self.comma] = 0.0
+            else:
+                out[b, self.number] = scores[b, self.number]
+        return out
+
+
+def test_the_copy_head_model_generates_in_rounds_as_it_does_alone(tiny_data, records, tmp_path):
+    """The node-token FastVLM with its copy head keeps per-row state (which picture a row copies
+    from, the list it is writing): when rows end, the others go on in rounds without them, and
+    every row's tokens are those it gets alone."""
+    from tiny_fixtures import tiny_model
+
+    from sketch2minsurf.evaluation import generate as gen
+    from sketch2minsurf.models.tiny import TinyModelConfig, build_tiny, processor_for, save_tiny
+    from sketch2minsurf.models.tokenizer import train_tokenizer
+
+    recs = load_records(tiny_data[0] / "train.jsonl")
+    # Every two-decimal number a token of its own, as in the datasets' tokenizer: the copy acts on those.
+    numbers = [",".join(f"{v / 100:.2f}" for v in range(-100, 101))] * 3
+    tok = train_tokenizer([r.target for r in recs] + [recs[0].prompt] + numbers, 800)
+    cfg = TinyModelConfig(**{**tiny_model("fast_vlm"), "node_tokens": 4, "vocab_size": 800})
+    built = build_tiny(cfg, tok, seed=1)
+    with torch.no_grad():  # a copy head that matters: strong, and different for every list and index
+        built.copy_select.bias.zero_()
+        built.copy_list_select.weight.normal_(0, 4.0, generator=torch.Generator().manual_seed(0))
+        built.copy_index.weight.normal_(0, 4.0, generator=torch.Generator().manual_seed(1))
+    save_tiny(built, processor_for(cfg, tok), tmp_path, {"kind": "tiny-test"})
+    net, proc = load_model(tmp_path, dtype="float32")
+    assert hasattr(net, "select_rows") and gen._image_encoder(net) is None
+    number = net.copy_is_number.bool()
+    comma, eos = tok.convert_tokens_to_ids(","), tok.convert_tokens_to_ids("<|im_end|>")
+    ends = [9, 20, 31, 44][:len(records)]
+    # Each row starts an x list; the rows that end leave the others to write theirs in rounds.
+    texts = [proc.apply_chat_template(conversation(1, r.prompt), tokenize=False, add_generation_prompt=True) + '{"node_count":4,"x":['
+             for r in records]
+    images = [Image.open(r.images[0]).convert("RGB") for r in records]
+
+    def run(rows, step):
+        with gen._Padding(proc.tokenizer) as pad, torch.no_grad():
+            enc = proc(text=[texts[i] for i in rows], images=[images[i] for i in rows], padding=True, return_tensors="pt")
+            procs = [_ListOfNumbers(number, comma, eos, [ends[i] for i in rows])]
+            kw = dict(do_sample=False, pad_token_id=pad, eos_token_id=[eos], logits_processor=LogitsProcessorList(procs))
+            return gen._generate_in_rounds(net, enc, kw, procs, 60, step, [eos])
+
+    def ended(tokens):  # a row's tokens up to its end (after it, the round pads)
+        return tokens[:tokens.index(eos) + 1]
+
+    together = [ended(t) for t in run(list(range(len(records))), 4)]
+    alone = [ended(run([i], 60)[0]) for i in range(len(records))]
+    assert [len(t) for t in together] == [e + 1 for e in ends]  # each row ends where it was told
+    assert together == alone

@@ -104,6 +104,101 @@ def test_the_copy_head_makes_the_attended_node_coordinate_the_likeliest_number()
     assert model.copy_first_image[0].tolist() == [0, 2] and torch.isfinite(out.logits).all()
 
 
+def _copy_model(texts, vocab: int = 400, tokens: int = 4):
+    from sketch2minsurf.models.tiny import TinyModelConfig, build_tiny
+    from sketch2minsurf.models.tokenizer import train_tokenizer
+
+    tok = train_tokenizer(texts, vocab)
+    cfg = TinyModelConfig.from_dict({**tiny_model("fast_vlm"), "node_tokens": tokens, "vocab_size": vocab})
+    return build_tiny(cfg, tok).eval(), tok, cfg
+
+
+_DESCRIPTION = '{"node_count":3,"adjacency":[[0,1,0],[1,0,1],[0,1,0]],"x":[-0.5,0.3,0.9],"y":[0.2,-0.4,0.9],"z":[0.0,0.1,0.2],"size":[0.1,0.1,0.1]}'
+
+
+def test_the_list_context_gives_every_position_its_list_and_the_index_of_the_next_entry():
+    from sketch2minsurf.models.tokenizer import list_key_codes
+
+    # Numbers in the texts' own ranges, so that the tokenizer isolates them as it does the datasets'.
+    model, tok, _ = _copy_model([_DESCRIPTION] * 3 + ["-0.5 0.3 0.9 0.2 -0.4 0.0 0.1"] * 20, vocab=500)
+    codes = list_key_codes(tok)
+    assert {int(codes[tok.convert_tokens_to_ids(t)]) for t in tok.get_vocab() if 'x":' in tok.convert_tokens_to_string([t])} == {1}
+    ids = torch.tensor([tok(_DESCRIPTION)["input_ids"]])
+    key, number, index = model.list_context(ids, fresh=True)
+    text = [tok.decode([i]) for i in ids[0].tolist()]
+    numbers = [(text[j], int(key[0, j]), int(index[0, j - 1])) for j in range(1, len(text)) if number[0, j]]
+    # Each number sees, at the position before it, its own list and how many entries came first.
+    assert [(k, i) for _, k, i in numbers[:6]] == [(1, 0), (1, 1), (1, 2), (2, 0), (2, 1), (2, 2)]
+    assert {k for _, k, _ in numbers[6:]} == {3}  # z and size: neither x nor y
+    # Generation feeds the tokens in pieces: carried over, the context is the same.
+    head = model.list_context(ids[:, :17], fresh=True)
+    tail = model.list_context(ids[:, 17:], fresh=False)
+    for whole, a, b in zip((key, number, index), head, tail):
+        assert torch.equal(whole, torch.cat([a, b], 1))
+    assert not torch.equal(model.list_context(ids[:, 17:], fresh=True)[0], key[:, 17:])
+
+
+def test_the_copy_head_copies_the_kth_node_of_the_list_by_its_index():
+    from sketch2minsurf.models.node_tokens import COPY_DIM
+    from sketch2minsurf.models.tokenizer import number_values
+
+    model, tok, cfg = _copy_model(['{"x":[%s]}' % ",".join(f"{v / 100:.2f}" for v in range(-100, 101, 3))] * 5)
+    k = model.copy_index.num_embeddings - 1
+    feats = torch.zeros(1, k, model.copy_key.in_features)
+    feats[0, :, -k:] = torch.eye(k)  # the place one-hots, the node features' last columns
+    x = torch.tensor([[0.5, -0.35, 0.8, 0.1]])
+    model.model.vision_tower.copy_nodes = (feats, x, torch.zeros_like(x), torch.ones_like(x, dtype=torch.bool))
+    model.copy_first_image = (torch.tensor([0]), torch.tensor([True]))
+    with torch.no_grad():
+        for m in (model.copy_query, model.copy_key, model.copy_select):
+            m.weight.zero_()
+            m.bias.zero_()
+        model.copy_key.weight[:k, -k:] = torch.eye(k)
+        model.copy_index.weight.zero_()
+        model.copy_index.weight[:k, :k] = 40.0 * torch.eye(k)
+        model.copy_list_select.weight[2 * 1 + 0] = torch.tensor([30.0, 0.0, 0.0])  # in "x", after a comma: copy x
+        model.copy_list_select.weight[2 * 3 + 0] = torch.tensor([0.0, 0.0, 30.0])  # another list: neither
+        hidden = torch.zeros(1, 5, cfg.hidden_size)
+        key = torch.tensor([[1, 1, 1, 1, 3]])
+        model.copy_context = (key, torch.zeros_like(key, dtype=torch.bool), torch.tensor([[0, 1, 2, 3, 0]]))
+        bias = model.copy_bias(hidden)
+        values = number_values(tok)
+        number = ~torch.isnan(values)
+        best = [values[number][bias[0, j][number].argmax()].item() for j in range(4)]
+        assert best == pytest.approx(x[0].tolist(), abs=0.015)
+        assert bias[0, 4].abs().max() < 1e-3
+        assert COPY_DIM >= k
+        # generate's prefill asks for the last position's logits only: the context's last column.
+        assert torch.equal(model.copy_bias(hidden[:, -2:]), bias[:, -2:])
+
+
+def test_cached_generation_copies_as_the_whole_sequence_does():
+    model, tok, cfg = _copy_model([_DESCRIPTION] * 3 + ["-0.5 0.3 0.9 0.2 -0.4 0.0 0.1"] * 20, vocab=500)
+    with torch.no_grad():
+        for p in (model.copy_list_select.weight, model.copy_index.weight):
+            p.normal_(0, 3.0)
+    image = model.config.image_token_id
+    prompt = torch.tensor([[image] * model.config.image_seq_length + tok('{"node_count":3,"adjacency":[[0,1,0],[1,0,1],[0,1,0]],"x":[')["input_ids"]])
+    pixels = torch.rand(1, 3, cfg.image_size, cfg.image_size)
+    # Numbers and commas in turn, so that every step's choice is the copy head's.
+    numbers = model.copy_is_number.nonzero().flatten().tolist()
+    comma = tok.convert_tokens_to_ids(",")
+
+    def allowed(_, ids):
+        return [comma] if model.copy_is_number[ids[-1]] > 0 else numbers
+
+    with torch.no_grad():
+        out = model.generate(input_ids=prompt, pixel_values=pixels, max_new_tokens=12, min_new_tokens=12, do_sample=False,
+                             prefix_allowed_tokens_fn=allowed)
+        logits = model(input_ids=out, pixel_values=pixels).logits[0]
+    new = out[0, prompt.shape[1]:]
+    assert sum(model.copy_is_number[new] > 0) == 6
+    # Every number generate chose step by step, from its cache, is the whole sequence's choice.
+    for j, token in enumerate(new.tolist()):
+        if token != comma:
+            assert numbers[int(logits[prompt.shape[1] - 1 + j, numbers].argmax())] == token
+
+
 def test_the_copy_loss_points_each_x_and_y_at_the_nearest_found_node_and_the_rest_at_neither():
     from types import SimpleNamespace
 

@@ -50,15 +50,17 @@ size are the language model's own.
 
 Which list a number belongs to and its place in that list are not left to the language model's
 hidden state either. A tiny language model that has just written a comma does not know reliably
-whether it is inside ``"x"``, ``"y"`` or ``"z"``: supervised, its selector said "x" with 0.1-0.5
-after an x list's first entry (the commas of the other lists, labelled "neither", outnumber the
-x list's), and the copied x stayed 0.075 off where y reached 0.03. The head therefore also reads
-the description's own structure from the tokens written so far: the key of the list in progress
+whether it is inside ``"x"``, ``"y"`` or ``"z"``, nor how many entries the list holds, so the
+head also reads the description's own structure from the tokens written so far: the key of the list in progress
 (``"x"``, ``"y"``, another key or none yet, from ``copy_key_codes``, each token's last key) with
 whether the current token is a number adds a learnt row of selector logits, and the number of
 numbers written since that key (the index of the next entry) a learnt vector to the query, which
 the node tokens' place one-hots in the keys can match. Both are counted by the same cumulative
-sums over the training sequence and carried from step to step in generation.
+sums over the training sequence and carried from step to step in generation. It did not bring
+x's error down to y's (docs/learning-check.md): teacher forcing runs in the truth's node order,
+which differs from the tower's for about a fifth of the nodes, and there the copy by place is
+far off in x (0.49) and close in y (0.11), so the language model's loss teaches the selector to
+distrust x.
 """
 
 from __future__ import annotations

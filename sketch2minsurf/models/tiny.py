@@ -91,6 +91,9 @@ class TinyModelConfig:
                              "and needs two or more conv_widths (the heatmap reads the stride-8 stage); 0 gives the plain grid tokens")
         if not 0.0 < self.node_threshold < 1.0:
             raise ValueError(f"base_model.model.node_threshold: {self.node_threshold} must lie in (0, 1) (a heat)")
+        for name in ("node_copy", "heat_context"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"base_model.model.{name}: {getattr(self, name)!r} must be true or false")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any] | None) -> "TinyModelConfig":

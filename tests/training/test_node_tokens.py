@@ -64,6 +64,9 @@ def test_bad_node_token_settings_name_the_fix():
     assert node_token_count(TinyModelConfig(arch="llava")) == 0 and node_token_count(TinyModelConfig()) == 16
     with pytest.raises(ValueError, match="node_threshold"):
         TinyModelConfig(node_tokens=4, node_threshold=1.5)
+    for name in ("node_copy", "heat_context"):
+        with pytest.raises(ValueError, match=f"base_model.model.{name}: 'yes' must be true or false"):
+            TinyModelConfig.from_dict({name: "yes"})
 
 
 def test_the_copy_head_makes_the_attended_node_coordinate_the_likeliest_number():

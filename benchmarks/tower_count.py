@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from sketch2minsurf.training.heatmap import focal_loss, heat_stage, heat_target, make_heat_head, peak_counts
+from sketch2minsurf.training.heatmap import HEAT_SIGMAS, focal_loss, heat_stage, heat_target, make_heat_head, peak_counts
 
 THRESHOLDS = (0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6)
 SETS = ("line", "overlay", "sketch", "sketch_overlay", "scan", "freehand")
@@ -104,7 +104,7 @@ def run(params_file: str, data: Path, model_over: dict, pretrain_over: dict, hea
         target = torch.cat([torch.from_numpy(dense_targets(records[i].gt, grid)) for i in idx for _ in records[i].images])
         loss, parts = dense_loss(head(captured[0]), target, p.count_class_weight, p.presence_weight)
         if heat_head is not None:
-            heat = torch.cat([torch.from_numpy(heat_target(records[i].gt, heat_grid))[None] for i in idx for _ in records[i].images])
+            heat = torch.cat([torch.from_numpy(heat_target(records[i].gt, heat_grid, HEAT_SIGMAS[cfg.heat_stride]))[None] for i in idx for _ in records[i].images])
             hl = focal_loss(heat_head(extra[0])[:, 0], heat)
             loss = loss + hl
             parts["heatmap"] = float(hl.detach())

@@ -18,7 +18,7 @@ import json
 from functools import lru_cache
 from itertools import chain
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -36,6 +36,7 @@ __all__ = [
     "get_version",
     "describe",
     "description_dict",
+    "reorder_description",
     "ParseResult",
     "parse",
     "MAX_NODES",
@@ -115,6 +116,23 @@ def description_dict(skeleton: Skeleton, version: str) -> dict[str, Any]:
 def describe(skeleton: Skeleton, version: str) -> str:
     """One line of JSON: the description of a camera-frame skeleton for ``version``."""
     return json.dumps(description_dict(skeleton, version), separators=(",", ":"))
+
+
+def reorder_description(text: str, order: Sequence[int]) -> str:
+    """The one-line description ``text`` with its nodes renumbered: new node ``k`` is old node
+    ``order[k]`` in every per-node list (``x``, ``y``, ``z``, ``size``) and in the adjacency's rows
+    and columns; the other keys and the key order stay. The same skeleton, listed in another order."""
+    obj = json.loads(text)
+    order = [int(k) for k in order]
+    n = len(obj["x"])
+    if sorted(order) != list(range(n)):
+        raise ValueError(f"order must be a permutation of 0..{n - 1}, got {order}")
+    for key in ("x", "y", "z", "size"):
+        if key in obj:
+            obj[key] = [obj[key][k] for k in order]
+    if "adjacency" in obj:
+        obj["adjacency"] = [[obj["adjacency"][i][j] for j in order] for i in order]
+    return json.dumps(obj, separators=(",", ":"))
 
 
 # ------------------------------------------------------------------------------- parsing

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from _strategies import skeletons
-from sketch2minsurf.description import VERSIONS, describe, description_dict, parse
+from sketch2minsurf.description import VERSIONS, describe, description_dict, parse, reorder_description
 from sketch2minsurf.frames import camera_to_pixel, pixel_to_camera, reading_order, relative_anchor, to_frame
 from sketch2minsurf.skeleton import Skeleton, SkeletonError
 
@@ -79,6 +79,25 @@ def test_round_trip_keeps_graph_and_coordinates_within_rounding(version, s):
         assert np.abs(r.skeleton.sizes - s.sizes).max() <= 0.005 + 1e-9
     else:
         assert not r.skeleton.has_any_size
+
+
+@given(s=skeletons(max_nodes=16), data=st.data())
+def test_a_reordered_description_lists_the_same_skeleton_in_the_new_order(s, data):
+    order = data.draw(st.permutations(range(s.n_nodes)))
+    for version in VERSIONS:
+        text = describe(s, version)
+        assert reorder_description(text, range(s.n_nodes)) == text
+        out = reorder_description(text, order)
+        assert list(json.loads(out)) == list(json.loads(text))
+        before, after = parse(text, version).skeleton, parse(out, version).skeleton
+        assert np.array_equal(after.adjacency, before.permuted(order).adjacency)
+        assert np.array_equal(after.positions, before.positions[list(order)])
+
+
+def test_reordering_needs_a_permutation_of_the_nodes():
+    text = describe(ring(), "v4")
+    with pytest.raises(ValueError, match="order must be a permutation of 0..3"):
+        reorder_description(text, [0, 1, 1, 2])
 
 
 def test_pixel_mapping_matches_the_render_contract():

@@ -74,7 +74,8 @@ __all__ = ["NODE_COUNT_CLASSES", "HEAT_STAGE", "COPY_DIM", "COPY_KEY_CODES", "no
 
 #: One-hot classes of the node count in every node token (0 .. 16; more are clipped to 16).
 NODE_COUNT_CLASSES = 17
-#: Index into the ResNet encoder's hidden states of the stride-8 stage (embedding, stage 1, stage 2, ...).
+#: Index into the ResNet encoder's hidden states (embedding, stage 1, stage 2, ...) of the stage the
+#: heatmap reads by default: the stride-8 one (``s2ms_heat_stage``, models/tiny.py's ``heat_stride``).
 HEAT_STAGE = 2
 _FREQS = (1.0, 2.0, 4.0, 8.0)
 #: Width of the copy head's queries and keys.
@@ -128,7 +129,9 @@ def _make_classes():
             super().__init__(config)
             self.node_tokens = int(config.s2ms_node_tokens)
             self.node_threshold = float(getattr(config, "s2ms_node_threshold", 0.4))
-            fine, last = config.hidden_sizes[1], config.hidden_sizes[-1]
+            # Folders written before the stride was a setting read the stride-8 stage.
+            self.heat_stage = int(getattr(config, "s2ms_heat_stage", HEAT_STAGE))
+            fine, last = config.hidden_sizes[self.heat_stage - 1], config.hidden_sizes[-1]
             self.heat_head = make_heat_head(fine)
             # What is a node along a tube depends on the whole tube; the stride-8 stage sees ~1/4 of the picture.
             self.heat_context = torch.nn.Conv2d(last, fine, 1) if getattr(config, "s2ms_heat_context", False) else None
@@ -138,7 +141,7 @@ def _make_classes():
         def forward(self, pixel_values, output_hidden_states=None, return_dict=None, **kwargs):
             encoded = self.encoder(self.embedder(pixel_values), output_hidden_states=True, return_dict=True)
             grid = encoded.last_hidden_state
-            fine = encoded.hidden_states[HEAT_STAGE]
+            fine = encoded.hidden_states[self.heat_stage]
             if self.heat_context is None:
                 self.heat_logits = self.heat_head(fine)
             else:

@@ -64,6 +64,7 @@ class TinyModelConfig:
     node_tokens: int = field(default=16, metadata={"help": "fast_vlm: this many node tokens after the grid tokens, one per detected node (models/node_tokens.py); 0: none"})
     node_threshold: float = field(default=0.4, metadata={"help": "fast_vlm with node_tokens: the heat above which a peak is a node"})
     node_copy: bool = field(default=True, metadata={"help": "fast_vlm with node_tokens (no effect without them): the output layer can copy a node token's x or y into a number (models/node_tokens.py)"})
+    heat_stride: int = field(default=8, metadata={"help": "fast_vlm with node_tokens: the node heatmap's cell in pixels, 8 (the ResNet's second stage) or 4 (its first: nodes closer than two 8-pixel cells are told apart)"})
     heat_context: bool = field(default=True, metadata={"help": "fast_vlm with node_tokens: the heatmap head also reads the last stage, upsampled (a feature pyramid's top-down path; the tower's count on sketches 0.44 -> 0.52)"})
 
     def __post_init__(self) -> None:
@@ -91,6 +92,8 @@ class TinyModelConfig:
                              "and needs two or more conv_widths (the heatmap reads the stride-8 stage); 0 gives the plain grid tokens")
         if not 0.0 < self.node_threshold < 1.0:
             raise ValueError(f"base_model.model.node_threshold: {self.node_threshold} must lie in (0, 1) (a heat)")
+        if self.heat_stride not in (4, 8) or isinstance(self.heat_stride, bool):
+            raise ValueError(f"base_model.model.heat_stride: {self.heat_stride!r} must be 8 or 4 (pixels per heatmap cell)")
         for name in ("node_copy", "heat_context"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"base_model.model.{name}: {getattr(self, name)!r} must be true or false")
@@ -100,6 +103,12 @@ class TinyModelConfig:
         d = dict(d or {})
         reject_unknown_keys(cls, d, "base_model.model: unknown key(s)")
         return cls(**d)
+
+
+def heat_stage_index(stride: int) -> int:
+    """Index into fast_vlm's ResNet hidden states (stem, stage 1, stage 2, ...) of the stage whose
+    cells are ``stride`` pixels: the stem and the first stage are at 4, each later stage doubles it."""
+    return {4: 1, 8: 2}[stride]
 
 
 def token_stride(cfg: TinyModelConfig) -> int:
@@ -177,7 +186,8 @@ def build_tiny(cfg: TinyModelConfig, tokenizer, seed: int = 0):
             num_channels=3, embedding_size=cfg.conv_stem, hidden_sizes=list(cfg.conv_widths), depths=[cfg.conv_depth] * len(cfg.conv_widths),
             layer_type="basic", downsample_in_first_stage=False, hidden_size=cfg.conv_widths[-1],
             **({"s2ms_node_tokens": cfg.node_tokens, "s2ms_node_threshold": cfg.node_threshold, "s2ms_node_copy": cfg.node_copy,
-                "s2ms_copy_context": cfg.node_copy, "s2ms_heat_context": cfg.heat_context}
+                "s2ms_copy_context": cfg.node_copy, "s2ms_heat_context": cfg.heat_context,
+                "s2ms_heat_stage": heat_stage_index(cfg.heat_stride)}
                if cfg.node_tokens else {}),
         )
         plain_rope = {**text, "rope_parameters": {"rope_type": "default", "rope_theta": 10000.0}}

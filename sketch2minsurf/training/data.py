@@ -185,8 +185,10 @@ class S2MSCollator:
         return im
 
     def encode(self, rec: Record) -> dict[str, Any]:
-        import torch
+        return self._item(rec, self._pixels(rec), rec.target)
 
+    def _pixels(self, rec: Record):
+        """The processor's output for the record's prompt and pictures (augmented when ``augment``)."""
         paths = self.image_override.get(rec.id, rec.images)
         key = (tuple(paths), rec.prompt)
         cache = self._enc_cache if self.augment is None else None
@@ -198,8 +200,13 @@ class S2MSCollator:
             enc = self.processor(text=[self._prompt_text(len(images), rec.prompt)], images=images, return_tensors="pt")
             if cache is not None:
                 cache[key] = enc
+        return enc
+
+    def _item(self, rec: Record, enc, target_text: str) -> dict[str, Any]:
+        import torch
+
         prompt_ids = enc["input_ids"][0]
-        target = self.tok(rec.target, add_special_tokens=False)["input_ids"] + [self.eos]
+        target = self.tok(target_text, add_special_tokens=False)["input_ids"] + [self.eos]
         room = self.max_length - len(prompt_ids)
         if room < 2:
             raise ValueError(f"record {rec.id}: the prompt with its images is {len(prompt_ids)} tokens; raise train.max_length above it")
@@ -214,10 +221,15 @@ class S2MSCollator:
                 item[k] = torch.cat([enc[k][0], torch.zeros_like(target)])
         return item
 
-    def __call__(self, records: Sequence[Record]) -> dict[str, Any]:
+    def __call__(self, records: Sequence[Record], retarget=None) -> dict[str, Any]:
+        """With ``retarget`` (``(records, processor outputs) -> target texts``) the answers are the
+        texts it returns for the very pictures of the batch (augmented ones included), kept as
+        ``s2ms_targets``; otherwise the records' own."""
         import torch
 
-        items = [self.encode(r) for r in records]
+        encs = [self._pixels(r) for r in records]
+        texts = list(retarget(records, encs)) if retarget is not None else [r.target for r in records]
+        items = [self._item(r, e, t) for r, e, t in zip(records, encs, texts)]
         width = max(len(it["input_ids"]) for it in items)
 
         def padded(key: str, fill: int):
@@ -239,4 +251,6 @@ class S2MSCollator:
         for k in items[0]["extra"]:
             batch[k] = torch.cat([it["extra"][k] for it in items], dim=0)
         batch["s2ms_gt"] = [r.gt for r in records]
+        if retarget is not None:
+            batch["s2ms_targets"] = texts
         return batch

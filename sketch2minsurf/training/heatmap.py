@@ -13,10 +13,13 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["HEAT_STRIDE", "HEAT_SIGMA", "heat_target", "focal_loss", "peak_counts", "heat_stage", "make_heat_head"]
+__all__ = ["HEAT_STRIDE", "HEAT_SIGMA", "HEAT_SIGMAS", "heat_target", "focal_loss", "peak_counts", "heat_stage", "make_heat_head"]
 
-#: Pixels per heatmap cell (the ResNet's second stage) and the Gaussian's width in cells.
+#: Pixels per heatmap cell by default (the ResNet's second stage) and the Gaussian's width in cells.
 HEAT_STRIDE, HEAT_SIGMA = 8, 0.8
+#: The Gaussian's width in cells per stride: 6.4 pixels at stride 8, 4.8 at stride 4, narrower in
+#: pixels so that two close nodes keep two peaks.
+HEAT_SIGMAS = {8: HEAT_SIGMA, 4: 1.2}
 
 
 def heat_target(gt, grid: int, sigma: float = HEAT_SIGMA) -> np.ndarray:
@@ -53,11 +56,15 @@ def peak_counts(heat, thresholds) -> dict[float, list[int]]:
 
 
 def heat_stage(model, cfg):
-    """``(module, channels, grid)``: the fast_vlm ResNet stage at stride 8 whose output the heatmap reads."""
+    """``(module, channels, grid)``: the fast_vlm ResNet stage whose output the heatmap reads, at
+    ``cfg.heat_stride`` (8 by default) pixels a cell."""
+    from sketch2minsurf.models.tiny import heat_stage_index
+
     if cfg.arch != "fast_vlm" or len(cfg.conv_widths) < 2:
         raise ValueError("base_model.pretrain.heatmap_weight needs arch fast_vlm with two or more conv_widths "
                          f"(the heatmap reads the ResNet's stride-8 stage); got arch {cfg.arch}: set heatmap_weight to 0")
-    return model.model.vision_tower.encoder.stages[1], cfg.conv_widths[1], cfg.image_size // HEAT_STRIDE
+    stage = heat_stage_index(cfg.heat_stride) - 1
+    return model.model.vision_tower.encoder.stages[stage], cfg.conv_widths[stage], cfg.image_size // cfg.heat_stride
 
 
 def make_heat_head(channels: int):

@@ -50,6 +50,7 @@ Recipe (:func:`pretrain_tiny`):
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
@@ -64,7 +65,7 @@ from sketch2minsurf.models.tiny import TinyModelConfig
 from sketch2minsurf.models.tokenizer import number_values
 from sketch2minsurf.settings import from_mapping
 
-__all__ = ["PretrainParams", "BaseModelParams", "PretrainCapError", "dense_targets", "dense_loss", "dense_counts", "dense_head_of", "COUNT_CLASSES", "pretrain_tiny", "DENSE_CHANNELS",
+__all__ = ["tower_order", "PretrainParams", "BaseModelParams", "PretrainCapError", "dense_targets", "dense_loss", "dense_counts", "dense_head_of", "COUNT_CLASSES", "pretrain_tiny", "DENSE_CHANNELS",
            "DENSE_HEAD"]
 
 #: Per-cell channels of :func:`dense_targets`: node presence, solid edge, virtual edge (the three
@@ -124,6 +125,7 @@ class PretrainParams:
     presence_weight: float = field(default=4.0, metadata={"help": "weight of a node cell's presence in the dense loss (empty cells weigh 1)"})
     pointer_weight: float = field(default=0.0, metadata={"help": "weight of the pointer loss: one attention head per layer of pointer_layers looks at the image token of the node whose number comes next"})
     copy_weight: float = field(default=1.0, metadata={"help": "with model.node_copy: weight of the copy head's supervision (which node token, x or y or neither) in the joint phase"})
+    tower_order: bool = field(default=False, metadata={"help": "with model.node_copy: teacher-force every description in the tower's node order (each true node placed as the detected node it matches), the order the model writes in"})
     pointer_layers: int = field(default=2, metadata={"help": "the last this many language-model layers have a pointer head (head 0)"})
     augment: float = field(default=0.5, metadata={"help": "share of training pictures given other paper, ink, noise and blur (training/augment.py); 0: none"})
     number_sigma: float = field(default=0.05, metadata={"help": "a loss that knows numbers: a number token's target spread over the number tokens by a Gaussian of this width (0: plain one-hot)"})
@@ -143,6 +145,8 @@ class PretrainParams:
             raise ValueError(f"params base_model.pretrain.heatmap_weight: {self.heatmap_weight} must be >= 0 (0 turns it off)")
         if self.copy_weight < 0:
             raise ValueError(f"params base_model.pretrain.copy_weight: {self.copy_weight} must be >= 0 (0 leaves the copy head to the language model's loss)")
+        if not isinstance(self.tower_order, bool):
+            raise ValueError(f"params base_model.pretrain.tower_order: {self.tower_order!r} must be true or false")
         if self.number_sigma < 0:
             raise ValueError(f"params base_model.pretrain.number_sigma: {self.number_sigma} must be >= 0 (0 turns it off)")
 
@@ -350,6 +354,65 @@ def _copy_loss(model, labels, records, tokenizer):
     return loss
 
 
+def tower_order(truth: np.ndarray, found: np.ndarray, radius: float = COPY_MATCH) -> list[int]:
+    """The true nodes (camera ``(n, 2+)``) in the order the tower lists the nodes it found
+    (``found``, ``(m, 2)``, in the tower's reading order), ``order[k]`` being the true node written
+    k-th: each true node matched one to one to a found node within ``radius`` (the nearest pairs,
+    Hungarian) in its node's place, then the ones the tower missed, in the order given. Missed
+    nodes go last so that they shift no found node's place: the k-th found node is then the k-th
+    written one, up to the tower's false finds."""
+    from scipy.optimize import linear_sum_assignment
+
+    n = len(truth)
+    place = np.full(n, np.inf)
+    if len(found) and n:
+        d = np.hypot(truth[:, None, 0] - found[None, :, 0], truth[:, None, 1] - found[None, :, 1])
+        rows, cols = linear_sum_assignment(d)
+        near = d[rows, cols] <= radius
+        place[rows[near]] = cols[near]
+    return [int(k) for k in np.argsort(place, kind="stable")]
+
+
+def _tower_order_targets(model):
+    """The collator's ``retarget`` (training/data.py) for ``tower_order``: every record's
+    description with its nodes in the order the frozen tower finds them in the record's (augmented)
+    first picture. Teacher forcing in the truth's reading order disagrees with the tower's for
+    about a fifth of the nodes (near ties in height swap places), and there the copy head's k-th
+    node token is another node, so the language model's loss taught the copy head to distrust x."""
+    import torch
+
+    from sketch2minsurf.description import reorder_description
+    from sketch2minsurf.frames import reading_order
+
+    tower = model.model.vision_tower
+
+    def retarget(records, encs):
+        texts = [r.target for r in records]
+        if not records:
+            return texts
+        with torch.no_grad():
+            tower(pixel_values=torch.cat([e["pixel_values"][:1] for e in encs]))
+        xs, ys, present = tower.node_x.numpy(), tower.node_y.numpy(), tower.node_present.numpy()
+        for b, rec in enumerate(records):
+            if rec.gt is None or rec.gt.n_nodes < 2:
+                continue
+            on = present[b]
+            # The descriptions list the nodes in reading order (frames.py), the skeleton in its own.
+            listed = rec.gt.positions[reading_order(rec.gt.positions)]
+            written = json.loads(rec.target)
+            if not np.allclose(written["x"], listed[:, 0], atol=0.011) or not np.allclose(written["y"], listed[:, 1], atol=0.011):
+                continue  # the relative frame (v1, v2): its first node is the origin, which another order would move
+            order = tower_order(listed, np.column_stack([xs[b][on], ys[b][on]]))
+            retarget.answers += 1
+            if order != list(range(rec.gt.n_nodes)):
+                texts[b] = reorder_description(rec.target, order)
+                retarget.rewritten += 1
+        return texts
+
+    retarget.answers = retarget.rewritten = 0  # camera-frame answers seen, and those given another order
+    return retarget
+
+
 def _pointer_loss(attentions, batch_ids, labels, records, tokenizer, image_token_id: int, grid: int, layers: int, nodes: int = 0):
     """Mean ``-log`` attention of head 0 in the last ``layers`` layers, from the position that
     predicts a node's number to the image token (of the first image) whose cell holds that node,
@@ -414,6 +477,9 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     from .data import S2MSCollator
 
     p = params.pretrain
+    if p.tower_order and not (params.model.node_tokens and params.model.node_copy and p.vision_lr_scale == 0):
+        raise ValueError("params base_model.pretrain.tower_order needs base_model.model.node_tokens > 0, node_copy: true and "
+                         "base_model.pretrain.vision_lr_scale: 0 (the order the frozen tower found the nodes in); else set tower_order: false")
     torch.set_num_threads(p.num_threads)
     torch.manual_seed(p.seed)
     rng = np.random.default_rng(p.seed)
@@ -481,9 +547,9 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
             image_features(model, {k: torch.cat([px[k] for px in pixels]) for k in pixels[0]})
             dense, parts = dense_loss(head(captured[0]), dense_of(idx), p.count_class_weight, p.presence_weight)
             if heat_hook is not None:
-                from .heatmap import focal_loss, heat_target
+                from .heatmap import HEAT_SIGMAS, focal_loss, heat_target
 
-                heat = torch.cat([torch.from_numpy(heat_target(records[i].gt, heat_grid))[None] for i in idx for _ in records[i].images])
+                heat = torch.cat([torch.from_numpy(heat_target(records[i].gt, heat_grid, HEAT_SIGMAS[params.model.heat_stride]))[None] for i in idx for _ in records[i].images])
                 focal = focal_loss((early[0] if nodes else heat_head(early[0]))[:, 0], heat)
                 dense = dense + p.heatmap_weight * focal
                 parts["heatmap"] = float(focal.detach())
@@ -524,14 +590,17 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     image_token_id = tok.convert_tokens_to_ids("<|image_pad|>")
     numbers = number_values(tok) if p.number_sigma > 0 else None
     copying = p.copy_weight > 0 and getattr(model, "node_copy", False)
+    retarget = _tower_order_targets(model) if p.tower_order else None
     bar = progress_bar(range(p.steps), desc="pretrain", unit="step", disable=not progress)
     step = -1
     for step in bar:
         idx = batches.take(min(p.batch_size, len(records)))
         batch_recs = [records[i] for i in idx]
-        batch = collate(batch_recs)
+        batch = collate(batch_recs, retarget)
         labels = batch.pop("labels")
         batch.pop("s2ms_gt")
+        if retarget is not None:  # the copy loss reads the numbers of the answers taught
+            batch_recs = [dataclasses.replace(r, target=t) for r, t in zip(batch_recs, batch.pop("s2ms_targets"))]
         captured.clear()
         out = model(**batch, output_attentions=pointing)
         lm = _lm_loss(out.logits, labels, p.count_weight, numbers, p.number_sigma)
@@ -572,6 +641,8 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
         "params": {"model": asdict(params.model), "pretrain": asdict(p)},
         "n_parameters": sum(x.numel() for x in model.parameters()), "log": log,
     }
+    if retarget is not None:
+        summary["tower_order"] = {"answers": retarget.answers, "rewritten": retarget.rewritten}
     save_tiny(model, processor, out_dir, {"kind": "tiny", **summary["params"]})
     # The dense head is no part of the model; kept beside it for diagnostics (dense_head_of).
     from safetensors.torch import save_file

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 import torch
 
@@ -67,6 +69,24 @@ def test_bad_node_token_settings_name_the_fix():
     for name in ("node_copy", "heat_context"):
         with pytest.raises(ValueError, match=f"base_model.model.{name}: 'yes' must be true or false"):
             TinyModelConfig.from_dict({name: "yes"})
+    with pytest.raises(ValueError, match="heat_stride: 16 must be 8 or 4"):
+        TinyModelConfig(heat_stride=16)
+
+
+@pytest.mark.parametrize("stride", [8, 4])
+def test_the_heatmap_reads_the_stage_of_its_stride(stride):
+    from sketch2minsurf.models.tiny import TinyModelConfig, build_tiny
+    from sketch2minsurf.models.tokenizer import train_tokenizer
+    from sketch2minsurf.training.heatmap import heat_stage
+
+    cfg = TinyModelConfig(arch="fast_vlm", image_size=224, heat_stride=stride)
+    model = build_tiny(cfg, train_tokenizer(['{"x":[0.1]}'] * 3, 300), seed=0)
+    tower = model.model.vision_tower
+    _, channels, grid = heat_stage(model, cfg)
+    assert tower.heat_head[0].in_channels == channels == cfg.conv_widths[0 if stride == 4 else 1] and grid == 224 // stride
+    with torch.no_grad():
+        tower(pixel_values=torch.rand(1, 3, 224, 224))
+    assert tower.heat_logits.shape == (1, 1, grid, grid)
 
 
 def test_the_copy_head_makes_the_attended_node_coordinate_the_likeliest_number():
@@ -236,6 +256,52 @@ def test_the_copy_loss_points_each_x_and_y_at_the_nearest_found_node_and_the_res
 
     assert loss(want_token) < 1e-3
     assert loss({q: 1 - j for q, j in want_token.items()}) > 10  # pointing at the other node costs
+
+
+def test_the_tower_order_lists_found_nodes_in_the_towers_places_and_missed_ones_last():
+    import numpy as np
+
+    from sketch2minsurf.training.pretrain import tower_order
+
+    truth = np.array([[-0.5, 0.5], [0.5, 0.52], [-0.5, -0.5], [0.5, -0.5]])
+    # The tower lists node 1 before node 0 (0.02 apart in height), found node 2 0.04 off, missed
+    # node 3, and found something 0.3 from every true node.
+    found = np.array([[0.49, 0.5], [-0.5, 0.49], [0.0, 0.0], [-0.47, -0.52]])
+    assert tower_order(truth, found) == [1, 0, 2, 3]
+    assert tower_order(truth, found[[1, 0, 3]]) == [0, 1, 2, 3]
+    assert tower_order(truth, np.zeros((0, 2))) == [0, 1, 2, 3]  # nothing found: the order given
+    assert tower_order(truth[[2, 3, 0, 1]], found) == [3, 2, 0, 1]
+
+
+def test_tower_order_targets_rewrite_camera_frame_answers_in_the_order_the_tower_found():
+    from types import SimpleNamespace
+
+    from sketch2minsurf.description import describe, reorder_description
+    from sketch2minsurf.frames import reading_order
+    from sketch2minsurf.skeleton import Skeleton
+    from sketch2minsurf.training.data import Record
+    from sketch2minsurf.training.pretrain import _tower_order_targets
+
+    gt = Skeleton([[0.5, 0.5, 0.0], [-0.5, 0.52, 0.0], [0.0, -0.5, 0.1]], [0.1, 0.1, 0.1], [(0, 1), (1, 2)], ["solid", "virtual"])
+
+    class Tower:  # what NodeTokenResNet leaves behind: its peaks, present ones first in its order
+        def __call__(self, pixel_values):
+            self.calls = len(pixel_values)
+            self.node_x = torch.tensor([[0.52, -0.5, 0.0, 0.0]] * self.calls)
+            self.node_y = torch.tensor([[0.51, 0.5, -0.5, 0.0]] * self.calls)
+            self.node_present = torch.tensor([[True, True, True, False]] * self.calls)
+
+    tower = Tower()
+    retarget = _tower_order_targets(SimpleNamespace(model=SimpleNamespace(vision_tower=tower)))
+    listed = gt.permuted(reading_order(gt.positions))  # as the datasets write it; the renders keep their own order
+    camera, relative = (Record(v, "p", describe(listed, v), (), gt) for v in ("v4", "v1"))
+    pixels = {"pixel_values": torch.zeros(2, 3, 4, 4)}  # two pictures of one record: the first is read
+    texts = retarget([camera, relative, Record("none", "p", "{}", (), None)], [pixels, pixels, pixels])
+    assert tower.calls == 3
+    # Reading order puts node 1 (0.52 high) first; the tower found node 0 first.
+    assert json.loads(camera.target)["x"] == [-0.5, 0.5, 0.0]
+    assert texts[0] == reorder_description(camera.target, [1, 0, 2]) and json.loads(texts[0])["x"] == [0.5, -0.5, 0.0]
+    assert texts[1:] == [relative.target, "{}"]  # the relative frame's origin node stays first
 
 
 @pytest.mark.slow

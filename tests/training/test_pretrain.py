@@ -232,6 +232,13 @@ def test_bad_pretrain_params_name_the_fix():
         BaseModelParams.from_dict({"pretrain": {"max_minutes": 0}})
     with pytest.raises(ValueError, match="allowed: model, pretrain"):
         BaseModelParams.from_dict({"tokenizer": {}})
+    with pytest.raises(ValueError, match="tower_order: 'yes' must be true or false"):
+        BaseModelParams.from_dict({"pretrain": {"tower_order": "yes"}})
+    from sketch2minsurf.training.pretrain import pretrain_tiny
+
+    no_copy = BaseModelParams.from_dict({"model": {"node_copy": False}, "pretrain": {"tower_order": True}})
+    with pytest.raises(ValueError, match="tower_order needs base_model.model.node_tokens > 0, node_copy: true"):
+        pretrain_tiny(no_copy, [], "unused", progress=False)
 
 
 @pytest.mark.slow

@@ -139,6 +139,7 @@ base_model:
     pointer_weight: 0.0           # attention supervision: head 0 of the last pointer_layers layers looks at the next number's node
     pointer_layers: 2
     copy_weight: 1.0              # with node_copy: supervision of the copy head (which node token; x, y or neither)
+    tower_order: true             # with node_copy: answers taught in the order the tower found the nodes (the base model's x error on overlay 0.066 -> 0.026)
     augment: 0.5                  # half the pictures on other paper, in other ink, noisier (counts right on scans: 0.10 -> 0.36)
     number_sigma: 0.05            # a number's target spread over its neighbours (the base model's x error: 0.30 -> 0.17)
     max_length: 1024

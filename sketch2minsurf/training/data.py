@@ -132,8 +132,9 @@ class S2MSCollator:
     """Records to a padded batch with labels, pixel inputs and ``s2ms_gt`` (ground-truth skeletons)."""
 
     def __init__(self, processor, max_length: int = 4096, image_override: dict[str, tuple[Path, ...]] | None = None,
-                 cache: bool = False, image_size: int | None = None, augment=None):
+                 cache: bool = False, image_size: int | None = None, augment=None, retarget=None):
         self.processor = processor
+        self.retarget = retarget
         # ``augment`` (image -> image, e.g. :class:`~.augment.DrawingAugment`) changes each picture
         # after loading, so the processed pixels of a record are not cached with it.
         self.augment = augment
@@ -222,11 +223,12 @@ class S2MSCollator:
         return item
 
     def __call__(self, records: Sequence[Record], retarget=None) -> dict[str, Any]:
-        """With ``retarget`` (``(records, processor outputs) -> target texts``) the answers are the
-        texts it returns for the very pictures of the batch (augmented ones included), kept as
-        ``s2ms_targets``; otherwise the records' own."""
+        """With ``retarget`` (``(records, processor outputs) -> target texts``; by default the one
+        given to the constructor) the answers are the texts it returns for the very pictures of the
+        batch (augmented ones included), kept as ``s2ms_targets``; otherwise the records' own."""
         import torch
 
+        retarget = retarget if retarget is not None else self.retarget
         encs = [self._pixels(r) for r in records]
         texts = list(retarget(records, encs)) if retarget is not None else [r.target for r in records]
         items = [self._item(r, e, t) for r, e, t in zip(records, encs, texts)]

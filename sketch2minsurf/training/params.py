@@ -106,6 +106,7 @@ class TrainParams:
     data_fraction: float = field(default=1.0, metadata={"help": "keep this share of the training records (a seeded draw)"})
     prompt: str | None = field(default=None, metadata={"help": "a prompt name of sketch2minsurf.prompts replacing the dataset's"})
     base_model: str = field(default="tiny", metadata={"help": "key of base_models: the model folder data/models/<key>"})
+    tower_order: bool = field(default=True, metadata={"help": "with a node-copy base model (no effect on others): answers taught in the order its tower finds the nodes, as base_model.pretrain.tower_order"})
     cache_images: bool = field(default=True, metadata={"help": "keep processed images in memory (~1.2 MB per 224-px image)"})
 
     def __post_init__(self) -> None:
@@ -121,6 +122,8 @@ class TrainParams:
             raise ValueError("params train: save_steps and logging_steps must be >= 1")
         if not 0.0 < self.data_fraction <= 1.0:
             raise ValueError(f"params train.data_fraction: {self.data_fraction} must be in (0, 1]")
+        if not isinstance(self.tower_order, bool):
+            raise ValueError(f"params train.tower_order: {self.tower_order!r} must be true or false")
         if self.seeds is not None:
             seeds = self.seeds
             if (isinstance(seeds, (str, bytes)) or not isinstance(seeds, (list, tuple)) or not seeds

@@ -125,7 +125,7 @@ class PretrainParams:
     presence_weight: float = field(default=4.0, metadata={"help": "weight of a node cell's presence in the dense loss (empty cells weigh 1)"})
     pointer_weight: float = field(default=0.0, metadata={"help": "weight of the pointer loss: one attention head per layer of pointer_layers looks at the image token of the node whose number comes next"})
     copy_weight: float = field(default=1.0, metadata={"help": "with model.node_copy: weight of the copy head's supervision (which node token, x or y or neither) in the joint phase"})
-    tower_order: bool = field(default=False, metadata={"help": "with model.node_copy: teacher-force every description in the tower's node order (each true node placed as the detected node it matches), the order the model writes in"})
+    tower_order: bool = field(default=True, metadata={"help": "with model.node_copy (no effect without it): teacher-force every camera-frame answer in the order the tower found its nodes (each true node in the place of the found node it matches, missed ones last), the order the model writes in"})
     pointer_layers: int = field(default=2, metadata={"help": "the last this many language-model layers have a pointer head (head 0)"})
     augment: float = field(default=0.5, metadata={"help": "share of training pictures given other paper, ink, noise and blur (training/augment.py); 0: none"})
     number_sigma: float = field(default=0.05, metadata={"help": "a loss that knows numbers: a number token's target spread over the number tokens by a Gaussian of this width (0: plain one-hot)"})
@@ -382,7 +382,6 @@ def _tower_order_targets(model):
     import torch
 
     from sketch2minsurf.description import reorder_description
-    from sketch2minsurf.frames import reading_order
 
     tower = model.model.vision_tower
 
@@ -390,17 +389,22 @@ def _tower_order_targets(model):
         texts = [r.target for r in records]
         if not records:
             return texts
-        with torch.no_grad():
+        training = getattr(tower, "training", False)
+        with torch.no_grad():  # in eval mode: the batch norms' statistics stay as they are
+            if training:
+                tower.eval()
             tower(pixel_values=torch.cat([e["pixel_values"][:1] for e in encs]))
+            if training:
+                tower.train()
         xs, ys, present = tower.node_x.numpy(), tower.node_y.numpy(), tower.node_present.numpy()
         for b, rec in enumerate(records):
             if rec.gt is None or rec.gt.n_nodes < 2:
                 continue
             on = present[b]
-            # The descriptions list the nodes in reading order (frames.py), the skeleton in its own.
-            listed = rec.gt.positions[reading_order(rec.gt.positions)]
             written = json.loads(rec.target)
-            if not np.allclose(written["x"], listed[:, 0], atol=0.011) or not np.allclose(written["y"], listed[:, 1], atol=0.011):
+            listed = np.column_stack([written["x"], written["y"]]).astype(np.float64)
+            truth = rec.gt.positions[:, :2]
+            if len(listed) != len(truth) or np.abs(listed[:, None] - truth[None]).max(-1).min(1).max() > 0.011:
                 continue  # the relative frame (v1, v2): its first node is the origin, which another order would move
             order = tower_order(listed, np.column_stack([xs[b][on], ys[b][on]]))
             retarget.answers += 1
@@ -477,9 +481,12 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     from .data import S2MSCollator
 
     p = params.pretrain
-    if p.tower_order and not (params.model.node_tokens and params.model.node_copy and p.vision_lr_scale == 0):
-        raise ValueError("params base_model.pretrain.tower_order needs base_model.model.node_tokens > 0, node_copy: true and "
-                         "base_model.pretrain.vision_lr_scale: 0 (the order the frozen tower found the nodes in); else set tower_order: false")
+    from sketch2minsurf.models.tiny import node_token_count
+
+    ordering = p.tower_order and bool(node_token_count(params.model)) and params.model.node_copy
+    if ordering and p.vision_lr_scale != 0:
+        raise ValueError("params base_model.pretrain.tower_order needs vision_lr_scale: 0 (the answers follow the order the frozen "
+                         "tower finds the nodes in); set tower_order: false to train the tower in the joint phase")
     torch.set_num_threads(p.num_threads)
     torch.manual_seed(p.seed)
     rng = np.random.default_rng(p.seed)
@@ -590,7 +597,7 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     image_token_id = tok.convert_tokens_to_ids("<|image_pad|>")
     numbers = number_values(tok) if p.number_sigma > 0 else None
     copying = p.copy_weight > 0 and getattr(model, "node_copy", False)
-    retarget = _tower_order_targets(model) if p.tower_order else None
+    retarget = _tower_order_targets(model) if ordering else None
     bar = progress_bar(range(p.steps), desc="pretrain", unit="step", disable=not progress)
     step = -1
     for step in bar:

@@ -162,6 +162,11 @@ def run_stage(name: str, stage: StageParams, params: TrainParams, *, base_model:
 
         set_seed(params.seed)
         model, processor = load_vlm(base_model, dtype=params.dtype, trust_remote_code=params.trust_remote_code)
+        retarget = None
+        if params.tower_order and getattr(model, "node_copy", False):
+            from .pretrain import _tower_order_targets
+
+            retarget = _tower_order_targets(model)  # the tower, which the adapter leaves as it is
         model = attach_lora(model, params, init_adapter)
         trainable = sum(p.numel() for p in model.parameters() if p.requires_grad)
         total = sum(p.numel() for p in model.parameters())
@@ -180,7 +185,7 @@ def run_stage(name: str, stage: StageParams, params: TrainParams, *, base_model:
         callback = S2MSTrackingCallback(enabled=main)
         trainer = S2MSTrainer(
             model=model, args=_training_args(params, stage, out), train_dataset=S2MSDataset(records),
-            data_collator=S2MSCollator(processor, params.max_length, cache=params.cache_images), processing_class=processor, callbacks=[callback, *callbacks],
+            data_collator=S2MSCollator(processor, params.max_length, cache=params.cache_images, retarget=retarget), processing_class=processor, callbacks=[callback, *callbacks],
         )
         callback.trainer = trainer
         if main:  # our bar: plain lines when the output is a log file, not one endless \r line

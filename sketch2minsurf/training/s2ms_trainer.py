@@ -92,6 +92,7 @@ class S2MSTrainer(Trainer):
         inputs = dict(inputs)
         labels = inputs.pop("labels")
         gts = inputs.pop("s2ms_gt", None) or [None] * labels.size(0)
+        inputs.pop("s2ms_targets", None)  # the answers in the tower's order (train.tower_order): labels already hold them
         outputs = model(**inputs)
         ce_sum, n_tok, pred_ids = per_sample_ce(outputs.logits, labels, return_argmax=True)
 

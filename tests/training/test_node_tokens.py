@@ -295,13 +295,16 @@ def test_tower_order_targets_rewrite_camera_frame_answers_in_the_order_the_tower
     retarget = _tower_order_targets(SimpleNamespace(model=SimpleNamespace(vision_tower=tower)))
     listed = gt.permuted(reading_order(gt.positions))  # as the datasets write it; the renders keep their own order
     camera, relative = (Record(v, "p", describe(listed, v), (), gt) for v in ("v4", "v1"))
+    other = Record("other", "p", describe(gt.permuted([2, 0, 1]), "v4"), (), gt)  # any order the answer lists its nodes in
     pixels = {"pixel_values": torch.zeros(2, 3, 4, 4)}  # two pictures of one record: the first is read
-    texts = retarget([camera, relative, Record("none", "p", "{}", (), None)], [pixels, pixels, pixels])
-    assert tower.calls == 3
+    texts = retarget([camera, relative, other, Record("none", "p", "{}", (), None)], [pixels] * 4)
+    assert tower.calls == 4
     # Reading order puts node 1 (0.52 high) first; the tower found node 0 first.
     assert json.loads(camera.target)["x"] == [-0.5, 0.5, 0.0]
     assert texts[0] == reorder_description(camera.target, [1, 0, 2]) and json.loads(texts[0])["x"] == [0.5, -0.5, 0.0]
-    assert texts[1:] == [relative.target, "{}"]  # the relative frame's origin node stays first
+    assert texts[2] == reorder_description(other.target, [1, 2, 0]) and json.loads(texts[2])["x"] == [0.5, -0.5, 0.0]
+    assert [texts[1], texts[3]] == [relative.target, "{}"]  # the relative frame's origin node stays first
+    assert (retarget.answers, retarget.rewritten) == (2, 2)
 
 
 @pytest.mark.slow
@@ -321,6 +324,8 @@ def test_pretraining_with_node_tokens_saves_a_model_that_loads_and_reads_them(ti
     assert not (tmp_path / "no_heat").exists()
     summary = pretrain_tiny(BaseModelParams.from_dict({"model": model, "pretrain": pre}), recs, tmp_path / "nodes", progress=False)
     assert all(x["heatmap"] > 0 for x in summary["log"] if x["phase"] == "vision")
+    # Every joint step's answers (camera frame, v4) went through the tower's order.
+    assert summary["tower_order"]["answers"] == 2 * 2 >= summary["tower_order"]["rewritten"]
     weights = load_file(str(tmp_path / "nodes" / "model.safetensors"))
     assert {"model.vision_tower.heat_head.2.weight", "model.vision_tower.node_proj.weight", "copy_query.weight", "copy_values"} <= weights.keys()
     loaded, processor = load_model(tmp_path / "nodes")

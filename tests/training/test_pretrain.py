@@ -236,9 +236,9 @@ def test_bad_pretrain_params_name_the_fix():
         BaseModelParams.from_dict({"pretrain": {"tower_order": "yes"}})
     from sketch2minsurf.training.pretrain import pretrain_tiny
 
-    no_copy = BaseModelParams.from_dict({"model": {"node_copy": False}, "pretrain": {"tower_order": True}})
-    with pytest.raises(ValueError, match="tower_order needs base_model.model.node_tokens > 0, node_copy: true"):
-        pretrain_tiny(no_copy, [], "unused", progress=False)
+    trained_tower = BaseModelParams.from_dict({"pretrain": {"tower_order": True, "vision_lr_scale": 0.1}})
+    with pytest.raises(ValueError, match="tower_order needs vision_lr_scale: 0"):
+        pretrain_tiny(trained_tower, [], "unused", progress=False)
 
 
 @pytest.mark.slow

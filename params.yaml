@@ -178,6 +178,10 @@ train:
   num_threads: 1
   trust_remote_code: false
   cache_images: true
+  # With a node-copy base model: answers taught in the order its tower finds the nodes, as in
+  # pretraining (base_model.pretrain.tower_order). In reading order a LoRA training of 60 steps
+  # could undo the copy of x (one of three seeds: x error 0.03 -> 0.09).
+  tower_order: true
 
 # The trainings of the ablation rows: overlays on `train` (deep-merged, as profiles are), one
 # `train@<key>` DVC stage each (`python -m tasks.train --row <key>`). Steps are at CPU scale, 1/10

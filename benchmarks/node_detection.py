@@ -5,7 +5,12 @@ count that its node tokens carry, so the tower's own count is the ceiling of the
 script runs the tower alone on the first picture of every test record and reports per test set
 how often the number of present node tokens is the true count (and within one node), and the
 median |dx|, |dy| between the node tokens' positions and the true nodes (camera frame, the
-picture spanning [-1, 1]), Hungarian-matched as in the metrics.
+picture spanning [-1, 1]), Hungarian-matched as in the metrics. It also counts, over all true
+nodes, those the tower missed (no found node within 0.1, one to one), the found nodes that match
+none, the missed nodes within 0.14 (two heatmap cells) of another true node, and how many true
+nodes the copy head would read from the right node token: the k-th node written at the k-th
+token within 0.1, with the answer in reading order and in the tower's order
+(``train.tower_order``, :func:`sketch2minsurf.training.pretrain.tower_order`).
 
     python -m benchmarks.node_detection --model data/models/tiny --dataset data/datasets/v4 --renders data/renders
 """
@@ -18,6 +23,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+
+#: Two cells of the default stride-8 heatmap (0.071 each): closer nodes compete for one peak.
+NEAR = 0.14
 
 
 def detect_records(model, processor, records, image_size: int) -> list[tuple[int, np.ndarray]]:
@@ -43,19 +51,41 @@ def summarise(found, truths) -> dict[str, float]:
     """Count right, within one node, and the matched median |dx|, |dy|."""
     from scipy.optimize import linear_sum_assignment
 
+    from sketch2minsurf.frames import reading_order
+    from sketch2minsurf.training.pretrain import COPY_MATCH, tower_order
+
     right = within = 0
     dx: list[float] = []
     dy: list[float] = []
+    nodes = missed = false = missed_near = reading_place = tower_place = 0
     for (n, xy), true in zip(found, truths):
         right += n == len(true)
         within += abs(n - len(true)) <= 1
+        nodes += len(true)
+        ok = np.zeros(len(true), bool)
         if n and len(true):
-            a, b = linear_sum_assignment(np.linalg.norm(xy[:, None] - true[None], axis=2))
+            d = np.linalg.norm(xy[:, None] - true[None], axis=2)
+            a, b = linear_sum_assignment(d)
             dx += np.abs(xy[a, 0] - true[b, 0]).tolist()
             dy += np.abs(xy[a, 1] - true[b, 1]).tolist()
+            ok[b[d[a, b] <= COPY_MATCH]] = True
+        missed += int((~ok).sum())
+        false += n - int(ok.sum())
+        if len(true) > 1:
+            apart = np.linalg.norm(true[:, None] - true[None], axis=2) + np.eye(len(true)) * 9
+            missed_near += int((apart.min(1)[~ok] <= NEAR).sum())
+        listed = true[reading_order(np.column_stack([true, np.zeros(len(true))]))]
+
+        def at_its_token(order) -> int:
+            return sum(1 for k, j in enumerate(order) if k < n and np.linalg.norm(xy[k] - listed[j]) <= COPY_MATCH)
+
+        reading_place += at_its_token(range(len(listed)))
+        tower_place += at_its_token(tower_order(listed, xy))
     k = max(len(truths), 1)
     return {"images": len(truths), "count_right": right / k, "within_one": within / k,
-            "x_error_median": float(np.median(dx)) if dx else float("nan"), "y_error_median": float(np.median(dy)) if dy else float("nan")}
+            "x_error_median": float(np.median(dx)) if dx else float("nan"), "y_error_median": float(np.median(dy)) if dy else float("nan"),
+            "true_nodes": nodes, "missed": missed, "false_found": false, "missed_near_another": missed_near,
+            "at_its_token_reading_order": reading_place, "at_its_token_tower_order": tower_place}
 
 
 def main(argv: list[str] | None = None) -> int:

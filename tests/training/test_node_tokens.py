@@ -353,6 +353,8 @@ def test_pretraining_with_node_tokens_saves_a_model_that_loads_and_reads_them(ti
     assert main(["--model", str(tmp_path / "nodes"), "--dataset", str(ds), "--renders", str(renders)]) == 2  # no test sets there
     found = json.loads((tmp_path / "found.json").read_text())
     assert found and all(v["images"] == 3 and 0 <= v["count_right"] <= v["within_one"] <= 1 for v in found.values())
+    assert all(v["at_its_token_tower_order"] <= v["true_nodes"] - v["missed"] and v["missed_near_another"] <= v["missed"]
+               for v in found.values())
 
 
 @pytest.mark.slow

@@ -64,7 +64,7 @@ class TinyModelConfig:
     node_tokens: int = field(default=16, metadata={"help": "fast_vlm: this many node tokens after the grid tokens, one per detected node (models/node_tokens.py); 0: none"})
     node_threshold: float = field(default=0.4, metadata={"help": "fast_vlm with node_tokens: the heat above which a peak is a node"})
     node_copy: bool = field(default=True, metadata={"help": "fast_vlm with node_tokens (no effect without them): the output layer can copy a node token's x or y into a number (models/node_tokens.py)"})
-    heat_stride: int = field(default=8, metadata={"help": "fast_vlm with node_tokens: the node heatmap's cell in pixels, 8 (the ResNet's second stage) or 4 (its first: nodes closer than two 8-pixel cells are told apart)"})
+    heat_stride: int = field(default=8, metadata={"help": "fast_vlm with node_tokens: the node heatmap's cell in pixels, 8 (the ResNet's second stage) or 4 (its first, which after the default 500 vision steps counted worse: docs/learning-check.md)"})
     heat_context: bool = field(default=True, metadata={"help": "fast_vlm with node_tokens: the heatmap head also reads the last stage, upsampled (a feature pyramid's top-down path; the tower's count on sketches 0.44 -> 0.52)"})
 
     def __post_init__(self) -> None:

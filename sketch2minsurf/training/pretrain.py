@@ -40,7 +40,8 @@ Recipe (:func:`pretrain_tiny`):
 2. build the tiny model and its processor;
 3. the vision phase: ``vision_steps`` AdamW steps (cosine) on the dense loss, ``vision_batch_size``
    images each;
-4. the joint phase: ``steps`` AdamW steps (cosine), batch ``batch_size``. The budget is these
+4. the joint phase: ``steps`` AdamW steps (cosine), batch ``batch_size``, each answer in the
+   order the tower found its nodes (``tower_order``, :func:`tower_order_targets`). The budget is these
    steps; ``max_minutes`` is only a safety stop over both phases: when it fires the stage fails
    (:class:`PretrainCapError`) and writes no model, so a busy machine never yields a smaller one;
 5. save the model folder (safetensors) with ``s2ms_model.json``, the dense head and
@@ -65,7 +66,7 @@ from sketch2minsurf.models.tiny import TinyModelConfig
 from sketch2minsurf.models.tokenizer import number_values
 from sketch2minsurf.settings import from_mapping
 
-__all__ = ["tower_order", "PretrainParams", "BaseModelParams", "PretrainCapError", "dense_targets", "dense_loss", "dense_counts", "dense_head_of", "COUNT_CLASSES", "pretrain_tiny", "DENSE_CHANNELS",
+__all__ = ["tower_order", "tower_order_targets", "PretrainParams", "BaseModelParams", "PretrainCapError", "dense_targets", "dense_loss", "dense_counts", "dense_head_of", "COUNT_CLASSES", "pretrain_tiny", "DENSE_CHANNELS",
            "DENSE_HEAD"]
 
 #: Per-cell channels of :func:`dense_targets`: node presence, solid edge, virtual edge (the three
@@ -373,7 +374,7 @@ def tower_order(truth: np.ndarray, found: np.ndarray, radius: float = COPY_MATCH
     return [int(k) for k in np.argsort(place, kind="stable")]
 
 
-def _tower_order_targets(model):
+def tower_order_targets(model):
     """The collator's ``retarget`` (training/data.py) for ``tower_order``: every record's
     description with its nodes in the order the frozen tower finds them in the record's (augmented)
     first picture. Teacher forcing in the truth's reading order disagrees with the tower's for
@@ -481,8 +482,6 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     from .data import S2MSCollator
 
     p = params.pretrain
-    from sketch2minsurf.models.tiny import node_token_count
-
     ordering = p.tower_order and bool(node_token_count(params.model)) and params.model.node_copy
     if ordering and p.vision_lr_scale != 0:
         raise ValueError("params base_model.pretrain.tower_order needs vision_lr_scale: 0 (the answers follow the order the frozen "
@@ -597,7 +596,7 @@ def pretrain_tiny(params: BaseModelParams, records: Sequence, out_dir: str | Pat
     image_token_id = tok.convert_tokens_to_ids("<|image_pad|>")
     numbers = number_values(tok) if p.number_sigma > 0 else None
     copying = p.copy_weight > 0 and getattr(model, "node_copy", False)
-    retarget = _tower_order_targets(model) if ordering else None
+    retarget = tower_order_targets(model) if ordering else None
     bar = progress_bar(range(p.steps), desc="pretrain", unit="step", disable=not progress)
     step = -1
     for step in bar:

@@ -164,9 +164,9 @@ def run_stage(name: str, stage: StageParams, params: TrainParams, *, base_model:
         model, processor = load_vlm(base_model, dtype=params.dtype, trust_remote_code=params.trust_remote_code)
         retarget = None
         if params.tower_order and getattr(model, "node_copy", False):
-            from .pretrain import _tower_order_targets
+            from .pretrain import tower_order_targets
 
-            retarget = _tower_order_targets(model)  # the tower, which the adapter leaves as it is
+            retarget = tower_order_targets(model)  # the tower, which the adapter leaves as it is
         model = attach_lora(model, params, init_adapter)
         trainable = sum(p.numel() for p in model.parameters() if p.requires_grad)
         total = sum(p.numel() for p in model.parameters())

@@ -280,7 +280,7 @@ def test_tower_order_targets_rewrite_camera_frame_answers_in_the_order_the_tower
     from sketch2minsurf.frames import reading_order
     from sketch2minsurf.skeleton import Skeleton
     from sketch2minsurf.training.data import Record
-    from sketch2minsurf.training.pretrain import _tower_order_targets
+    from sketch2minsurf.training.pretrain import tower_order_targets
 
     gt = Skeleton([[0.5, 0.5, 0.0], [-0.5, 0.52, 0.0], [0.0, -0.5, 0.1]], [0.1, 0.1, 0.1], [(0, 1), (1, 2)], ["solid", "virtual"])
 
@@ -292,7 +292,7 @@ def test_tower_order_targets_rewrite_camera_frame_answers_in_the_order_the_tower
             self.node_present = torch.tensor([[True, True, True, False]] * self.calls)
 
     tower = Tower()
-    retarget = _tower_order_targets(SimpleNamespace(model=SimpleNamespace(vision_tower=tower)))
+    retarget = tower_order_targets(SimpleNamespace(model=SimpleNamespace(vision_tower=tower)))
     listed = gt.permuted(reading_order(gt.positions))  # as the datasets write it; the renders keep their own order
     camera, relative = (Record(v, "p", describe(listed, v), (), gt) for v in ("v4", "v1"))
     other = Record("other", "p", describe(gt.permuted([2, 0, 1]), "v4"), (), gt)  # any order the answer lists its nodes in

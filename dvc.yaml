@@ -106,6 +106,7 @@ stages:
         - tasks/pretrain.py
         - tasks/_cli.py
         - sketch2minsurf/__init__.py
+        - sketch2minsurf/description.py
         - sketch2minsurf/frames.py
         - sketch2minsurf/io.py
         - sketch2minsurf/models/__init__.py
@@ -163,14 +164,7 @@ stages:
         - sketch2minsurf/scoring.py
         - sketch2minsurf/settings.py
         - sketch2minsurf/skeleton.py
-        - sketch2minsurf/training/__init__.py
-        - sketch2minsurf/training/callback.py
-        - sketch2minsurf/training/data.py
-        - sketch2minsurf/training/params.py
-        - sketch2minsurf/training/run.py
-        - sketch2minsurf/training/s2ms_config.py
-        - sketch2minsurf/training/s2ms_trainer.py
-        - sketch2minsurf/training/tracking.py
+        - sketch2minsurf/training
         - data/models/${item.base_model}
         - data/datasets/${item.version}
         - data/renders/index.jsonl
